@@ -1,0 +1,374 @@
+"""Surface-optimal paths and distance matrices on a terrain (the extended Dijkstra).
+
+:class:`SurfaceSolver` keeps everything a query needs (point locator, mesh
+adjacency, Steiner graph, edge graph) so the service can cache one per map;
+:func:`shortest_path` and :func:`distance_matrix` are one-shot wrappers.
+
+Method ``"extended"`` (the default) answers the shortest path *on the
+surface*: a Steiner-graph Dijkstra seeds a channel of faces from each end,
+every channel is unfolded and funnelled, bends that are not at saddle or rim
+vertices are removed by rerouting, and the shortest result wins
+(see :mod:`planner.channel`).  Method ``"dijkstra"`` is the traditional
+baseline of the paper (Algorithm 1): Dijkstra over mesh edges with 3-D
+Euclidean lengths.
+
+Notes
+-----
+Method after Surface Optimal Path Planning Using an Extended Dijkstra
+Algorithm (IEEE Access, 2020); the channel/funnel form follows Lee and
+Preparata (1984); the bend rule follows the characterisation of shortest
+paths on polyhedra (Mitchell, Mount and Papadimitriou 1987).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from numpy.typing import ArrayLike, NDArray
+
+from planner.channel import ChannelRoute, channel_from_nodes, improve_sides, refine_channel
+from planner.errors import InObstacle, InvalidInput, OutsideMap, SolveTimeout, Unreachable
+from planner.locate import FaceLocator
+from planner.mesh import TerrainMesh
+from planner.steiner import SearchGraph, edge_graph, steiner_graph
+from planner.topology import MeshTopology, build_topology
+from planner.validation import check_query_points
+
+__all__ = ["METHODS", "SurfacePath", "SurfaceSolver", "distance_matrix", "shortest_path"]
+
+METHODS = ("extended", "dijkstra")
+
+
+@dataclass(frozen=True)
+class SurfacePath:
+    """A path on the surface.
+
+    Attributes
+    ----------
+    distance : float
+        Surface length; equals the length of ``points``.
+    points : (K, 3) float64
+        From the snapped start to the snapped end; consecutive points share a face.
+    method : str
+    """
+
+    distance: float
+    points: NDArray[np.float64]
+    method: str
+
+
+@dataclass(frozen=True)
+class _Snapped:
+    face: NDArray[np.int64]  # (K,) index into the passable faces
+    xyz: NDArray[np.float64]  # (K, 3)
+
+
+class SurfaceSolver:
+    """Prepared shortest-path queries on one terrain.
+
+    Parameters
+    ----------
+    terrain : TerrainMesh
+    steiner_points : int
+        Points per edge of the seeding Steiner graph.
+
+    Examples
+    --------
+    >>> from planner.mesh import terrain_from_heightmap
+    >>> roof = [[0.0, 1.0, 0.0]] * 3          # a ridge along y, slopes of 45 degrees
+    >>> solver = SurfaceSolver(terrain_from_heightmap(roof, 1.0))
+    >>> path = solver.route([0, 0], [2, 2])
+    >>> round(path.distance, 6)                # unfolded: sqrt((2*sqrt(2))**2 + 2**2)
+    3.464102
+    >>> round(solver.route([0, 0], [2, 2], method="dijkstra").distance, 6)
+    3.828427
+    """
+
+    def __init__(self, terrain: TerrainMesh, *, steiner_points: int = 2, max_via: int = 6,
+                 via_slack: float = 0.03) -> None:
+        self.terrain = terrain
+        self.max_via = int(max_via)
+        self.via_slack = float(via_slack)
+        self.steiner_points = int(steiner_points)
+        verts = terrain.vertices
+        self._locator = FaceLocator(verts, terrain.faces, terrain.passable)
+        self._pass_faces = np.flatnonzero(terrain.passable).astype(np.int64)
+        self._to_pass = np.full(terrain.n_faces, -1, dtype=np.int64)
+        self._to_pass[self._pass_faces] = np.arange(len(self._pass_faces))
+        pfaces = terrain.faces[self._pass_faces]
+        if len(pfaces) == 0:
+            pfaces = np.zeros((0, 3), dtype=np.int64)
+        self.topology: MeshTopology = build_topology(verts, pfaces)
+        self._steiner: SearchGraph = steiner_graph(self.topology, self.steiner_points)
+        self._edges: SearchGraph = edge_graph(self.topology)
+        polys = [shapely.Polygon(r) for r in terrain.obstacles]
+        self._blocked = shapely.union_all(polys) if polys else None
+        if self._blocked is not None:
+            shapely.prepare(self._blocked)
+        self._scale = float(np.ptp(verts, axis=0).max()) or 1.0
+
+    @property
+    def nbytes(self) -> int:
+        """Memory held by the precomputation, in bytes."""
+        t = self.terrain
+        return int(t.vertices.nbytes + t.faces.nbytes + t.passable.nbytes +
+                   self._locator.nbytes + self.topology.nbytes + self._steiner.nbytes +
+                   self._edges.nbytes + self._pass_faces.nbytes + self._to_pass.nbytes)
+
+    @property
+    def bytes_per_vertex(self) -> float:
+        """Memory of the precomputation per mesh vertex."""
+        return self.nbytes / max(self.terrain.n_vertices, 1)
+
+    # ------------------------------------------------------------------ points
+    def classify(self, points: ArrayLike) -> tuple[NDArray[np.float64], list[str]]:
+        """Drop points onto the surface without raising.
+
+        Returns
+        -------
+        xyz : (K, 3) float64, nan rows where the status is not ``"ok"``
+        status : list of ``"ok"``, ``"outside_map"`` or ``"in_obstacle"``
+        """
+        xy = check_query_points(points)
+        loc = self._locator.locate(xy)
+        status = np.where(loc.face < 0, "outside_map",
+                          np.where(loc.passable, "ok", "in_obstacle")).astype(object)
+        if self._blocked is not None and len(xy):
+            inside = shapely.contains_xy(self._blocked, xy[:, 0], xy[:, 1])
+            on_rim = shapely.intersects_xy(self._blocked.boundary, xy[:, 0], xy[:, 1])
+            status[(status == "ok") & inside & ~on_rim] = "in_obstacle"
+        xyz = np.where((status == "ok")[:, None], loc.xyz, np.nan)
+        return xyz, [str(s) for s in status]
+
+    def locate(self, points: ArrayLike) -> NDArray[np.float64]:
+        """Drop points onto the surface.
+
+        Returns
+        -------
+        xyz : (K, 3) float64
+
+        Raises
+        ------
+        OutsideMap, InObstacle
+            With ``detail={"index": i}`` for the first bad point.
+        """
+        return self._snap(points, "points").xyz
+
+    def _snap(self, points: ArrayLike, what: str) -> _Snapped:
+        xy = check_query_points(points, what)
+        loc = self._locator.locate(xy)
+        xyz, status = self.classify(xy)
+        for i, s in enumerate(status):
+            if s == "outside_map":
+                raise OutsideMap(f"{what}[{i}] {xy[i].tolist()} lies outside the map",
+                                 {"field": what, "index": i})
+            if s == "in_obstacle":
+                raise InObstacle(f"{what}[{i}] {xy[i].tolist()} lies inside an obstacle or an "
+                                 f"impassable area", {"field": what, "index": i})
+        return _Snapped(face=self._to_pass[loc.face], xyz=xyz)
+
+    # ----------------------------------------------------------------- queries
+    def route(self, a: ArrayLike, b: ArrayLike, *, method: str = "extended") -> SurfacePath:
+        """Shortest path between two points.
+
+        Parameters
+        ----------
+        a, b : [x, y] or [x, y, z]
+        method : ``"extended"`` or ``"dijkstra"``
+
+        Returns
+        -------
+        SurfacePath
+
+        Raises
+        ------
+        OutsideMap, InObstacle, Unreachable
+        """
+        _check_method(method)
+        ends = self._snap(np.stack([_point(a, "from"), _point(b, "to")]), "points")
+        if method == "dijkstra":
+            return self._dijkstra_route(ends)
+        flip = _canonical_flip(ends.xyz[0], ends.xyz[1])
+        if flip:
+            ends = _Snapped(ends.face[::-1].copy(), ends.xyz[::-1].copy())
+        dist, pred = self._steiner.search(ends.face, ends.xyz)
+        assert pred is not None
+        route = self._refine_pair(dist, pred, ends, 0, 1)
+        if route is None:
+            raise Unreachable("no passable path joins the two points")
+        pts = route.points[::-1].copy() if flip else route.points
+        return SurfacePath(distance=route.length, points=pts, method="extended")
+
+    def matrix(self, sources: ArrayLike, destinations: ArrayLike | None = None, *,
+               method: str = "extended", deadline: float | None = None) -> NDArray[np.float64]:
+        """Surface distances from every source to every destination.
+
+        Parameters
+        ----------
+        sources : (S, 2|3)
+        destinations : (D, 2|3), default ``sources``
+        method : ``"extended"`` or ``"dijkstra"``
+        deadline : float, optional
+            ``time.monotonic()`` value after which :class:`SolveTimeout` is raised.
+
+        Returns
+        -------
+        dist : (S, D) float64, np.inf where no passable path exists
+        """
+        _check_method(method)
+        src = self._snap(sources, "sources")
+        dst = src if destinations is None else self._snap(destinations, "destinations")
+        s, d = len(src.face), len(dst.face)
+        if s == 0 or d == 0:
+            return np.zeros((s, d))
+        if method == "dijkstra":
+            dist, _ = self._edges.search(src.face, src.xyz, predecessors=False)
+            return self._edges.gather(dist, dst.face, dst.xyz)[0]
+        pts = _Snapped(np.concatenate([src.face, dst.face]), np.concatenate([src.xyz, dst.xyz]))
+        dist, pred = self._steiner.search(pts.face, pts.xyz)
+        assert pred is not None
+        out = np.full((s, d), np.inf)
+        done: dict[tuple[int, int], float] = {}
+        keys = [tuple(p) for p in np.round(pts.xyz / self._scale * 1e12).astype(np.int64)]
+        for i in range(s):
+            for j in range(d):
+                if deadline is not None and time.monotonic() > deadline:
+                    raise SolveTimeout("the distance matrix did not finish within its time bound")
+                qa, qb = i, s + j
+                if keys[qa] == keys[qb]:
+                    out[i, j] = 0.0
+                    continue
+                if _canonical_flip(pts.xyz[qa], pts.xyz[qb]):
+                    qa, qb = qb, qa
+                key = (hash(keys[qa]), hash(keys[qb]))
+                if key in done:
+                    out[i, j] = done[key]
+                    continue
+                route = self._refine_pair(dist, pred, pts, qa, qb)
+                value = np.inf if route is None else route.length
+                done[key] = value
+                out[i, j] = value
+        return out
+
+    # ---------------------------------------------------------------- internals
+    def _tree_nodes(self, pred: NDArray[np.int32], row: int, node: int) -> list[int]:
+        """Graph nodes from the query of ``row`` to ``node`` (query excluded)."""
+        graph_n = self._steiner.n_nodes
+        out: list[int] = []
+        cur = int(node)
+        while cur >= 0 and cur < graph_n:
+            out.append(cur)
+            cur = int(pred[row, cur])
+        out.reverse()
+        return out
+
+    def _refine_pair(self, dist: NDArray[np.float64], pred: NDArray[np.int32], pts: _Snapped,
+                     qa: int, qb: int) -> ChannelRoute | None:
+        """Exact-refined route from query ``qa`` to query ``qb`` (rows of ``dist``)."""
+        fa, fb = int(pts.face[qa]), int(pts.face[qb])
+        a, b = pts.xyz[qa], pts.xyz[qb]
+        rows = np.array([qa, qb])
+        d, via = self._steiner.gather(dist[rows], pts.face[[qb, qa]], pts.xyz[[qb, qa]])
+        if not np.isfinite(d[0, 0]) and not np.isfinite(d[1, 1]):
+            return None
+        if fa == fb:
+            return refine_channel(self.topology, np.array([fa]), a, b)
+        k = self.steiner_points
+        n = self.topology.vertices.shape[0]
+        seeds: list[list[int]] = []
+        if np.isfinite(d[0, 0]):
+            seeds.append(self._tree_nodes(pred, qa, int(via[0, 0])))
+        if np.isfinite(d[1, 1]):
+            seeds.append(self._tree_nodes(pred, qb, int(via[1, 1]))[::-1])
+        best: ChannelRoute | None = None
+        covered = np.zeros(n, dtype=bool)
+        for nodes in seeds:
+            best = self._try_seed(nodes, fa, fb, a, b, best, covered)
+        if best is None:
+            return None
+        # via-vertex alternatives: valleys of d(a, u) + d(u, b) away from tried channels
+        total = dist[qa, :n] + dist[qb, :n]
+        bound = min(d[0, 0], d[1, 1]) * (1.0 + self.via_slack)
+        edges = self.topology.edges
+        lo = np.ones(n, dtype=bool)
+        su, sv = total[edges[:, 0]], total[edges[:, 1]]
+        lo[edges[:, 0][su > sv]] = False
+        lo[edges[:, 1][sv > su]] = False
+        cand = np.flatnonzero(lo & (total <= bound) & np.isfinite(total))
+        cand = cand[np.argsort(total[cand])]
+        tried = 0
+        for u in cand.tolist():
+            if tried >= self.max_via:
+                break
+            if covered[u]:
+                continue
+            tried += 1
+            nodes = self._tree_nodes(pred, qa, u) + self._tree_nodes(pred, qb, u)[::-1][1:]
+            best = self._try_seed(nodes, fa, fb, a, b, best, covered)
+        return best
+
+    def _try_seed(self, nodes: list[int], fa: int, fb: int, a: NDArray[np.float64],
+                  b: NDArray[np.float64], best: ChannelRoute | None,
+                  covered: NDArray[np.bool_]) -> ChannelRoute | None:
+        channel = channel_from_nodes(self.topology, self.topology.vertices.shape[0],
+                                     self.steiner_points, nodes, fa, fb)
+        if channel is None:
+            return best
+        route = refine_channel(self.topology, channel, a, b)
+        route = improve_sides(self.topology, route, a, b)
+        covered[self.topology.faces[route.channel].reshape(-1)] = True
+        covered[self.topology.faces[channel].reshape(-1)] = True
+        if best is None or route.length < best.length:
+            return route
+        return best
+
+    def _dijkstra_route(self, ends: _Snapped) -> SurfacePath:
+        graph = self._edges
+        dist, pred = graph.search(ends.face[:1], ends.xyz[:1])
+        assert pred is not None
+        d, via = graph.gather(dist, ends.face[1:], ends.xyz[1:])
+        if not np.isfinite(d[0, 0]):
+            raise Unreachable("no passable path joins the two points")
+        nodes: list[int] = []
+        cur = int(via[0, 0])
+        while 0 <= cur < graph.n_nodes:
+            nodes.append(cur)
+            cur = int(pred[0, cur])
+        nodes.reverse()
+        pts = np.concatenate([ends.xyz[:1], graph.positions[nodes], ends.xyz[1:]])
+        length = float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
+        return SurfacePath(distance=length, points=pts, method="dijkstra")
+
+
+def _check_method(method: str) -> None:
+    if method not in METHODS:
+        raise InvalidInput(f"unknown method {method!r}; use one of {', '.join(METHODS)}",
+                           {"field": "method"})
+
+
+def _point(p: ArrayLike, what: str) -> NDArray[np.float64]:
+    arr = check_query_points(p, what)
+    if len(arr) != 1:
+        raise InvalidInput(f"{what} must be one [x, y] point", {"field": what})
+    return arr[0]
+
+
+def _canonical_flip(a: NDArray[np.float64], b: NDArray[np.float64]) -> bool:
+    """Order the two ends of a query the same way whichever is given first."""
+    return bool(tuple(b.tolist()) < tuple(a.tolist()))
+
+
+def shortest_path(terrain: TerrainMesh, a: ArrayLike, b: ArrayLike, *,
+                  method: str = "extended") -> SurfacePath:
+    """One-shot :meth:`SurfaceSolver.route`."""
+    return SurfaceSolver(terrain).route(a, b, method=method)
+
+
+def distance_matrix(terrain: TerrainMesh, sources: ArrayLike,
+                    destinations: ArrayLike | None = None, *,
+                    method: str = "extended") -> NDArray[np.float64]:
+    """One-shot :meth:`SurfaceSolver.matrix`."""
+    return SurfaceSolver(terrain).matrix(sources, destinations, method=method)

@@ -1,0 +1,152 @@
+"""Point location: drop ``[x, y]`` points vertically onto a terrain mesh.
+
+A uniform bucket grid over the faces' xy bounding boxes answers which face
+holds each point; barycentric coordinates give its height.  Building and
+querying are vectorised.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["FaceLocator", "Located"]
+
+_OUTSIDE = -1
+
+
+@dataclass(frozen=True)
+class Located:
+    """Points dropped onto the surface.
+
+    Attributes
+    ----------
+    face : (K,) int64, face holding each point (a passable one when the point is
+        on a rim shared with an impassable face); -1 when outside the map
+    passable : (K,) bool, whether that face is passable
+    bary : (K, 3) float64, barycentric coordinates in ``face``
+    xyz : (K, 3) float64, the surface point (nan where outside)
+    """
+
+    face: NDArray[np.int64]
+    passable: NDArray[np.bool_]
+    bary: NDArray[np.float64]
+    xyz: NDArray[np.float64]
+
+
+class FaceLocator:
+    """Bucket grid over the faces of a mesh, in the xy plane.
+
+    Parameters
+    ----------
+    vertices : (N, 3) float64
+    faces : (M, 3) int64
+    passable : (M,) bool
+    tol : float
+        Relative tolerance (to the map's extent) for points on a rim.
+    """
+
+    def __init__(self, vertices: NDArray[np.float64], faces: NDArray[np.int64],
+                 passable: NDArray[np.bool_], tol: float = 1e-9) -> None:
+        self.vertices = vertices
+        self.faces = faces
+        self.passable = passable
+        tri = vertices[faces][:, :, :2]  # (M, 3, 2)
+        lo = tri.min(axis=1)
+        hi = tri.max(axis=1)
+        self._lo = lo.min(axis=0)
+        span = np.maximum(hi.max(axis=0) - self._lo, 1e-300)
+        self._eps = tol * float(span.max())
+        cells_per_axis = np.clip(np.sqrt(len(faces) / 2.0) * span / span.max(), 1, 4096)
+        self._shape = np.maximum(cells_per_axis.astype(np.int64), 1)
+        self._cell = span / self._shape
+        i0 = self._cell_index(lo - self._eps)
+        i1 = self._cell_index(hi + self._eps)
+        counts = (i1[:, 0] - i0[:, 0] + 1) * (i1[:, 1] - i0[:, 1] + 1)
+        owner = np.repeat(np.arange(len(faces), dtype=np.int64), counts)
+        start = np.repeat(np.cumsum(counts) - counts, counts)
+        local = np.arange(len(owner)) - start
+        width = np.repeat(i1[:, 0] - i0[:, 0] + 1, counts)
+        cx = np.repeat(i0[:, 0], counts) + local % width
+        cy = np.repeat(i0[:, 1], counts) + local // width
+        cell = cy * self._shape[0] + cx
+        order = np.argsort(cell, kind="stable")
+        self._cell_faces = owner[order]
+        self._cell_ptr = np.zeros(int(self._shape.prod()) + 1, dtype=np.int64)
+        np.cumsum(np.bincount(cell, minlength=int(self._shape.prod())),
+                  out=self._cell_ptr[1:])
+        # per-face affine maps xy -> barycentric (u, v)
+        a = tri[:, 0]
+        e1 = tri[:, 1] - a
+        e2 = tri[:, 2] - a
+        det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+        self._a = a
+        self._e1 = e1
+        self._e2 = e2
+        self._det = np.where(np.abs(det) > 0, det, np.nan)
+        self._bary_tol = self._eps * np.sqrt(np.abs(self._det)) / np.maximum(
+            np.abs(self._det), 1e-300) * 4.0
+
+    @property
+    def nbytes(self) -> int:
+        return int(self._cell_faces.nbytes + self._cell_ptr.nbytes + self._a.nbytes +
+                   self._e1.nbytes + self._e2.nbytes + self._det.nbytes + self._bary_tol.nbytes)
+
+    def _cell_index(self, xy: NDArray[np.float64]) -> NDArray[np.int64]:
+        idx = np.floor((xy - self._lo) / self._cell).astype(np.int64)
+        return np.clip(idx, 0, self._shape - 1)
+
+    def locate(self, xy: NDArray[np.float64]) -> Located:
+        """Find the face under each point.
+
+        Parameters
+        ----------
+        xy : (K, 2) float64
+
+        Returns
+        -------
+        Located
+        """
+        k = len(xy)
+        face = np.full(k, _OUTSIDE, dtype=np.int64)
+        bary = np.full((k, 3), np.nan)
+        if k == 0:
+            return Located(face, np.zeros(0, bool), bary, np.zeros((0, 3)))
+        cidx = self._cell_index(xy)
+        cell = cidx[:, 1] * self._shape[0] + cidx[:, 0]
+        inside_box = np.all((xy >= self._lo - self._eps) &
+                            (xy <= self._lo + self._cell * self._shape + self._eps), axis=1)
+        start = self._cell_ptr[cell]
+        counts = np.where(inside_box, self._cell_ptr[cell + 1] - start, 0)
+        qi = np.repeat(np.arange(k), counts)
+        local = np.arange(len(qi)) - np.repeat(np.cumsum(counts) - counts, counts)
+        cand = self._cell_faces[np.repeat(start, counts) + local]
+        d = xy[qi] - self._a[cand]
+        det = self._det[cand]
+        u = (d[:, 0] * self._e2[cand, 1] - d[:, 1] * self._e2[cand, 0]) / det
+        v = (self._e1[cand, 0] * d[:, 1] - self._e1[cand, 1] * d[:, 0]) / det
+        w = 1.0 - u - v
+        slack = np.minimum(np.minimum(u, v), w)
+        tol = self._bary_tol[cand]
+        hit = slack >= -tol
+        qi, cand, u, v, w, slack = qi[hit], cand[hit], u[hit], v[hit], w[hit], slack[hit]
+        # best candidate per point: passable first, then the most interior
+        score = np.where(self.passable[cand], 1.0, 0.0) * 4.0 + np.clip(slack, -1.0, 1.0)
+        order = np.lexsort((-score, qi))
+        qi, cand, u, v, w = qi[order], cand[order], u[order], v[order], w[order]
+        first = np.ones(len(qi), dtype=bool)
+        first[1:] = qi[1:] != qi[:-1]
+        sel = np.flatnonzero(first)
+        face[qi[sel]] = cand[sel]
+        b = np.clip(np.column_stack([w[sel], u[sel], v[sel]]), 0.0, None)
+        b /= b.sum(axis=1, keepdims=True)
+        bary[qi[sel]] = b
+        found = face >= 0
+        xyz = np.full((k, 3), np.nan)
+        corners = self.vertices[self.faces[face[found]]]  # (F, 3, 3)
+        xyz[found] = np.einsum("fk,fkd->fd", bary[found], corners)
+        passable = np.zeros(k, dtype=bool)
+        passable[found] = self.passable[face[found]]
+        return Located(face=face, passable=passable, bary=bary, xyz=xyz)

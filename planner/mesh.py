@@ -1,0 +1,385 @@
+"""Terrain meshes: building, obstacle cutting and passability.
+
+Conventions used throughout :mod:`planner`
+------------------------------------------
+- ``vertices`` is an ``(N, 3) float64`` array of ``[x, y, z]`` in the map's local
+  metric frame (x east, y north, z up).
+- ``faces`` is an ``(M, 3) int64`` array of 0-based vertex indices.
+- ``passable`` is an ``(M,) bool`` array; impassable faces (inside an obstacle,
+  steeper than the slope limit) stay in the mesh but no path enters them.
+- Unreachable distances are ``np.inf``; "no predecessor / no face" is ``-1``.
+
+Obstacles are cut into the mesh: every face that an obstacle's rim crosses is
+split along the rim (its pieces keep the plane of the original face), so the
+passable region follows the polygon exactly and paths may run along its edge.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import shapely
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial import Delaunay, cKDTree
+
+from planner.errors import InvalidInput, InvalidMesh
+from planner.validation import check_grid, check_mesh, check_points, check_polygons
+
+__all__ = [
+    "TerrainMesh",
+    "face_slopes_deg",
+    "grid_faces",
+    "terrain_from_heightmap",
+    "terrain_from_mesh",
+    "terrain_from_points",
+]
+
+
+@dataclass(frozen=True, eq=False)
+class TerrainMesh:
+    """A meshed terrain with its passable faces.
+
+    Attributes
+    ----------
+    vertices : (N, 3) float64
+    faces : (M, 3) int64
+    passable : (M,) bool
+    obstacles : tuple of (K, 2) float64
+        The obstacle rings as given (validated), used to tell "in obstacle"
+        from "outside the map".
+    max_slope_deg : float or None
+    """
+
+    vertices: NDArray[np.float64]
+    faces: NDArray[np.int64]
+    passable: NDArray[np.bool_]
+    obstacles: tuple[NDArray[np.float64], ...] = field(default_factory=tuple)
+    max_slope_deg: float | None = None
+
+    @property
+    def n_vertices(self) -> int:
+        return int(self.vertices.shape[0])
+
+    @property
+    def n_faces(self) -> int:
+        return int(self.faces.shape[0])
+
+    @property
+    def n_passable(self) -> int:
+        return int(np.count_nonzero(self.passable))
+
+    def bounds(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Return ``(min, max)``, each ``(3,)``, over the vertices used by faces."""
+        used = self.vertices[np.unique(self.faces)]
+        return used.min(axis=0), used.max(axis=0)
+
+    def to_arrays(self) -> dict[str, NDArray[Any]]:
+        """Plain numeric arrays for storage (``np.savez``, no object arrays)."""
+        rings = list(self.obstacles)
+        lengths = np.array([len(r) for r in rings], dtype=np.int64)
+        flat = np.concatenate(rings) if rings else np.zeros((0, 2))
+        return {
+            "vertices": self.vertices,
+            "faces": self.faces,
+            "passable": self.passable,
+            "obstacle_lengths": lengths,
+            "obstacle_points": flat.astype(np.float64),
+            "max_slope_deg": np.array(
+                [np.nan if self.max_slope_deg is None else self.max_slope_deg]),
+        }
+
+    @classmethod
+    def from_arrays(cls, arrays: Mapping[str, NDArray[Any]]) -> TerrainMesh:
+        """Rebuild from :meth:`to_arrays` output."""
+        lengths = np.asarray(arrays["obstacle_lengths"], dtype=np.int64)
+        flat = np.asarray(arrays["obstacle_points"], dtype=np.float64).reshape(-1, 2)
+        splits = np.cumsum(lengths)[:-1]
+        rings = tuple(np.split(flat, splits)) if len(lengths) else ()
+        slope = float(np.asarray(arrays["max_slope_deg"]).reshape(-1)[0])
+        return cls(
+            vertices=np.ascontiguousarray(arrays["vertices"], dtype=np.float64),
+            faces=np.ascontiguousarray(arrays["faces"], dtype=np.int64),
+            passable=np.ascontiguousarray(arrays["passable"], dtype=bool),
+            obstacles=rings,
+            max_slope_deg=None if np.isnan(slope) else slope,
+        )
+
+
+def grid_faces(rows: int, cols: int, z: NDArray[np.float64] | None = None, dx: float = 1.0,
+               dy: float = 1.0) -> NDArray[np.int64]:
+    """Split every grid cell into two triangles, along the shorter 3-D diagonal.
+
+    Vertex ``r * cols + c`` is grid node ``(row r, col c)``.
+
+    Returns
+    -------
+    faces : (2 * (rows - 1) * (cols - 1), 3) int64, counter-clockwise seen from above.
+    """
+    r, c = np.meshgrid(np.arange(rows - 1), np.arange(cols - 1), indexing="ij")
+    a = (r * cols + c).reshape(-1)  # (r, c)
+    b = a + 1  # (r, c+1)
+    d = a + cols  # (r+1, c)
+    e = d + 1  # (r+1, c+1)
+    if z is None:
+        main = np.ones(a.shape, dtype=bool)
+    else:
+        zf = z.reshape(-1)
+        diag_ae = dx * dx + dy * dy + (zf[e] - zf[a]) ** 2
+        diag_bd = dx * dx + dy * dy + (zf[d] - zf[b]) ** 2
+        main = diag_ae <= diag_bd
+    t1 = np.where(main[:, None], np.stack([a, b, e], 1), np.stack([a, b, d], 1))
+    t2 = np.where(main[:, None], np.stack([a, e, d], 1), np.stack([b, e, d], 1))
+    return np.concatenate([t1, t2]).astype(np.int64)
+
+
+def face_slopes_deg(vertices: NDArray[np.float64], faces: NDArray[np.int64]) -> NDArray[np.float64]:
+    """Angle between each face's plane and the horizontal, in degrees.
+
+    Returns
+    -------
+    slopes : (M,) float64
+    """
+    p0, p1, p2 = vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]]
+    n = np.cross(p1 - p0, p2 - p0)
+    norm = np.linalg.norm(n, axis=1)
+    cos = np.abs(n[:, 2]) / np.where(norm > 0, norm, 1.0)
+    return np.degrees(np.arccos(np.clip(cos, 0.0, 1.0)))
+
+
+def terrain_from_heightmap(z: ArrayLike, spacing: float | Sequence[float],
+                           origin: Sequence[float] = (0.0, 0.0), *,
+                           obstacles: Sequence[ArrayLike] = (),
+                           max_slope_deg: float | None = None,
+                           robot_radius: float = 0.0) -> TerrainMesh:
+    """Mesh a height grid: ``z[row][col]`` at ``origin + (col*dx, row*dy)``.
+
+    Examples
+    --------
+    >>> t = terrain_from_heightmap([[0, 0], [0, 1]], 1.0)
+    >>> t.n_vertices, t.n_faces, t.n_passable
+    (4, 2, 2)
+    """
+    grid, dx, dy, org = check_grid(z, spacing, origin)
+    rows, cols = grid.shape
+    yy, xx = np.meshgrid(org[1] + dy * np.arange(rows), org[0] + dx * np.arange(cols),
+                         indexing="ij")
+    vertices = np.column_stack([xx.reshape(-1), yy.reshape(-1), grid.reshape(-1)])
+    faces = grid_faces(rows, cols, grid, dx, dy)
+    return _finish(vertices, faces, obstacles, max_slope_deg, robot_radius)
+
+
+def terrain_from_points(points: ArrayLike, *, obstacles: Sequence[ArrayLike] = (),
+                        max_slope_deg: float | None = None,
+                        robot_radius: float = 0.0) -> TerrainMesh:
+    """Mesh scattered ``[x, y, z]`` samples by Delaunay triangulation in xy."""
+    pts = check_points(points)
+    tri = Delaunay(pts[:, :2])
+    faces = np.asarray(tri.simplices, dtype=np.int64)
+    p0, p1, p2 = (pts[faces[:, i], :2] for i in range(3))
+    cross = (p1[:, 0] - p0[:, 0]) * (p2[:, 1] - p0[:, 1]) - \
+        (p1[:, 1] - p0[:, 1]) * (p2[:, 0] - p0[:, 0])
+    scale = float(np.ptp(pts[:, :2], axis=0).max())
+    faces = faces[np.abs(cross) > 1e-12 * scale * scale]
+    faces = np.where((cross[np.abs(cross) > 1e-12 * scale * scale] < 0)[:, None],
+                     faces[:, [0, 2, 1]], faces)
+    return _finish(pts, faces, obstacles, max_slope_deg, robot_radius)
+
+
+def terrain_from_mesh(vertices: ArrayLike, faces: ArrayLike, *,
+                      obstacles: Sequence[ArrayLike] = (),
+                      max_slope_deg: float | None = None,
+                      robot_radius: float = 0.0) -> TerrainMesh:
+    """Use an explicit triangle mesh (0-based vertex indices)."""
+    verts, tris = check_mesh(vertices, faces)
+    return _finish(verts, tris, obstacles, max_slope_deg, robot_radius, validated=True)
+
+
+def _finish(vertices: NDArray[np.float64], faces: NDArray[np.int64],
+            obstacles: Sequence[ArrayLike], max_slope_deg: float | None,
+            robot_radius: float, validated: bool = False) -> TerrainMesh:
+    if max_slope_deg is not None:
+        slope = float(max_slope_deg)
+        if not np.isfinite(slope) or not 0.0 < slope <= 90.0:
+            raise InvalidInput("max_slope_deg must be in (0, 90]", {"field": "max_slope_deg"})
+    if not np.isfinite(robot_radius) or robot_radius < 0:
+        raise InvalidInput("robot_radius must be >= 0", {"field": "robot_radius"})
+    if not validated:
+        vertices, faces = check_mesh(vertices, faces)
+    polys = check_polygons(obstacles)
+    rings = tuple(np.asarray(p.exterior.coords[:-1], dtype=np.float64) for p in polys)
+    passable = np.ones(len(faces), dtype=bool)
+    if polys:
+        blocked = shapely.union_all(polys)
+        if robot_radius > 0:
+            blocked = blocked.buffer(robot_radius)
+        vertices, faces, passable = _cut_obstacles(vertices, faces, blocked)
+    if max_slope_deg is not None:
+        passable &= face_slopes_deg(vertices, faces) <= float(max_slope_deg) + 1e-9
+    return TerrainMesh(vertices=vertices, faces=faces, passable=passable, obstacles=rings,
+                       max_slope_deg=None if max_slope_deg is None else float(max_slope_deg))
+
+
+def _cut_obstacles(vertices: NDArray[np.float64], faces: NDArray[np.int64],
+                   blocked: shapely.Geometry) -> tuple[NDArray[np.float64], NDArray[np.int64],
+                                                       NDArray[np.bool_]]:
+    """Split the faces that an obstacle rim crosses; mark the inside impassable.
+
+    The rim-crossing faces are re-triangulated (constrained Delaunay of their
+    pieces inside and outside the obstacle, z from the face's own plane), then
+    vertices that coincide are merged so the mesh stays conforming.  Should the
+    cut leave a crack (a numerical corner case), the crossing faces are made
+    impassable instead, which is conservative.
+    """
+    tri_xy = vertices[faces][:, :, :2]
+    rings = np.concatenate([tri_xy, tri_xy[:, :1]], axis=1)
+    triangles = shapely.polygons(rings)
+    shapely.prepare(blocked)
+    inside = shapely.covered_by(triangles, blocked)
+    touches = shapely.intersects(triangles, blocked)
+    interior_hit = touches & ~inside
+    if interior_hit.any():
+        # faces that only share a boundary point/segment with the obstacle are not crossed
+        overlap = shapely.area(shapely.intersection(triangles[interior_hit], blocked))
+        crossing_idx = np.flatnonzero(interior_hit)[overlap > 0]
+    else:
+        crossing_idx = np.zeros(0, dtype=np.int64)
+    passable = ~inside
+    if len(crossing_idx) == 0:
+        return vertices, faces, passable
+
+    new_xy: list[NDArray[np.float64]] = []
+    new_face_of: list[int] = []
+    new_inside: list[bool] = []
+    for f in crossing_idx:
+        tri = triangles[f]
+        for piece_inside, piece in ((False, tri.difference(blocked)),
+                                    (True, tri.intersection(blocked))):
+            for poly in _polygons_of(piece):
+                if poly.area <= 1e-14 * tri.area:
+                    continue
+                cdt = shapely.constrained_delaunay_triangles(poly)
+                for t in _polygons_of(cdt):
+                    if t.area <= 1e-14 * tri.area:
+                        continue
+                    new_xy.append(np.asarray(t.exterior.coords[:3], dtype=np.float64))
+                    new_face_of.append(int(f))
+                    new_inside.append(piece_inside)
+    if not new_xy:
+        return vertices, faces, passable
+    pieces = np.stack(new_xy)  # (P, 3, 2)
+    owner = np.asarray(new_face_of, dtype=np.int64)
+    # z from the owning face's plane (barycentric in xy)
+    corners = vertices[faces[owner]]  # (P, 3, 3)
+    z = _plane_z(corners, pieces)
+    cand = np.concatenate([pieces.reshape(-1, 2), z.reshape(-1, 1)], axis=1)
+    keep = np.ones(len(faces), dtype=bool)
+    keep[crossing_idx] = False
+    all_vertices = np.concatenate([vertices, cand])
+    merged = _merge_close(all_vertices, len(vertices))
+    new_faces = merged[len(vertices):].reshape(-1, 3)
+    good = (new_faces[:, 0] != new_faces[:, 1]) & (new_faces[:, 1] != new_faces[:, 2]) & \
+        (new_faces[:, 0] != new_faces[:, 2])
+    new_faces = new_faces[good]
+    piece_inside = np.asarray(new_inside, dtype=bool)[good]
+    # orient pieces like their owners (counter-clockwise in xy when the owner is)
+    p = all_vertices[new_faces][:, :, :2]
+    cross = (p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1]) - \
+        (p[:, 1, 1] - p[:, 0, 1]) * (p[:, 2, 0] - p[:, 0, 0])
+    o = tri_xy[owner[good]]
+    owner_cross = (o[:, 1, 0] - o[:, 0, 0]) * (o[:, 2, 1] - o[:, 0, 1]) - \
+        (o[:, 1, 1] - o[:, 0, 1]) * (o[:, 2, 0] - o[:, 0, 0])
+    flip = np.sign(cross) != np.sign(owner_cross)
+    new_faces = np.where(flip[:, None], new_faces[:, [0, 2, 1]], new_faces)
+    out_faces = np.concatenate([faces[keep], new_faces])
+    out_pass = np.concatenate([passable[keep], ~piece_inside])
+    used, remap = np.unique(out_faces, return_inverse=True)
+    out_vertices = all_vertices[used]
+    out_faces = remap.reshape(-1, 3).astype(np.int64)
+    try:
+        _check_conforming(vertices, faces, out_vertices, out_faces)
+    except InvalidMesh:
+        passable[crossing_idx] = False
+        return vertices, faces, passable
+    return out_vertices, out_faces, out_pass
+
+
+def _check_conforming(old_vertices: NDArray[np.float64], old_faces: NDArray[np.int64],
+                      new_vertices: NDArray[np.float64], new_faces: NDArray[np.int64]) -> None:
+    """Raise when the cut opened a crack or a non-manifold edge.
+
+    A conforming cut keeps the map's rim: its total length is unchanged (rim
+    edges may only be split), so any crack shows as extra rim length.
+    """
+    def rim_length(v: NDArray[np.float64], f: NDArray[np.int64]) -> tuple[float, int]:
+        e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+        uniq, counts = np.unique(e, axis=0, return_counts=True)
+        rim = uniq[counts == 1]
+        length = float(np.linalg.norm(v[rim[:, 0]] - v[rim[:, 1]], axis=1).sum())
+        return length, int(np.count_nonzero(counts > 2))
+
+    old_len, _ = rim_length(old_vertices, old_faces)
+    new_len, nonmanifold = rim_length(new_vertices, new_faces)
+    if nonmanifold or abs(new_len - old_len) > 1e-7 * max(old_len, 1.0):
+        raise InvalidMesh("obstacle cut is not conforming")
+
+
+def _polygons_of(geom: shapely.Geometry) -> list[shapely.Polygon]:
+    if geom.is_empty:
+        return []
+    if isinstance(geom, shapely.Polygon):
+        return [geom]
+    if hasattr(geom, "geoms"):
+        out: list[shapely.Polygon] = []
+        for g in geom.geoms:
+            out.extend(_polygons_of(g))
+        return out
+    return []
+
+
+def _plane_z(corners: NDArray[np.float64], xy: NDArray[np.float64]) -> NDArray[np.float64]:
+    """z of points ``xy`` (P, K, 2) on the planes of triangles ``corners`` (P, 3, 3)."""
+    a = corners[:, 0, :2][:, None, :]
+    e1 = (corners[:, 1, :2] - corners[:, 0, :2])[:, None, :]
+    e2 = (corners[:, 2, :2] - corners[:, 0, :2])[:, None, :]
+    d = xy - a
+    den = e1[..., 0] * e2[..., 1] - e1[..., 1] * e2[..., 0]
+    u = (d[..., 0] * e2[..., 1] - d[..., 1] * e2[..., 0]) / den
+    v = (e1[..., 0] * d[..., 1] - e1[..., 1] * d[..., 0]) / den
+    z0 = corners[:, 0, 2][:, None]
+    return z0 + u * (corners[:, 1, 2] - corners[:, 0, 2])[:, None] + \
+        v * (corners[:, 2, 2] - corners[:, 0, 2])[:, None]
+
+
+def _merge_close(points: NDArray[np.float64], n_fixed: int) -> NDArray[np.int64]:
+    """Map every point to a representative among points closer than a tolerance.
+
+    Points with index below ``n_fixed`` (the original vertices) are preferred
+    as representatives.
+
+    Returns
+    -------
+    rep : (P,) int64
+    """
+    scale = float(np.ptp(points[:, :2], axis=0).max()) or 1.0
+    tol = 1e-9 * scale
+    tree = cKDTree(points[:, :2])
+    pairs = tree.query_pairs(tol, output_type="ndarray")
+    rep = np.arange(len(points), dtype=np.int64)
+    if len(pairs) == 0:
+        return rep
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])),
+                       shape=(len(points), len(points)))
+    _, labels = connected_components(graph, directed=False)
+    # representative: smallest index in each component (original vertices come first)
+    order = np.argsort(labels, kind="stable")
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = labels[order][1:] != labels[order][:-1]
+    rep_of_label = np.empty(labels.max() + 1, dtype=np.int64)
+    rep_of_label[labels[order][first]] = order[first]
+    return rep_of_label[labels]

@@ -1,0 +1,178 @@
+"""Graphs searched by Dijkstra: the Steiner graph (seed) and the mesh-edge graph.
+
+The Steiner graph has the mesh vertices plus ``k`` evenly spaced points on
+every edge as nodes; inside each face every two boundary nodes that are not on
+the same edge are joined by a straight segment, and consecutive nodes along
+an edge are joined too.  Its shortest paths are within a few per cent of the
+surface geodesic and cross the right chain of faces, which seeds the exact
+refinement (:mod:`planner.funnel`).
+
+Node numbering: vertex ``v`` is node ``v``; point ``j`` (0-based, from
+``edges[e, 0]`` towards ``edges[e, 1]``) of edge ``e`` is node ``N + e*k + j``.
+
+Query points are added as extra rows (sources only, out-edges to the nodes of
+their face), so the base graph is never rebuilt; distances to destination
+points are gathered from the nodes of their faces.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from planner.topology import MeshTopology
+
+__all__ = ["SearchGraph", "edge_graph", "steiner_graph"]
+
+_ZERO = 1e-300  # csgraph drops explicit zeros; real lengths are never this small
+
+
+@dataclass(frozen=True, eq=False)
+class SearchGraph:
+    """A graph over surface nodes with the face-node table used to attach points.
+
+    Attributes
+    ----------
+    n_nodes : int
+    positions : (n_nodes, 3) float64
+    indptr, indices, weights : CSR arrays of the symmetric graph
+    face_nodes : (M, P) int64, the nodes on each face's boundary
+    """
+
+    n_nodes: int
+    positions: NDArray[np.float64]
+    indptr: NDArray[np.int64]
+    indices: NDArray[np.int32]
+    weights: NDArray[np.float64]
+    face_nodes: NDArray[np.int64]
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.positions.nbytes + self.indptr.nbytes + self.indices.nbytes +
+                   self.weights.nbytes + self.face_nodes.nbytes)
+
+    def search(self, faces: NDArray[np.int64], points: NDArray[np.float64], *,
+               predecessors: bool = True, limit: float = np.inf
+               ) -> tuple[NDArray[np.float64], NDArray[np.int32] | None]:
+        """Dijkstra from surface points (each in ``faces[i]``) to every node.
+
+        Returns
+        -------
+        dist : (Q, n_nodes + Q) float64, np.inf where unreachable
+        pred : (Q, n_nodes + Q) int32 or None; query ``i`` is node ``n_nodes + i``
+        """
+        q = len(points)
+        nodes = self.face_nodes[faces]  # (Q, P)
+        w = np.linalg.norm(self.positions[nodes] - points[:, None, :], axis=2)
+        w = np.maximum(w, _ZERO)
+        p = nodes.shape[1]
+        indptr = np.concatenate([self.indptr, self.indptr[-1] + p * np.arange(1, q + 1)])
+        indices = np.concatenate([self.indices, nodes.reshape(-1).astype(np.int32)])
+        data = np.concatenate([self.weights, w.reshape(-1)])
+        total = self.n_nodes + q
+        graph = csr_matrix((data, indices, indptr), shape=(total, total))
+        src = np.arange(self.n_nodes, total)
+        if predecessors:
+            dist, pred = dijkstra(graph, directed=True, indices=src, return_predecessors=True,
+                                  limit=limit)
+            return dist, pred
+        dist = dijkstra(graph, directed=True, indices=src, limit=limit)
+        return dist, None
+
+    def gather(self, dist: NDArray[np.float64], faces: NDArray[np.int64],
+               points: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+        """Distances from each search row to destination points.
+
+        Parameters
+        ----------
+        dist : (S, n_nodes + Q) from :meth:`search`
+        faces : (D,) face of each destination
+        points : (D, 3)
+
+        Returns
+        -------
+        d : (S, D) float64, best node-to-point distance
+        via : (S, D) int64, the node it arrives from
+        """
+        nodes = self.face_nodes[faces]  # (D, P)
+        last = np.linalg.norm(self.positions[nodes] - points[:, None, :], axis=2)  # (D, P)
+        total = dist[:, nodes] + last[None, :, :]  # (S, D, P)
+        arg = np.argmin(total, axis=2)
+        d = np.take_along_axis(total, arg[..., None], axis=2)[..., 0]
+        via = nodes[np.arange(len(faces))[None, :], arg]
+        return d, via
+
+
+def _csr(n: int, u: NDArray[np.int64], v: NDArray[np.int64],
+         w: NDArray[np.float64]) -> tuple[NDArray[np.int64], NDArray[np.int32],
+                                          NDArray[np.float64]]:
+    rows = np.concatenate([u, v])
+    cols = np.concatenate([v, u])
+    data = np.maximum(np.concatenate([w, w]), _ZERO)
+    order = np.lexsort((cols, rows))
+    rows, cols, data = rows[order], cols[order], data[order]
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(rows, minlength=n), out=indptr[1:])
+    return indptr, cols.astype(np.int32), data
+
+
+def steiner_graph(topo: MeshTopology, k: int = 2) -> SearchGraph:
+    """Build the Steiner graph with ``k`` points per edge.
+
+    Returns
+    -------
+    SearchGraph
+    """
+    verts, faces, edges = topo.vertices, topo.faces, topo.edges
+    n, m, e = len(verts), len(faces), len(edges)
+    t = (np.arange(1, k + 1) / (k + 1))[None, :, None]  # (1, k, 1)
+    edge_pts = verts[edges[:, 0]][:, None, :] * (1 - t) + verts[edges[:, 1]][:, None, :] * t
+    positions = np.concatenate([verts, edge_pts.reshape(-1, 3)])
+    # boundary nodes of each face, with the face edges each lies on
+    slots: list[NDArray[np.int64]] = []
+    on_edge: list[tuple[int, ...]] = []
+    for corner in range(3):
+        slots.append(faces[:, corner])
+        on_edge.append((corner, (corner - 1) % 3))
+    for fe in range(3):
+        eid = topo.face_edges[:, fe]
+        # edge points run from the edge's lower vertex id to the higher one
+        for j in range(k):
+            slots.append(n + eid * k + j)
+            on_edge.append((fe,))
+    face_nodes = np.stack(slots, axis=1).astype(np.int64)  # (M, 3 + 3k)
+    pairs = [(a, b) for a in range(len(slots)) for b in range(a + 1, len(slots))
+             if not set(on_edge[a]) & set(on_edge[b])]
+    pa = np.array([p[0] for p in pairs], dtype=np.int64)
+    pb = np.array([p[1] for p in pairs], dtype=np.int64)
+    u = face_nodes[:, pa].reshape(-1)
+    v = face_nodes[:, pb].reshape(-1)
+    # chains along each edge: v0 - p0 - ... - p(k-1) - v1
+    chain = np.concatenate([edges[:, :1], n + np.arange(e)[:, None] * k + np.arange(k)[None, :],
+                            edges[:, 1:]], axis=1)  # (E, k + 2)
+    u = np.concatenate([u, chain[:, :-1].reshape(-1)])
+    v = np.concatenate([v, chain[:, 1:].reshape(-1)])
+    w = np.linalg.norm(positions[u] - positions[v], axis=1)
+    total = n + e * k
+    indptr, indices, data = _csr(total, u, v, w)
+    del m
+    return SearchGraph(n_nodes=total, positions=positions, indptr=indptr, indices=indices,
+                       weights=data, face_nodes=face_nodes)
+
+
+def edge_graph(topo: MeshTopology) -> SearchGraph:
+    """The traditional graph: mesh vertices joined by mesh edges, 3-D lengths.
+
+    Returns
+    -------
+    SearchGraph
+    """
+    verts, edges = topo.vertices, topo.edges
+    w = np.linalg.norm(verts[edges[:, 0]] - verts[edges[:, 1]], axis=1)
+    indptr, indices, data = _csr(len(verts), edges[:, 0], edges[:, 1], w)
+    return SearchGraph(n_nodes=len(verts), positions=verts, indptr=indptr, indices=indices,
+                       weights=data, face_nodes=topo.faces.astype(np.int64))
