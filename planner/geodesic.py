@@ -22,6 +22,7 @@ paths on polyhedra (Mitchell, Mount and Papadimitriou 1987).
 
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import dataclass
 
@@ -29,10 +30,11 @@ import numpy as np
 import shapely
 from numpy.typing import ArrayLike, NDArray
 
-from planner.channel import ChannelRoute, channel_from_nodes, improve_sides, refine_channel
+from planner.channel import channel_from_nodes
 from planner.errors import InObstacle, InvalidInput, OutsideMap, SolveTimeout, Unreachable
 from planner.locate import FaceLocator
 from planner.mesh import TerrainMesh
+from planner.refine import improve_sides, refine, route_length
 from planner.steiner import SearchGraph, edge_graph, steiner_graph
 from planner.topology import MeshTopology, build_topology
 from planner.validation import check_query_points
@@ -61,6 +63,12 @@ class SurfacePath:
 
 
 @dataclass(frozen=True)
+class _Route:
+    length: float
+    channel: NDArray[np.int64]
+
+
+@dataclass(frozen=True)
 class _Snapped:
     face: NDArray[np.int64]  # (K,) index into the passable faces
     xyz: NDArray[np.float64]  # (K, 3)
@@ -80,16 +88,18 @@ class SurfaceSolver:
     >>> from planner.mesh import terrain_from_heightmap
     >>> roof = [[0.0, 1.0, 0.0]] * 3          # a ridge along y, slopes of 45 degrees
     >>> solver = SurfaceSolver(terrain_from_heightmap(roof, 1.0))
-    >>> path = solver.route([0, 0], [2, 2])
-    >>> round(path.distance, 6)                # unfolded: sqrt((2*sqrt(2))**2 + 2**2)
-    3.464102
-    >>> round(solver.route([0, 0], [2, 2], method="dijkstra").distance, 6)
-    3.828427
+    >>> path = solver.route([0, 0], [2, 1])
+    >>> round(path.distance, 6)                # unfolded: sqrt((2*sqrt(2))**2 + 1**2)
+    3.0
+    >>> round(solver.route([0, 0], [2, 1], method="dijkstra").distance, 6)
+    3.146264
     """
 
     def __init__(self, terrain: TerrainMesh, *, steiner_points: int = 2, max_via: int = 6,
-                 via_slack: float = 0.03) -> None:
+                 via_slack: float = 0.03, n_improve: int = 2, max_flips: int = 100_000) -> None:
         self.terrain = terrain
+        self.n_improve = int(n_improve)
+        self.max_flips = int(max_flips)
         self.max_via = int(max_via)
         self.via_slack = float(via_slack)
         self.steiner_points = int(steiner_points)
@@ -109,6 +119,7 @@ class SurfaceSolver:
         if self._blocked is not None:
             shapely.prepare(self._blocked)
         self._scale = float(np.ptp(verts, axis=0).max()) or 1.0
+        self._local = threading.local()  # per-thread scratch for the kernels
 
     @property
     def nbytes(self) -> int:
@@ -194,13 +205,28 @@ class SurfaceSolver:
         flip = _canonical_flip(ends.xyz[0], ends.xyz[1])
         if flip:
             ends = _Snapped(ends.face[::-1].copy(), ends.xyz[::-1].copy())
-        dist, pred = self._steiner.search(ends.face, ends.xyz)
+        # Dijkstra pruned at a multiple of the straight distance; widened until
+        # the other end is reached (a surface path is never shorter than straight)
+        straight = float(np.linalg.norm(ends.xyz[1] - ends.xyz[0]))
+        limit = 1.5 * straight + 1e-9 * self._scale
+        while True:
+            bounded = limit < 64.0 * self._scale
+            dist, pred = self._steiner.search(ends.face, ends.xyz,
+                                              limit=limit if bounded else np.inf)
+            reach, _ = self._steiner.gather(dist[:1], ends.face[1:], ends.xyz[1:])
+            # vias may use nodes up to the seed length plus the slack: keep them inside
+            if not bounded or reach[0, 0] * (1.0 + self.via_slack) < limit:
+                break
+            limit *= 2.0
         assert pred is not None
         route = self._refine_pair(dist, pred, ends, 0, 1)
         if route is None:
             raise Unreachable("no passable path joins the two points")
-        pts = route.points[::-1].copy() if flip else route.points
-        return SurfacePath(distance=route.length, points=pts, method="extended")
+        t = self.topology
+        length, pts = route_length(t.vertices, t.faces, route.channel, ends.xyz[0],
+                                   ends.xyz[1])[:2]
+        pts = pts[::-1].copy() if flip else pts
+        return SurfacePath(distance=float(length), points=pts, method="extended")
 
     def matrix(self, sources: ArrayLike, destinations: ArrayLike | None = None, *,
                method: str = "extended", deadline: float | None = None) -> NDArray[np.float64]:
@@ -266,7 +292,7 @@ class SurfaceSolver:
         return out
 
     def _refine_pair(self, dist: NDArray[np.float64], pred: NDArray[np.int32], pts: _Snapped,
-                     qa: int, qb: int) -> ChannelRoute | None:
+                     qa: int, qb: int) -> _Route | None:
         """Exact-refined route from query ``qa`` to query ``qb`` (rows of ``dist``)."""
         fa, fb = int(pts.face[qa]), int(pts.face[qb])
         a, b = pts.xyz[qa], pts.xyz[qb]
@@ -275,19 +301,18 @@ class SurfaceSolver:
         if not np.isfinite(d[0, 0]) and not np.isfinite(d[1, 1]):
             return None
         if fa == fb:
-            return refine_channel(self.topology, np.array([fa]), a, b)
-        k = self.steiner_points
+            return _Route(float(np.linalg.norm(b - a)), np.array([fa], dtype=np.int64))
         n = self.topology.vertices.shape[0]
         seeds: list[list[int]] = []
         if np.isfinite(d[0, 0]):
             seeds.append(self._tree_nodes(pred, qa, int(via[0, 0])))
         if np.isfinite(d[1, 1]):
             seeds.append(self._tree_nodes(pred, qb, int(via[1, 1]))[::-1])
-        best: ChannelRoute | None = None
+        tried: list[_Route] = []
         covered = np.zeros(n, dtype=bool)
         for nodes in seeds:
-            best = self._try_seed(nodes, fa, fb, a, b, best, covered)
-        if best is None:
+            self._try_seed(nodes, fa, fb, a, b, tried, covered)
+        if not tried:
             return None
         # via-vertex alternatives: valleys of d(a, u) + d(u, b) away from tried channels
         total = dist[qa, :n] + dist[qb, :n]
@@ -299,30 +324,58 @@ class SurfaceSolver:
         lo[edges[:, 1][sv > su]] = False
         cand = np.flatnonzero(lo & (total <= bound) & np.isfinite(total))
         cand = cand[np.argsort(total[cand])]
-        tried = 0
+        n_via = 0
         for u in cand.tolist():
-            if tried >= self.max_via:
+            if n_via >= self.max_via:
                 break
             if covered[u]:
                 continue
-            tried += 1
+            n_via += 1
             nodes = self._tree_nodes(pred, qa, u) + self._tree_nodes(pred, qb, u)[::-1][1:]
-            best = self._try_seed(nodes, fa, fb, a, b, best, covered)
-        return best
+            self._try_seed(nodes, fa, fb, a, b, tried, covered)
+        return self._improve(tried, a, b)
+
+    def _scratch(self) -> NDArray[np.int64]:
+        mark = getattr(self._local, "mark", None)
+        if mark is None:
+            mark = np.full(max(len(self.topology.faces), 1), -1, dtype=np.int64)
+            self._local.mark = mark
+        return mark
 
     def _try_seed(self, nodes: list[int], fa: int, fb: int, a: NDArray[np.float64],
-                  b: NDArray[np.float64], best: ChannelRoute | None,
-                  covered: NDArray[np.bool_]) -> ChannelRoute | None:
-        channel = channel_from_nodes(self.topology, self.topology.vertices.shape[0],
-                                     self.steiner_points, nodes, fa, fb)
+                  b: NDArray[np.float64], tried: list[_Route],
+                  covered: NDArray[np.bool_]) -> None:
+        """Refine the channel of one seed path and remember it."""
+        t = self.topology
+        channel = channel_from_nodes(t, t.vertices.shape[0], self.steiner_points, nodes, fa, fb)
         if channel is None:
-            return best
-        route = refine_channel(self.topology, channel, a, b)
-        route = improve_sides(self.topology, route, a, b)
-        covered[self.topology.faces[route.channel].reshape(-1)] = True
-        covered[self.topology.faces[channel].reshape(-1)] = True
-        if best is None or route.length < best.length:
-            return route
+            return
+        final, length = refine(t.vertices, t.faces, t.face_edges, t.edge_faces, t.edges,
+                               t.corner_angles, t.vertex_angle, channel, a, b, self._scratch())
+        covered[t.faces[final].reshape(-1)] = True
+        covered[t.faces[channel].reshape(-1)] = True
+        tried.append(_Route(float(length), final))
+
+    def _improve(self, tried: list[_Route], a: NDArray[np.float64],
+                 b: NDArray[np.float64]) -> _Route | None:
+        """Side flips on the best few distinct refined channels; the shortest wins."""
+        t = self.topology
+        tried.sort(key=lambda r: r.length)
+        best: _Route | None = None
+        seen: list[NDArray[np.int64]] = []
+        for route in tried:
+            if len(seen) >= self.n_improve:
+                break
+            if any(len(c) == len(route.channel) and np.array_equal(c, route.channel)
+                   for c in seen):
+                continue
+            seen.append(route.channel)
+            final, length = improve_sides(t.vertices, t.faces, t.face_edges, t.edge_faces,
+                                          t.edges, t.corner_angles, t.vertex_angle,
+                                          t.rim_vertex, route.channel, a, b, self._scratch(),
+                                          max_tries=self.max_flips)
+            if best is None or length < best.length:
+                best = _Route(float(length), final)
         return best
 
     def _dijkstra_route(self, ends: _Snapped) -> SurfacePath:

@@ -92,7 +92,8 @@ def build_topology(vertices: NDArray[np.float64], faces: NDArray[np.int64]) -> M
     cos = np.einsum("mkd,mkd->mk", a, b) / (np.linalg.norm(a, axis=2) *
                                             np.linalg.norm(b, axis=2))
     corner_angles = np.arccos(np.clip(cos, -1.0, 1.0))
-    vertex_angle = np.bincount(faces.reshape(-1), weights=corner_angles.reshape(-1), minlength=n)
+    vertex_angle = np.bincount(faces.reshape(-1), weights=corner_angles.reshape(-1),
+                               minlength=n).astype(np.float64)
     rim = edges[edge_faces[:, 1] < 0]
     rim_vertex = np.zeros(n, dtype=bool)
     rim_vertex[rim.reshape(-1)] = True
