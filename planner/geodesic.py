@@ -82,6 +82,15 @@ class SurfaceSolver:
     terrain : TerrainMesh
     steiner_points : int
         Points per edge of the seeding Steiner graph.
+    max_via : int
+        Extra seeds through via vertices (valleys of d(a, u) + d(u, b) that no
+        tried channel covers), like the via-node alternatives of road routers.
+    via_slack : float
+        A via vertex is tried when its seed length is within this fraction of the best.
+    n_improve : int
+        How many of the best distinct channels get side flips.
+    max_flips : int
+        Side flips tried per round, most promising first (by the angle test).
 
     Examples
     --------
@@ -96,7 +105,7 @@ class SurfaceSolver:
     """
 
     def __init__(self, terrain: TerrainMesh, *, steiner_points: int = 2, max_via: int = 6,
-                 via_slack: float = 0.03, n_improve: int = 2, max_flips: int = 100_000) -> None:
+                 via_slack: float = 0.03, n_improve: int = 1, max_flips: int = 24) -> None:
         self.terrain = terrain
         self.n_improve = int(n_improve)
         self.max_flips = int(max_flips)
