@@ -104,8 +104,8 @@ class SurfaceSolver:
     3.146264
     """
 
-    def __init__(self, terrain: TerrainMesh, *, steiner_points: int = 2, max_via: int = 6,
-                 via_slack: float = 0.03, n_improve: int = 1, max_flips: int = 24) -> None:
+    def __init__(self, terrain: TerrainMesh, *, steiner_points: int = 2, max_via: int = 30,
+                 via_slack: float = 0.3, n_improve: int = 1, max_flips: int = 24) -> None:
         self.terrain = terrain
         self.n_improve = int(n_improve)
         self.max_flips = int(max_flips)
@@ -157,9 +157,11 @@ class SurfaceSolver:
         status = np.where(loc.face < 0, "outside_map",
                           np.where(loc.passable, "ok", "in_obstacle")).astype(object)
         if self._blocked is not None and len(xy):
+            # an obstacle's rim is inside the map, with the same tolerance as the map's rim
             inside = shapely.contains_xy(self._blocked, xy[:, 0], xy[:, 1])
-            on_rim = shapely.intersects_xy(self._blocked.boundary, xy[:, 0], xy[:, 1])
-            status[(status == "ok") & inside & ~on_rim] = "in_obstacle"
+            near_rim = shapely.distance(self._blocked.boundary,
+                                        shapely.points(xy)) <= 1e-9 * self._scale
+            status[(status == "ok") & inside & ~near_rim] = "in_obstacle"
         xyz = np.where((status == "ok")[:, None], loc.xyz, np.nan)
         return xyz, [str(s) for s in status]
 
@@ -209,6 +211,8 @@ class SurfaceSolver:
         """
         _check_method(method)
         ends = self._snap(np.stack([_point(a, "from"), _point(b, "to")]), "points")
+        if np.all(np.abs(ends.xyz[0] - ends.xyz[1]) <= 1e-12 * self._scale):
+            return SurfacePath(distance=0.0, points=ends.xyz.copy(), method=method)
         if method == "dijkstra":
             return self._dijkstra_route(ends)
         flip = _canonical_flip(ends.xyz[0], ends.xyz[1])
@@ -261,7 +265,11 @@ class SurfaceSolver:
             return np.zeros((s, d))
         if method == "dijkstra":
             dist, _ = self._edges.search(src.face, src.xyz, predecessors=False)
-            return self._edges.gather(dist, dst.face, dst.xyz)[0]
+            out = self._edges.gather(dist, dst.face, dst.xyz)[0]
+            same = np.all(np.abs(src.xyz[:, None, :] - dst.xyz[None, :, :]) <=
+                          1e-12 * self._scale, axis=2)
+            out[same | (out < 1e-200)] = 0.0
+            return out
         pts = _Snapped(np.concatenate([src.face, dst.face]), np.concatenate([src.xyz, dst.xyz]))
         dist, pred = self._steiner.search(pts.face, pts.xyz)
         assert pred is not None

@@ -239,13 +239,9 @@ def _cut_obstacles(vertices: NDArray[np.float64], faces: NDArray[np.int64],
     shapely.prepare(blocked)
     inside = shapely.covered_by(triangles, blocked)
     touches = shapely.intersects(triangles, blocked)
-    interior_hit = touches & ~inside
-    if interior_hit.any():
-        # faces that only share a boundary point/segment with the obstacle are not crossed
-        overlap = shapely.area(shapely.intersection(triangles[interior_hit], blocked))
-        crossing_idx = np.flatnonzero(interior_hit)[overlap > 0]
-    else:
-        crossing_idx = np.zeros(0, dtype=np.int64)
+    # faces the rim crosses or touches: a face that only touches the obstacle at a
+    # point of its edge still gets that point as a vertex, so the cut stays conforming
+    crossing_idx = np.flatnonzero(touches & ~inside)
     passable = ~inside
     if len(crossing_idx) == 0:
         return vertices, faces, passable

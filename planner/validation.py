@@ -208,11 +208,15 @@ def check_polygons(polygons: Sequence[Any], what: str = "obstacles") -> list[sha
             raise InvalidInput(f"{what}[{i}] needs at least three distinct corners",
                                {"field": what, "index": i})
         poly = shapely.Polygon(xy)
+        scale = float(np.ptp(xy, axis=0).max())
+        sv = np.linalg.svd(xy - xy.mean(axis=0), compute_uv=False)
+        if sv[-1] <= 1e-12 * max(sv[0], 1e-300):
+            raise InvalidInput(f"{what}[{i}] has zero area (its corners are collinear)",
+                               {"field": what, "index": i})
         if not poly.is_valid:
             reason = shapely.is_valid_reason(poly)
             raise InvalidInput(f"{what}[{i}] is not a simple polygon: {reason}",
                                {"field": what, "index": i})
-        scale = float(np.ptp(xy, axis=0).max())
         if poly.area <= 1e-12 * scale * scale:
             raise InvalidInput(f"{what}[{i}] has zero area", {"field": what, "index": i})
         out.append(poly)

@@ -1,0 +1,105 @@
+"""Building blocks shared by every request and answer of the contract.
+
+A point in a request is ``[x, y]`` or ``[x, y, z]`` (z is ignored: the point is
+dropped vertically onto the surface); every point in an answer is ``[x, y, z]`` on
+the surface.  Numbers are strict: finite JSON numbers only (no strings, booleans,
+``NaN``, ``Infinity`` or literals such as ``1e999`` that overflow to infinity).
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+__all__ = [
+    "ErrorBody",
+    "FiniteFloat",
+    "Id",
+    "LineString",
+    "Method",
+    "Point",
+    "Point2",
+    "Point3",
+    "StrictModel",
+    "SurfacePoint",
+]
+
+FiniteFloat = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+"""A finite JSON number (integers are accepted and converted)."""
+
+Point = Annotated[
+    list[FiniteFloat],
+    Field(
+        min_length=2,
+        max_length=3,
+        description="`[x, y]` or `[x, y, z]` in the map frame; z is ignored.",
+        examples=[[0.0, 1.0]],
+    ),
+]
+Point2 = Annotated[
+    list[FiniteFloat],
+    Field(
+        min_length=2, max_length=2, description="`[x, y]` in the map frame.", examples=[[2.0, 3.0]]
+    ),
+]
+Point3 = Annotated[
+    list[FiniteFloat],
+    Field(
+        min_length=3,
+        max_length=3,
+        description="`[x, y, z]` in the map frame.",
+        examples=[[0.0, 1.0, 0.12]],
+    ),
+]
+SurfacePoint = Annotated[
+    list[float],
+    Field(
+        min_length=3,
+        max_length=3,
+        description="`[x, y, z]` on the surface.",
+        examples=[[0.0, 1.0, 0.12]],
+    ),
+]
+Id = Annotated[
+    str,
+    Field(min_length=1, max_length=200, description="A client-chosen identifier.", examples=["r1"]),
+]
+Method = Literal["extended", "dijkstra"]
+"""``extended``: surface-optimal geodesic; ``dijkstra``: mesh-edge baseline."""
+
+
+class StrictModel(BaseModel):
+    """Base of request models: unknown fields are rejected (typos do not pass silently)."""
+
+    model_config = ConfigDict(extra="forbid", validate_by_name=True, validate_by_alias=True)
+
+
+class LineString(BaseModel):
+    """A GeoJSON-style polyline on the surface, in the map's local metric frame."""
+
+    type: Literal["LineString"] = Field(default="LineString", description="Always `LineString`.")
+    coordinates: list[SurfacePoint] = Field(
+        description="Surface points; consecutive points share a face and the polyline's "
+        "length equals the answer's `distance`.",
+        examples=[[[0, 1, 0.12], [0.4, 1.3, 0.2], [16, 17, 0.89]]],
+    )
+
+
+class ErrorBody(BaseModel):
+    """The body of every error answer."""
+
+    code: str = Field(
+        description="Machine-readable error code: `InvalidInput`, `MapNotFound`, `TooBig`, "
+        "`OutsideMap`, `InObstacle`, `Unreachable`, `Timeout`, `Unauthorized`, `NotFound`, "
+        "`MethodNotAllowed`, `NotReady`, `StoreUnavailable` or `InternalError`.",
+        examples=["OutsideMap"],
+    )
+    message: str = Field(
+        description="A sentence for humans.", examples=["point 0 lies outside the map"]
+    )
+    detail: Any = Field(
+        default=None,
+        description="Machine-readable context (which point, which robot, which limit), or null.",
+        examples=[{"index": 0}],
+    )

@@ -1,0 +1,171 @@
+"""Models of ``/v1/maps``: uploading a terrain and its stored metadata."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal, Self
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from schemas.common import FiniteFloat, Point, Point3, StrictModel
+
+__all__ = ["Bounds", "Heightmap", "MapCreate", "MapList", "MapMeta", "Obstacle", "TriangleMesh"]
+
+PositiveFloat = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0)]
+VertexIndex = Annotated[int, Field(strict=True, ge=0)]
+
+
+class Heightmap(StrictModel):
+    """A regular grid of heights: `z[row][col]` is the height at
+    `x = origin[0] + col*spacing_x`, `y = origin[1] + row*spacing_y`."""
+
+    z: list[list[FiniteFloat]] = Field(
+        min_length=2,
+        description="Heights, one list per row (rows go north, columns go east); at least "
+        "2x2 and rectangular.",
+        examples=[[[0.1, 0.2], [0.3, 0.4]]],
+    )
+    spacing: PositiveFloat | Annotated[list[PositiveFloat], Field(min_length=2, max_length=2)] = (
+        Field(description="Grid step, one number or `[dx, dy]`.", examples=[0.25])
+    )
+    origin: Annotated[list[FiniteFloat], Field(min_length=2, max_length=2)] = Field(
+        default_factory=lambda: [0.0, 0.0],
+        description="`[x, y]` of `z[0][0]`.",
+        examples=[[0.0, 1.0]],
+    )
+
+    @field_validator("z")
+    @classmethod
+    def _rectangular(cls, z: list[list[float]]) -> list[list[float]]:
+        cols = len(z[0])
+        if cols < 2:
+            raise ValueError("each row needs at least 2 heights")
+        for row, values in enumerate(z):
+            if len(values) != cols:
+                raise ValueError(f"row {row} has {len(values)} heights, row 0 has {cols}")
+        return z
+
+
+class TriangleMesh(StrictModel):
+    """An explicit triangle mesh."""
+
+    vertices: list[Point3] = Field(
+        min_length=3,
+        description="`[x, y, z]` per vertex.",
+        examples=[[[0, 0, 0], [1, 0, 0], [0, 1, 0]]],
+    )
+    faces: list[Annotated[list[VertexIndex], Field(min_length=3, max_length=3)]] = Field(
+        min_length=1,
+        description="Triangles as three 0-based vertex indices.",
+        examples=[[[0, 1, 2]]],
+    )
+
+
+class Obstacle(StrictModel):
+    """A simple polygon in the xy plane that robots may not enter."""
+
+    id: str | None = Field(
+        default=None, max_length=200, description="Optional label.", examples=["rock-1"]
+    )
+    polygon: list[Point] = Field(
+        min_length=3,
+        description="Ring of `[x, y]` vertices (z ignored), not repeated at the end.",
+        examples=[[[2.0, 3.0], [3.0, 3.0], [3.0, 4.0]]],
+    )
+
+
+class MapCreate(StrictModel):
+    """A terrain to store: exactly one of `heightmap`, `points`, `mesh`."""
+
+    name: str | None = Field(
+        default=None, max_length=200, description="Human-readable label.", examples=["quarry-north"]
+    )
+    heightmap: Heightmap | None = Field(default=None, description="A regular height grid.")
+    points: list[Point3] | None = Field(
+        default=None,
+        min_length=3,
+        description="Scattered `[x, y, z]` samples, triangulated by Delaunay in the xy plane.",
+        examples=[[[0.0, 1.0, 0.12], [0.5, 1.0, 0.2], [0.0, 1.5, 0.3]]],
+    )
+    mesh: TriangleMesh | None = Field(default=None, description="An explicit triangle mesh.")
+    obstacles: list[Obstacle] = Field(
+        default_factory=list, description="Polygons the robots may not enter."
+    )
+    max_slope_deg: Annotated[float, Field(strict=True, gt=0, le=90)] | None = Field(
+        default=None,
+        description="Faces steeper than this are impassable.",
+        examples=[35.0],
+    )
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    "name": "quarry-north",
+                    "heightmap": {
+                        "z": [[0.1, 0.2, 0.2], [0.3, 0.4, 0.3], [0.2, 0.3, 0.5]],
+                        "spacing": 0.25,
+                        "origin": [0.0, 1.0],
+                    },
+                    "obstacles": [
+                        {"id": "rock-1", "polygon": [[0.2, 1.2], [0.3, 1.2], [0.3, 1.3]]}
+                    ],
+                    "max_slope_deg": 35.0,
+                }
+            ]
+        }
+    )
+
+    @model_validator(mode="after")
+    def _exactly_one_source(self) -> Self:
+        given = [k for k in ("heightmap", "points", "mesh") if getattr(self, k) is not None]
+        if len(given) != 1:
+            raise ValueError(
+                "give exactly one of heightmap, points, mesh"
+                + (f" (got {', '.join(given)})" if given else "")
+            )
+        ids = [o.id for o in self.obstacles if o.id is not None]
+        if len(ids) != len(set(ids)):
+            raise ValueError("obstacle ids must be unique")
+        return self
+
+    @property
+    def source(self) -> Literal["heightmap", "points", "mesh"]:
+        """Which of the three terrain forms this upload uses."""
+        if self.heightmap is not None:
+            return "heightmap"
+        return "points" if self.points is not None else "mesh"
+
+
+class Bounds(BaseModel):
+    """Axis-aligned bounding box of the surface."""
+
+    min: list[float] = Field(description="`[x, y, z]` minimum.", examples=[[0, 1, -0.4]])
+    max: list[float] = Field(description="`[x, y, z]` maximum.", examples=[[16, 17, 1.9]])
+
+
+class MapMeta(BaseModel):
+    """Metadata of a stored map."""
+
+    map_id: str = Field(
+        description="Content-derived id, `m_` + 12 hex digits.",
+        examples=["m_1f3a9c0d2b4e"],
+        pattern=r"^m_[0-9a-f]{12}$",
+    )
+    name: str | None = Field(default=None, examples=["quarry-north"])
+    vertices: int = Field(description="Mesh vertices.", examples=[4225])
+    faces: int = Field(description="Mesh triangles.", examples=[8192])
+    passable_faces: int = Field(description="Triangles a robot may cross.", examples=[8011])
+    obstacles: int = Field(description="Number of obstacle polygons.", examples=[1])
+    bounds: Bounds
+    created_at: str = Field(
+        description="UTC time of the first upload (ISO 8601).", examples=["2026-12-13T18:00:00Z"]
+    )
+    source: Literal["heightmap", "points", "mesh"] | None = Field(
+        default=None, description="Which terrain form was uploaded.", examples=["heightmap"]
+    )
+
+
+class MapList(BaseModel):
+    """All stored maps."""
+
+    maps: list[MapMeta]

@@ -1,0 +1,60 @@
+"""Models of ``/v1/maps/{map_id}/route`` and ``/v1/maps/{map_id}/matrix``."""
+
+from __future__ import annotations
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from schemas.common import LineString, Method, Point, StrictModel, SurfacePoint
+
+__all__ = ["MatrixRequest", "MatrixResponse", "RouteRequest", "RouteResponse"]
+
+_METHOD_DOC = (
+    "`extended` (default): the surface-optimal path, exact geodesic on the mesh; "
+    "`dijkstra`: the traditional baseline over mesh edges with 3-D edge lengths."
+)
+
+
+class RouteRequest(StrictModel):
+    """Two points to join by the shortest passable path on the surface."""
+
+    from_: Point = Field(validation_alias="from", serialization_alias="from", examples=[[0.0, 1.0]])
+    to: Point = Field(examples=[[16.0, 17.0]])
+    method: Method = Field(default="extended", description=_METHOD_DOC)
+
+
+class RouteResponse(BaseModel):
+    """The shortest passable path between the two snapped points."""
+
+    model_config = ConfigDict(validate_by_name=True, validate_by_alias=True)
+
+    distance: float = Field(description="Surface length of `geometry`.", examples=[24.0897])
+    method: Method
+    from_: SurfacePoint = Field(
+        validation_alias="from",
+        serialization_alias="from",
+        description="`from` snapped onto the surface.",
+    )
+    to: SurfacePoint = Field(description="`to` snapped onto the surface.")
+    geometry: LineString
+
+
+class MatrixRequest(StrictModel):
+    """Sources and destinations of a distance matrix (at most the configured cell count)."""
+
+    sources: list[Point] = Field(min_length=1, examples=[[[0, 1], [2, 5.25]]])
+    destinations: list[Point] | None = Field(
+        default=None, min_length=1, description="Defaults to `sources`.", examples=[[[6, 7]]]
+    )
+    method: Method = Field(default="extended", description=_METHOD_DOC)
+
+
+class MatrixResponse(BaseModel):
+    """Surface distances, `null` where no passable path exists."""
+
+    distances: list[list[float | None]] = Field(
+        description="`distances[i][j]` from source i to destination j.",
+        examples=[[[8.956], [4.398]]],
+    )
+    sources: list[SurfacePoint] = Field(description="Sources snapped onto the surface.")
+    destinations: list[SurfacePoint] = Field(description="Destinations snapped onto the surface.")
+    method: Method

@@ -1,0 +1,56 @@
+"""Injected dependencies: ``Annotated[..., Depends(...)]`` aliases for the routes.
+
+Each app keeps its collaborators in ``app.state`` (built by
+:func:`service.app.create_app`); these accessors hand them to the routes.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import Depends, Request
+
+from service.metrics import Metrics
+from service.settings import Settings
+from service.solvers import SolverCache
+from service.store import MapStore
+from service.workers import WorkerPool
+
+__all__ = ["MetricsDep", "PoolDep", "SettingsDep", "SolversDep", "StoreDep"]
+
+
+def get_settings(request: Request) -> Settings:
+    """The app's settings."""
+    settings: Settings = request.app.state.settings
+    return settings
+
+
+def get_store(request: Request) -> MapStore:
+    """The app's map store."""
+    store: MapStore = request.app.state.store
+    return store
+
+
+def get_solvers(request: Request) -> SolverCache:
+    """The app's solver cache."""
+    solvers: SolverCache = request.app.state.solvers
+    return solvers
+
+
+def get_pool(request: Request) -> WorkerPool:
+    """The app's worker pool."""
+    pool: WorkerPool = request.app.state.pool
+    return pool
+
+
+def get_metrics(request: Request) -> Metrics:
+    """The app's metrics."""
+    metrics: Metrics = request.app.state.metrics
+    return metrics
+
+
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+StoreDep = Annotated[MapStore, Depends(get_store)]
+SolversDep = Annotated[SolverCache, Depends(get_solvers)]
+PoolDep = Annotated[WorkerPool, Depends(get_pool)]
+MetricsDep = Annotated[Metrics, Depends(get_metrics)]

@@ -1,0 +1,197 @@
+"""Error envelope and the one place where errors become HTTP answers.
+
+Every error answer is ``{"code", "message", "detail"}``.  Domain errors carry their
+contract code (:class:`planner.errors.PlannerError` and :class:`ServiceError` alike);
+:data:`STATUS_BY_CODE` turns a code into a status.  FastAPI's validation errors,
+routing errors (404/405) and uncaught exceptions are translated here too.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from planner.errors import PlannerError
+
+__all__ = [
+    "STATUS_BY_CODE",
+    "BodyTooLarge",
+    "MapNotFound",
+    "ServiceError",
+    "StoreUnavailable",
+    "Timeout",
+    "TooBig",
+    "Unauthorized",
+    "error_response",
+    "install_error_handlers",
+]
+
+log = logging.getLogger("surfplan.errors")
+
+STATUS_BY_CODE: dict[str, int] = {
+    "InvalidInput": 422,
+    "OutsideMap": 422,
+    "InObstacle": 422,
+    "Unreachable": 422,
+    "Unauthorized": 401,
+    "MapNotFound": 404,
+    "NotFound": 404,
+    "MethodNotAllowed": 405,
+    "TooBig": 413,
+    "InternalError": 500,
+    "Timeout": 503,
+    "NotReady": 503,
+    "StoreUnavailable": 503,
+}
+_CODE_BY_STATUS = {400: "InvalidInput", 401: "Unauthorized", 404: "NotFound",
+                   405: "MethodNotAllowed", 413: "TooBig", 415: "InvalidInput",
+                   422: "InvalidInput", 503: "Timeout"}
+_MAX_VALIDATION_ITEMS = 20
+
+
+class ServiceError(Exception):
+    """An error of the service layer with a contract ``code``."""
+
+    code = "InternalError"
+
+    def __init__(self, message: str, detail: Any = None,
+                 headers: Mapping[str, str] | None = None) -> None:
+        super().__init__(message)
+        self.message = message
+        self.detail = detail
+        self.headers = dict(headers or {})
+
+
+class MapNotFound(ServiceError):
+    """No stored map has this id (or the stored entry failed its checksum)."""
+
+    code = "MapNotFound"
+
+
+class TooBig(ServiceError):
+    """The request exceeds a configured limit."""
+
+    code = "TooBig"
+
+
+class Timeout(ServiceError):
+    """The request could not finish within its time bound, or the workers are saturated."""
+
+    code = "Timeout"
+
+
+class Unauthorized(ServiceError):
+    """Missing or wrong ``X-API-Key``."""
+
+    code = "Unauthorized"
+
+
+class StoreUnavailable(ServiceError):
+    """The map store cannot be written (disk full, permissions)."""
+
+    code = "StoreUnavailable"
+
+
+class BodyTooLarge(StarletteHTTPException):
+    """Raised from the body-counting ``receive`` when the streamed body passes the limit.
+
+    It is an ``HTTPException`` because FastAPI re-raises those unchanged from body
+    reading (any other exception there becomes a generic 400).
+    """
+
+    def __init__(self, limit: int) -> None:
+        super().__init__(status_code=413, detail=f"request body exceeds {limit} bytes")
+        self.limit = limit
+
+
+def error_response(code: str, message: str, detail: Any = None, *, status: int | None = None,
+                   headers: Mapping[str, str] | None = None) -> JSONResponse:
+    """Build the envelope answer for ``code`` (status from :data:`STATUS_BY_CODE`)."""
+    return JSONResponse(
+        {"code": code, "message": message, "detail": detail},
+        status_code=status or STATUS_BY_CODE.get(code, 500),
+        headers=dict(headers or {}),
+    )
+
+
+def _domain_error(request: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, PlannerError | ServiceError)
+    status = STATUS_BY_CODE.get(exc.code, 422 if isinstance(exc, PlannerError) else 500)
+    headers = exc.headers if isinstance(exc, ServiceError) else None
+    if status >= 500:
+        log.warning("%s: %s", exc.code, exc.message)
+    return error_response(exc.code, exc.message, _jsonable(exc.detail), status=status,
+                          headers=headers)
+
+
+def _validation_error(request: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, RequestValidationError)
+    errors = exc.errors()
+    items = [_validation_item(e) for e in errors[:_MAX_VALIDATION_ITEMS]]
+    first = items[0] if items else {"loc": [], "msg": "invalid request"}
+    where = ".".join(str(p) for p in first["loc"])
+    message = f"{where}: {first['msg']}" if where else str(first["msg"])
+    if len(errors) > 1:
+        message += f" (and {len(errors) - 1} more)"
+    return error_response("InvalidInput", message, items, status=422)
+
+
+def _validation_item(error: Mapping[str, Any]) -> dict[str, Any]:
+    item: dict[str, Any] = {"loc": [p for p in error.get("loc", ())],
+                            "msg": str(error.get("msg", "")), "type": error.get("type")}
+    ctx = error.get("ctx")
+    if isinstance(ctx, Mapping) and "error" in ctx and str(ctx["error"]) not in item["msg"]:
+        item["msg"] = f"{item['msg']}: {ctx['error']}"
+    return item
+
+
+def _http_error(request: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, StarletteHTTPException)
+    code = _CODE_BY_STATUS.get(exc.status_code, "InvalidInput"
+                               if 400 <= exc.status_code < 500 else "InternalError")
+    if exc.status_code == 404:
+        message = f"no such endpoint: {request.method} {request.url.path}"
+    elif exc.status_code == 405:
+        message = f"method {request.method} is not allowed on {request.url.path}"
+    else:
+        message = str(exc.detail)
+    detail = {"limit_bytes": exc.limit} if isinstance(exc, BodyTooLarge) else None
+    return error_response(code, message, detail, status=exc.status_code, headers=exc.headers)
+
+
+def _unexpected(request: Request, exc: Exception) -> JSONResponse:
+    log.error("unhandled error on %s %s", request.method, request.url.path, exc_info=exc)
+    return error_response("InternalError", "internal error; the incident was logged", None,
+                          status=500)
+
+
+def _jsonable(value: Any) -> Any:
+    """Make ``detail`` JSON-safe (numpy scalars, tuples, sets)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if value is None or isinstance(value, str | bool | int):
+        return value
+    if isinstance(value, Mapping):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, Sequence | set | frozenset):
+        return [_jsonable(v) for v in value]
+    tolist = getattr(value, "tolist", None)
+    if callable(tolist):
+        return _jsonable(tolist())
+    return str(value)
+
+
+def install_error_handlers(app: FastAPI) -> None:
+    """Register the translation of every error kind on ``app``."""
+    app.add_exception_handler(PlannerError, _domain_error)
+    app.add_exception_handler(ServiceError, _domain_error)
+    app.add_exception_handler(RequestValidationError, _validation_error)
+    app.add_exception_handler(StarletteHTTPException, _http_error)
+    app.add_exception_handler(Exception, _unexpected)

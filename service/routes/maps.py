@@ -1,0 +1,61 @@
+"""``/v1/maps``: upload, list, read and delete maps."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Request, Response, status
+
+from schemas.maps import MapList, MapMeta
+from service import maps
+from service.deps import PoolDep, SettingsDep, SolversDep, StoreDep
+from service.routes._docs import errors
+
+__all__ = ["MAP_CREATE_BODY", "router"]
+
+router = APIRouter(prefix="/v1/maps", tags=["maps"])
+
+# The upload body is parsed and validated in a worker thread (a 256 MiB JSON body would
+# otherwise block the event loop), so its schema is declared here for the docs page;
+# service.app adds MapCreate to the OpenAPI components.
+MAP_CREATE_BODY = {
+    "requestBody": {
+        "required": True,
+        "content": {"application/json": {"schema": {"$ref": "#/components/schemas/MapCreate"}}},
+    }
+}
+
+
+@router.post("", response_model=MapMeta, status_code=status.HTTP_201_CREATED,
+             openapi_extra=MAP_CREATE_BODY,
+             responses={200: {"model": MapMeta, "description": "The same content was already "
+                              "stored; its metadata."}, **errors(401, 413, 422, 503)})
+async def create_map(request: Request, response: Response, store: StoreDep,
+                     settings: SettingsDep, pool: PoolDep) -> MapMeta:
+    """Store a terrain (exactly one of heightmap, points, mesh), mesh it, return its metadata."""
+    body = await request.body()
+    meta, created = await pool.run(settings.compute_timeout_s, maps.create_map, store, settings,
+                                   body)
+    if not created:
+        response.status_code = status.HTTP_200_OK
+    return meta
+
+
+@router.get("", response_model=MapList, responses=errors(401, 503))
+async def list_maps(store: StoreDep, settings: SettingsDep, pool: PoolDep) -> MapList:
+    """List the metadata of every stored map."""
+    return MapList(maps=await pool.run(settings.compute_timeout_s, store.list))
+
+
+@router.get("/{map_id}", response_model=MapMeta, responses=errors(401, 404, 503))
+async def get_map(map_id: str, store: StoreDep, settings: SettingsDep, pool: PoolDep) -> MapMeta:
+    """Metadata of one stored map."""
+    return await pool.run(settings.compute_timeout_s, store.get, map_id)
+
+
+@router.delete("/{map_id}", status_code=status.HTTP_204_NO_CONTENT,
+               response_class=Response, responses=errors(401, 404, 503))
+async def delete_map(map_id: str, store: StoreDep, solvers: SolversDep, settings: SettingsDep,
+                     pool: PoolDep) -> Response:
+    """Delete a stored map."""
+    await pool.run(settings.compute_timeout_s, store.delete, map_id)
+    solvers.evict(map_id)
+    return Response(status_code=status.HTTP_204_NO_CONTENT)

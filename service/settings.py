@@ -1,0 +1,89 @@
+"""The one settings class of the service (env prefix ``SURFPLAN_``).
+
+Every limit and tunable lives here and is validated when the app is built, so a bad
+value stops the start-up with a clear message instead of surfacing at the first request.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Annotated
+
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+__all__ = ["Settings"]
+
+MiB = 1024 * 1024
+
+
+def _default_workers() -> int:
+    return max(1, min(4, os.cpu_count() or 1))
+
+
+class Settings(BaseSettings):
+    """Service configuration; each field can be set as ``SURFPLAN_<NAME>`` in the environment."""
+
+    model_config = SettingsConfigDict(env_prefix="SURFPLAN_", extra="forbid", validate_default=True)
+
+    data_dir: Path = Field(default=Path("data"), description="Directory of the embedded map store.")
+    host: str = Field(default="127.0.0.1", description="Interface `surfplan serve` binds.")
+    port: int = Field(default=8000, ge=0, le=65535, description="Port `surfplan serve` binds.")
+    log_level: str = Field(default="info", pattern=r"^(debug|info|warning|error|critical)$")
+
+    max_body_bytes: int = Field(default=256 * MiB, gt=0, description="Largest request body.")
+    max_map_vertices: int = Field(
+        default=4_000_000, gt=0, description="Largest map: terrain plus obstacle vertices."
+    )
+    max_matrix_cells: int = Field(default=250_000, gt=0, description="Largest /matrix answer.")
+    max_plan_robots: int = Field(default=100, gt=0)
+    max_plan_targets: int = Field(default=2_000, gt=0)
+    max_time_limit_ms: int = Field(
+        default=60_000,
+        gt=0,
+        description="Largest accepted plan `time_limit_ms`; above "
+        "it the request is rejected with 413 TooBig.",
+    )
+
+    workers: int = Field(
+        default_factory=_default_workers,
+        gt=0,
+        description="Threads computing meshes, routes, matrices and plans.",
+    )
+    queue_size: int = Field(
+        default=32,
+        ge=0,
+        description="Computations allowed to wait for a worker "
+        "before new ones are refused with 503 Timeout.",
+    )
+    retry_after_s: int = Field(default=2, ge=0, description="`Retry-After` sent with a busy 503.")
+    compute_timeout_s: float = Field(
+        default=120.0,
+        gt=0,
+        description="Time bound of an upload, a route or a matrix (queueing "
+        "included); for a plan it bounds the geometry phase after the solve.",
+    )
+    solver_cache_size: int = Field(
+        default=8, gt=0, description="Prepared map solvers kept in memory."
+    )
+
+    api_key: str | None = Field(
+        default=None, min_length=1, description="When set, every /v1 request needs `X-API-Key`."
+    )
+    cors_origins: Annotated[list[str], NoDecode] = Field(
+        default_factory=list,
+        description="Allowed CORS origins, comma-separated or a JSON list; empty disables CORS.",
+    )
+
+    @field_validator("cors_origins", mode="before")
+    @classmethod
+    def _split_origins(cls, value: object) -> object:
+        if isinstance(value, str):
+            text = value.strip()
+            if text.startswith("["):
+                import json
+
+                return json.loads(text)
+            return [part.strip() for part in text.split(",") if part.strip()]
+        return value

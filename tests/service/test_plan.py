@@ -1,0 +1,167 @@
+"""``/v1/plan`` on a real stored map with the real fleet solver."""
+
+from __future__ import annotations
+
+import itertools
+from typing import Any
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+from numpy.testing import assert_allclose
+
+FAST = 1500  # ms: small problems, short solver budget
+
+
+def plan(client: TestClient, map_id: str, **fields: Any) -> Any:
+    body = {"map_id": map_id, "time_limit_ms": FAST, **fields}
+    return client.post("/v1/plan", json=body)
+
+
+def check_plan(answer: dict[str, Any], robots: list[dict], targets: list[dict]) -> None:
+    """Invariants of every plan answer."""
+    assert [r["robot"] for r in answer["routes"]] == [r["id"] for r in robots]
+    seen = [t for r in answer["routes"] for t in r["targets"]]
+    seen += [u["target"] for u in answer["unassigned"]]
+    assert sorted(seen) == sorted(t["id"] for t in targets)  # each target exactly once
+    total = 0.0
+    for route, robot in zip(answer["routes"], robots, strict=True):
+        legs = route["legs"]
+        if not route["targets"]:
+            assert legs == [] and route["distance"] == 0.0
+            continue
+        names = [robot["id"], *route["targets"]]
+        if robot.get("end") is not None or robot.get("return_to_start"):
+            names.append(f"{robot['id']}:end")
+        assert [leg["from"] for leg in legs] == names[:-1]
+        assert [leg["to"] for leg in legs] == names[1:]
+        assert_allclose(sum(leg["distance"] for leg in legs), route["distance"], rtol=1e-9)
+        for a, b in itertools.pairwise(legs):
+            assert a["geometry"]["coordinates"][-1] == b["geometry"]["coordinates"][0]
+        for leg in legs:
+            coords = np.asarray(leg["geometry"]["coordinates"])
+            length = float(np.linalg.norm(np.diff(coords, axis=0), axis=1).sum())
+            assert_allclose(length, leg["distance"], rtol=1e-6, atol=1e-9)
+        total += route["distance"]
+    summary = answer["summary"]
+    assert_allclose(summary["total_distance"], total, rtol=1e-9)
+    assert summary["assigned"] + summary["unassigned"] == len(targets)
+    assert set(summary["timings_ms"]) >= {"matrix", "solve", "geometry"}
+
+
+TARGETS = [
+    {"id": "t1", "location": [3.0, 16.0]},
+    {"id": "t2", "location": [16.0, 3.0], "service_time": 2.0},
+    {"id": "t3", "location": [15.0, 15.0], "priority": 2},
+    {"id": "t4", "location": [5.0, 5.0]},
+]
+
+
+def test_plan_covers_every_target_and_robot(client: TestClient, map_id: str) -> None:
+    robots = [{"id": "r1", "start": [1, 1]},
+              {"id": "r2", "start": [18, 18], "return_to_start": True},
+              {"id": "r3", "start": [1, 18], "end": [10, 18]}]
+    r = plan(client, map_id, robots=robots, targets=TARGETS)
+    assert r.status_code == 200, r.text
+    answer = r.json()
+    assert (answer["map_id"], answer["objective"], answer["method"]) == (
+        map_id, "total_distance", "extended")
+    assert answer["unassigned"] == []
+    check_plan(answer, robots, TARGETS)
+
+
+def test_open_route_of_one_robot(client: TestClient, map_id: str) -> None:
+    robots = [{"id": "solo", "start": [0, 0], "speed": 2.0}]
+    answer = plan(client, map_id, robots=robots, targets=TARGETS, objective="makespan").json()
+    check_plan(answer, robots, TARGETS)
+    route = answer["routes"][0]
+    assert sorted(route["targets"]) == ["t1", "t2", "t3", "t4"]
+    assert_allclose(route["duration"], route["distance"] / 2.0 + 2.0, rtol=1e-9)
+    assert_allclose(answer["summary"]["makespan"], route["duration"], rtol=1e-9)
+
+
+def test_unassigned_reasons(client: TestClient, map_id: str) -> None:
+    robots = [{"id": "r1", "start": [1, 1], "max_targets": 1, "skills": ["lift"]}]
+    targets = [
+        {"id": "in-rock", "location": [9.5, 9.5]},
+        {"id": "off-map", "location": [50.0, 2.0]},
+        {"id": "needs-drill", "location": [4.0, 4.0], "skills": ["drill"]},
+        {"id": "near", "location": [2.0, 2.0], "priority": 5},
+        {"id": "far", "location": [18.0, 18.0]},
+    ]
+    answer = plan(client, map_id, robots=robots, targets=targets).json()
+    check_plan(answer, robots, targets)
+    reasons = {u["target"]: u["reason"] for u in answer["unassigned"]}
+    assert reasons == {"in-rock": "in_obstacle", "off-map": "outside_map",
+                       "needs-drill": "skills", "far": "max_targets"}
+    assert answer["routes"][0]["targets"] == ["near"]
+
+
+def test_no_geometry_and_no_targets(client: TestClient, map_id: str) -> None:
+    robots = [{"id": "r1", "start": [1, 1]}, {"id": "idle", "start": [2, 2]}]
+    answer = plan(client, map_id, robots=robots, targets=TARGETS[:1], geometry=False).json()
+    legs = [leg for route in answer["routes"] for leg in route["legs"]]
+    assert legs and all(leg["geometry"] is None for leg in legs)
+    empty = plan(client, map_id, robots=robots, targets=[]).json()
+    assert [r["targets"] for r in empty["routes"]] == [[], []]
+    assert empty["summary"]["total_distance"] == 0.0
+
+
+@pytest.mark.parametrize(
+    ("robot", "code", "field"),
+    [({"id": "lost", "start": [-1, 5]}, "OutsideMap", "start"),
+     ({"id": "stuck", "start": [1, 1], "end": [9.5, 9.5]}, "InObstacle", "end")],
+)
+def test_bad_robot_fails_the_request(client: TestClient, map_id: str, robot, code, field,
+                                     error) -> None:
+    robots = [{"id": "ok", "start": [1, 1]}, robot]
+    body = error(plan(client, map_id, robots=robots, targets=TARGETS), 422, code)
+    assert body["detail"]["robot"] == robot["id"] and body["detail"]["field"] == field
+    assert robot["id"] in body["message"]
+
+
+@pytest.mark.parametrize(
+    "fields",
+    [
+        {"robots": []},
+        {"robots": [{"id": "a", "start": [1, 1]}, {"id": "a", "start": [2, 2]}]},
+        {"robots": [{"id": "a", "start": [1, 1]}],
+         "targets": [{"id": "t", "location": [2, 2]}, {"id": "t", "location": [3, 3]}]},
+        {"robots": [{"id": "a", "start": [1, 1], "speed": 0}]},
+        {"robots": [{"id": "a", "start": [1, 1], "max_targets": -1}]},
+        {"robots": [{"id": "a", "start": [1, 1], "max_distance": -1.0}]},
+        {"robots": [{"id": "a", "start": [1, 1]}],
+         "targets": [{"id": "t", "location": [2, 2], "service_time": -1}]},
+        {"robots": [{"id": "a", "start": [1, 1], "end": [2, 2], "return_to_start": True}]},
+        {"robots": [{"id": "a", "start": [1, 1]}], "time_limit_ms": 0},
+        {"robots": [{"id": "a", "start": [1, 1]}], "objective": "fastest"},
+        {"robots": [{"id": "", "start": [1, 1]}]},
+    ],
+)
+def test_plan_validation(client: TestClient, map_id: str, fields, error) -> None:
+    error(plan(client, map_id, **fields), 422, "InvalidInput")
+
+
+def test_plan_limits(make_app, body, error) -> None:
+    with TestClient(make_app(max_plan_robots=2, max_plan_targets=3,
+                             max_time_limit_ms=1000)) as c:
+        mid = c.post("/v1/maps", json=body()).json()["map_id"]
+        three = [{"id": f"r{i}", "start": [1, 1 + i]} for i in range(3)]
+        detail = error(plan(c, mid, robots=three), 413, "TooBig")["detail"]
+        assert detail["limit"] == "max_plan_robots"
+        detail = error(plan(c, mid, robots=three[:1], targets=TARGETS), 413, "TooBig")["detail"]
+        assert detail["limit"] == "max_plan_targets"
+        detail = error(plan(c, mid, robots=three[:1], time_limit_ms=1001), 413, "TooBig")["detail"]
+        assert detail == {"limit": "max_time_limit_ms", "max": 1000, "got": 1001}
+
+
+def test_unknown_map(client: TestClient, error) -> None:
+    error(plan(client, "m_0123456789ab", robots=[{"id": "a", "start": [1, 1]}]),
+          404, "MapNotFound")
+
+
+def test_time_limit_too_short_is_a_timeout(client: TestClient, map_id: str, error) -> None:
+    targets = [{"id": f"t{i}", "location": [1.0 + i, 17.0 - i]} for i in range(6)]
+    body = error(plan(client, map_id, robots=[{"id": "a", "start": [1, 1]}], targets=targets,
+                      time_limit_ms=1), 503, "Timeout")
+    assert body["detail"]["reason"] == "time_limit"

@@ -1,0 +1,93 @@
+"""The worker pool: saturation answers 503 at once, slow work times out, health stays fast."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterator
+
+import anyio
+import pytest
+from fastapi.testclient import TestClient
+
+from service.errors import Timeout
+from service.workers import WorkerPool
+
+
+@pytest.fixture
+def gate() -> Iterator[threading.Event]:
+    event = threading.Event()
+    yield event
+    event.set()
+
+
+def occupy(client: TestClient, gate: threading.Event, n: int) -> None:
+    """Fill ``n`` slots of the app's pool with computations that wait for ``gate``."""
+    pool: WorkerPool = client.app.state.pool  # type: ignore[attr-defined]
+    before = pool.in_flight
+    for _ in range(n):
+        client.portal.start_task_soon(pool.run, 30.0, gate.wait)  # type: ignore[union-attr]
+    for _ in range(100):
+        if pool.in_flight == before + n:
+            return
+        time.sleep(0.01)
+    raise AssertionError("the pool did not fill up")
+
+
+def test_saturated_pool_answers_503_with_retry_after(make_app, body, gate, error) -> None:
+    with TestClient(make_app(workers=1, queue_size=0, retry_after_s=7)) as c:
+        mid = c.post("/v1/maps", json=body()).json()["map_id"]
+        occupy(c, gate, 1)
+        started = time.perf_counter()
+        r = c.post(f"/v1/maps/{mid}/route", json={"from": [1, 1], "to": [5, 5]})
+        assert time.perf_counter() - started < 1.0  # refused at once, not queued
+        assert error(r, 503, "Timeout")["detail"]["reason"] == "overloaded"
+        assert r.headers["retry-after"] == "7"
+        health = time.perf_counter()
+        assert c.get("/healthz").json() == {"status": "ok"}
+        assert time.perf_counter() - health < 0.5
+        assert "surfplan_worker_rejections_total 1.0" in c.get("/metrics").text
+        gate.set()
+        for _ in range(50):
+            if c.app.state.pool.in_flight == 0:  # type: ignore[attr-defined]
+                break
+            time.sleep(0.02)
+        r = c.post(f"/v1/maps/{mid}/route", json={"from": [1, 1], "to": [5, 5]})
+        assert r.status_code == 200
+
+
+def test_queued_request_times_out(make_app, body, gate, error) -> None:
+    with TestClient(make_app(workers=1, queue_size=4, compute_timeout_s=0.3)) as c:
+        mid = c.post("/v1/maps", json=body()).json()["map_id"]
+        occupy(c, gate, 1)
+        r = c.post(f"/v1/maps/{mid}/route", json={"from": [1, 1], "to": [5, 5]})
+        assert error(r, 503, "Timeout")["detail"]["reason"] == "time_bound"
+        assert "retry-after" in r.headers
+
+
+def test_pool_unit() -> None:
+    async def main() -> None:
+        pool = WorkerPool(1, 1)
+        release = threading.Event()
+        results: list[object] = []
+
+        async def call(fn, timeout: float = 5.0) -> None:
+            try:
+                results.append(await pool.run(timeout, fn))
+            except Timeout as exc:
+                results.append(exc.detail["reason"])
+
+        async with anyio.create_task_group() as tg:
+            tg.start_soon(call, release.wait)
+            await anyio.sleep(0.05)
+            tg.start_soon(call, lambda: "queued")
+            await anyio.sleep(0.05)
+            tg.start_soon(call, lambda: "third")  # beyond workers + queue
+            await anyio.sleep(0.05)
+            release.set()
+        assert sorted(map(str, results)) == ["True", "overloaded", "queued"]
+        assert pool.in_flight == 0
+        assert await pool.run(1.0, lambda x: x * 2, 21) == 42
+        pool.shutdown()
+
+    anyio.run(main)
