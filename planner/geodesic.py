@@ -87,6 +87,9 @@ class SurfaceSolver:
         tried channel covers), like the via-node alternatives of road routers.
     via_slack : float
         A via vertex is tried when its seed length is within this fraction of the best.
+    via_rings : int
+        Width, in rings of faces, of the band round each tried corridor inside
+        which the second pass of via vertices is not tried.
     n_improve : int
         How many of the best distinct channels get side flips.
     max_flips : int
@@ -104,13 +107,15 @@ class SurfaceSolver:
     3.146264
     """
 
-    def __init__(self, terrain: TerrainMesh, *, steiner_points: int = 2, max_via: int = 30,
-                 via_slack: float = 0.3, n_improve: int = 1, max_flips: int = 24) -> None:
+    def __init__(self, terrain: TerrainMesh, *, steiner_points: int = 2, max_via: int = 10,
+                 via_slack: float = 0.3, via_rings: int = 2, n_improve: int = 1,
+                 max_flips: int = 24) -> None:
         self.terrain = terrain
         self.n_improve = int(n_improve)
         self.max_flips = int(max_flips)
         self.max_via = int(max_via)
         self.via_slack = float(via_slack)
+        self.via_rings = int(via_rings)
         self.steiner_points = int(steiner_points)
         verts = terrain.vertices
         self._locator = FaceLocator(verts, terrain.faces, terrain.passable)
@@ -339,17 +344,28 @@ class SurfaceSolver:
         su, sv = total[edges[:, 0]], total[edges[:, 1]]
         lo[edges[:, 0][su > sv]] = False
         lo[edges[:, 1][sv > su]] = False
-        cand = np.flatnonzero(lo & (total <= bound) & np.isfinite(total))
-        cand = cand[np.argsort(total[cand])]
-        n_via = 0
-        for u in cand.tolist():
-            if n_via >= self.max_via:
-                break
-            if covered[u]:
-                continue
-            n_via += 1
-            nodes = self._tree_nodes(pred, qa, u) + self._tree_nodes(pred, qb, u)[::-1][1:]
-            self._try_seed(nodes, fa, fb, a, b, tried, covered)
+        ok = (total <= bound) & np.isfinite(total)
+        # first the valleys' local minima (other corridors, e.g. round the other side of
+        # a hill), then any vertex outside a band round every corridor tried so far
+        for pool, rings in ((np.flatnonzero(lo & ok), 0),
+                            (np.flatnonzero(ok & ~lo), self.via_rings)):
+            pool = pool[np.argsort(total[pool])]
+            band = covered.copy()
+            for route in tried:
+                self._cover(band, route.channel, rings)
+            n_via = 0
+            for u in pool.tolist():
+                if n_via >= self.max_via:
+                    break
+                if band[u]:
+                    continue
+                n_via += 1
+                nodes = self._tree_nodes(pred, qa, u) + self._tree_nodes(pred, qb, u)[::-1][1:]
+                count = len(tried)
+                self._try_seed(nodes, fa, fb, a, b, tried, covered)
+                band[covered] = True
+                if len(tried) > count:
+                    self._cover(band, tried[-1].channel, rings)
         return self._improve(tried, a, b)
 
     def _scratch(self) -> NDArray[np.int64]:
@@ -358,6 +374,18 @@ class SurfaceSolver:
             mark = np.full(max(len(self.topology.faces), 1), -1, dtype=np.int64)
             self._local.mark = mark
         return mark
+
+    def _cover(self, band: NDArray[np.bool_], channel: NDArray[np.int64], rings: int) -> None:
+        """Mark the vertices of ``channel`` and ``rings`` rings of faces round them."""
+        t = self.topology
+        verts = np.unique(t.faces[channel])
+        for _ in range(rings):
+            ptr = t.vertex_faces_ptr
+            counts = ptr[verts + 1] - ptr[verts]
+            idx = np.repeat(ptr[verts] - np.cumsum(counts) + counts, counts) + \
+                np.arange(int(counts.sum()))
+            verts = np.unique(t.faces[t.vertex_faces[idx]])
+        band[verts] = True
 
     def _try_seed(self, nodes: list[int], fa: int, fb: int, a: NDArray[np.float64],
                   b: NDArray[np.float64], tried: list[_Route],

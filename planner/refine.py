@@ -298,22 +298,157 @@ def refine(verts: NDArray[np.float64], faces: NDArray[np.int64],
 
 
 @njit(cache=True, nogil=True)
+def _flip_candidates(verts: NDArray[np.float64], faces: NDArray[np.int64],
+                     corner_angles: NDArray[np.float64], vertex_angle: NDArray[np.float64],
+                     rim: NDArray[np.bool_], channel: NDArray[np.int64],
+                     start: NDArray[np.float64], end: NDArray[np.float64]
+                     ) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.int64]]:
+    """Vertices on the channel's boundary, ranked by how promising their other side is.
+
+    The rank is ``2β - θ``: β is the angle the route subtends at the vertex on
+    its own side, θ the vertex's total angle; the other side subtends θ - β,
+    and of two straight routes past a vertex the one subtending less is
+    shorter, so a positive rank means the other side is locally shorter.
+
+    Returns
+    -------
+    cand : (C,) int64, vertices, most promising first
+    gain : (C,) float64, their rank (-inf: cannot be flipped)
+    runs : (C, 2) int64, first and last channel face holding each vertex
+    """
+    m = channel.shape[0]
+    res = route_length(verts, faces, channel, start, end)
+    lid, rid, lam = res[4], res[5], res[6]
+    cand = np.unique(np.concatenate((lid[1:m], rid[1:m])))
+    gain = np.full(cand.shape[0], -np.inf)
+    runs = np.zeros((cand.shape[0], 2), dtype=np.int64)
+    for c in range(cand.shape[0]):
+        w = cand[c]
+        if w < 0 or rim[w]:
+            continue
+        first, last, count = -1, -1, 0
+        for q in range(m):
+            if _has(faces, channel[q], w):
+                if first < 0:
+                    first = q
+                last = q
+                count += 1
+        if count < 2 or last - first + 1 != count:
+            continue
+        v = verts[w]
+        if first == 0:
+            p_in = start
+        else:
+            p_in = verts[lid[first]] + lam[first] * (verts[rid[first]] - verts[lid[first]])
+        nx = last + 1
+        if nx == m:
+            p_out = end
+        else:
+            p_out = verts[lid[nx]] + lam[nx] * (verts[rid[nx]] - verts[lid[nx]])
+        w_in = rid[first + 1] if lid[first + 1] == w else lid[first + 1]
+        w_out = rid[last] if lid[last] == w else lid[last]
+        a_in = _angle(p_in - v, verts[w_in] - v)
+        a_out = _angle(verts[w_out] - v, p_out - v)
+        if np.isnan(a_in) or np.isnan(a_out):
+            continue
+        beta = a_in + a_out
+        for q in range(first + 1, last):
+            beta += _corner(faces, corner_angles, channel[q], w)
+        gain[c] = 2.0 * beta - vertex_angle[w]
+        runs[c, 0] = first
+        runs[c, 1] = last
+    order = np.argsort(-gain)
+    return cand[order].copy(), gain[order].copy(), runs[order].copy()
+
+
+@njit(cache=True, nogil=True)
+def _try_flip(verts: NDArray[np.float64], faces: NDArray[np.int64],
+              face_edges: NDArray[np.int64], edge_faces: NDArray[np.int64],
+              edges: NDArray[np.int64], corner_angles: NDArray[np.float64],
+              vertex_angle: NDArray[np.float64], channel: NDArray[np.int64], first: int,
+              last: int, w: int, start: NDArray[np.float64], end: NDArray[np.float64],
+              mark: NDArray[np.int64]) -> tuple[NDArray[np.int64], float]:
+    """Refined channel after taking the other side of vertex ``w`` (length inf if impossible)."""
+    new = _reroute(faces, face_edges, edge_faces, edges, channel, first, last, w, mark)
+    if new.shape[0] == 1 and new[0] < 0:
+        return channel, np.inf
+    return refine(verts, faces, face_edges, edge_faces, edges, corner_angles, vertex_angle,
+                  new, start, end, mark)
+
+
+@njit(cache=True, nogil=True)
+def _single_flips(verts: NDArray[np.float64], faces: NDArray[np.int64],
+                  face_edges: NDArray[np.int64], edge_faces: NDArray[np.int64],
+                  edges: NDArray[np.int64], corner_angles: NDArray[np.float64],
+                  vertex_angle: NDArray[np.float64], rim: NDArray[np.bool_],
+                  channel: NDArray[np.int64], length: float, start: NDArray[np.float64],
+                  end: NDArray[np.float64], mark: NDArray[np.int64], max_tries: int
+                  ) -> tuple[NDArray[np.int64], float]:
+    """Best channel after flipping one of the ``max_tries`` most promising vertices."""
+    best, best_len = channel, length
+    if channel.shape[0] < 3:
+        return best, best_len
+    cand, gain, runs = _flip_candidates(verts, faces, corner_angles, vertex_angle, rim,
+                                        channel, start, end)
+    for c in range(min(max_tries, cand.shape[0])):
+        if gain[c] == -np.inf:
+            break
+        ch, ln = _try_flip(verts, faces, face_edges, edge_faces, edges, corner_angles,
+                           vertex_angle, channel, runs[c, 0], runs[c, 1], cand[c], start, end,
+                           mark)
+        if ln < best_len - _TOL * max(best_len, 1.0):
+            best, best_len = ch, ln
+    return best, best_len
+
+
+@njit(cache=True, nogil=True)
+def _double_flips(verts: NDArray[np.float64], faces: NDArray[np.int64],
+                  face_edges: NDArray[np.int64], edge_faces: NDArray[np.int64],
+                  edges: NDArray[np.int64], corner_angles: NDArray[np.float64],
+                  vertex_angle: NDArray[np.float64], rim: NDArray[np.bool_],
+                  channel: NDArray[np.int64], length: float, start: NDArray[np.float64],
+                  end: NDArray[np.float64], mark: NDArray[np.int64], max_tries: int,
+                  depth: int) -> tuple[NDArray[np.int64], float]:
+    """Best channel two flips away, the first among the ``depth`` most promising."""
+    best, best_len = channel, length
+    if channel.shape[0] < 3:
+        return best, best_len
+    cand, gain, runs = _flip_candidates(verts, faces, corner_angles, vertex_angle, rim,
+                                        channel, start, end)
+    for c in range(min(depth, cand.shape[0])):
+        if gain[c] == -np.inf:
+            break
+        ch, ln = _try_flip(verts, faces, face_edges, edge_faces, edges, corner_angles,
+                           vertex_angle, channel, runs[c, 0], runs[c, 1], cand[c], start, end,
+                           mark)
+        if not np.isfinite(ln):
+            continue
+        ch2, ln2 = _single_flips(verts, faces, face_edges, edge_faces, edges, corner_angles,
+                                 vertex_angle, rim, ch, ln, start, end, mark, max_tries)
+        if ln2 < best_len - _TOL * max(best_len, 1.0):
+            best, best_len = ch2, ln2
+    return best, best_len
+
+
+@njit(cache=True, nogil=True)
 def improve_sides(verts: NDArray[np.float64], faces: NDArray[np.int64],
                   face_edges: NDArray[np.int64], edge_faces: NDArray[np.int64],
                   edges: NDArray[np.int64], corner_angles: NDArray[np.float64],
                   vertex_angle: NDArray[np.float64], rim: NDArray[np.bool_],
                   channel: NDArray[np.int64], start: NDArray[np.float64],
                   end: NDArray[np.float64], mark: NDArray[np.int64],
-                  slack: float = np.inf, max_tries: int = 100000,
+                  max_tries: int = 24, depth: int = 4,
                   max_rounds: int = 8) -> tuple[NDArray[np.int64], float]:
-    """Refine, then try the other side of every vertex on the channel's boundary.
+    """Refine, then try the other side of the vertices on the channel's boundary.
 
     Every vertex whose angle is not 2π acts like a peg: passing it on either
     side gives a locally shortest path (geodesics part round a saddle and meet
     again behind a convex vertex).  The funnel and the local correction keep
     the side the seed chose; this reroutes the channel round the other side of
-    each boundary vertex the route does not touch, refines, and keeps the best
-    improvement, round after round.
+    the most promising boundary vertices (:func:`_flip_candidates`), refines,
+    and keeps the best improvement, round after round.  When no single flip
+    helps, the ``depth`` most promising flips get a second flip each: some
+    better routes are two flips away.
 
     Returns
     -------
@@ -323,74 +458,13 @@ def improve_sides(verts: NDArray[np.float64], faces: NDArray[np.int64],
     best, best_len = refine(verts, faces, face_edges, edge_faces, edges, corner_angles,
                             vertex_angle, channel, start, end, mark)
     for _ in range(max_rounds):
-        m = best.shape[0]
-        if m < 3:
+        ch, ln = _single_flips(verts, faces, face_edges, edge_faces, edges, corner_angles,
+                               vertex_angle, rim, best, best_len, start, end, mark, max_tries)
+        if not ln < best_len - _TOL * max(best_len, 1.0) and depth > 0:
+            ch, ln = _double_flips(verts, faces, face_edges, edge_faces, edges, corner_angles,
+                                   vertex_angle, rim, best, best_len, start, end, mark,
+                                   max_tries, depth)
+        if not ln < best_len - _TOL * max(best_len, 1.0):
             break
-        res = route_length(verts, faces, best, start, end)
-        bv, lid, rid, lam = res[2], res[4], res[5], res[6]
-        cand = np.unique(np.concatenate((lid[1:m], rid[1:m])))
-        gain = np.full(cand.shape[0], -np.inf)
-        runs = np.zeros((cand.shape[0], 2), dtype=np.int64)
-        for c in range(cand.shape[0]):
-            w = cand[c]
-            if w < 0 or rim[w]:
-                continue
-            touched = False
-            for q in range(bv.shape[0]):
-                if bv[q] == w:
-                    touched = True
-            if touched:
-                continue
-            first, last, count = -1, -1, 0
-            for q in range(m):
-                if _has(faces, best[q], w):
-                    if first < 0:
-                        first = q
-                    last = q
-                    count += 1
-            if count < 2 or last - first + 1 != count:
-                continue
-            # angle the route subtends at w on its own side; the other side is
-            # shorter (locally) when it subtends less
-            v = verts[w]
-            if first == 0:
-                p_in = start
-            else:
-                p_in = verts[lid[first]] + lam[first] * (verts[rid[first]] - verts[lid[first]])
-            nx = last + 1
-            if nx == m:
-                p_out = end
-            else:
-                p_out = verts[lid[nx]] + lam[nx] * (verts[rid[nx]] - verts[lid[nx]])
-            w_in = rid[first + 1] if lid[first + 1] == w else lid[first + 1]
-            w_out = rid[last] if lid[last] == w else lid[last]
-            a_in = _angle(p_in - v, verts[w_in] - v)
-            a_out = _angle(verts[w_out] - v, p_out - v)
-            if np.isnan(a_in) or np.isnan(a_out):
-                continue
-            beta = a_in + a_out
-            for q in range(first + 1, last):
-                beta += _corner(faces, corner_angles, best[q], w)
-            gain[c] = 2.0 * beta - vertex_angle[w]
-            runs[c, 0] = first
-            runs[c, 1] = last
-        order = np.argsort(-gain)
-        round_best = best
-        round_len = best_len
-        tries = 0
-        for c in order:
-            if not gain[c] > -slack or tries >= max_tries:
-                break
-            tries += 1
-            new = _reroute(faces, face_edges, edge_faces, edges, best, runs[c, 0], runs[c, 1],
-                           cand[c], mark)
-            if new.shape[0] == 1 and new[0] < 0:
-                continue
-            ch, length = refine(verts, faces, face_edges, edge_faces, edges, corner_angles,
-                                vertex_angle, new, start, end, mark)
-            if length < round_len - _TOL * max(round_len, 1.0):
-                round_best, round_len = ch, length
-        if round_len >= best_len:
-            break
-        best, best_len = round_best, round_len
+        best, best_len = ch, ln
     return best, best_len

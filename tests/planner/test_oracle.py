@@ -57,8 +57,8 @@ TERRAINS: dict[str, tuple[Callable[[], TerrainMesh], int]] = {
 # What the current engine was measured to reach on these terrains (figures in the
 # report of the run that wrote this file): a guard against losing accuracy while the
 # internals change.  Tighten them as the engine improves.
-FLOOR_SHARE = {"grid": 0.99, "scatter": 0.95}
-FLOOR_WORST = {"grid": 0.001, "scatter": 0.005}
+FLOOR_SHARE = {"grid": 0.99, "scatter": 0.99}
+FLOOR_WORST = {"grid": 0.001, "scatter": 0.001}
 
 
 @pytest.fixture(scope="module", params=sorted(TERRAINS))
@@ -116,9 +116,7 @@ def test_no_worse_than_measured_floor(comparison: dict[str, Any]) -> None:
 # Known misses (channels on the wrong side of saddles or peaks: neither the Steiner
 # seed nor the via-vertex alternatives find the exact corridor), measured when this
 # file was written.  strict: the test fails once the target is met, to drop the mark.
-KNOWN_MISSES = {
-    "scatter": "measured 97% exact, worst +0.36%: below the 99% / 0.1% target",
-}
+KNOWN_MISSES: dict[str, str] = {}
 
 
 def test_accuracy_target(comparison: dict[str, Any], request: pytest.FixtureRequest) -> None:
