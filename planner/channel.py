@@ -4,153 +4,155 @@ A Steiner-graph path (:mod:`planner.steiner`) is a list of graph nodes, each
 on a vertex or an edge; the faces it runs through, with fans filled in where it
 passes a vertex, make a *channel*: consecutive faces share an edge.  The
 compiled kernels in :mod:`planner.refine` then unfold, funnel and correct the
-channel.  Loops here run over one path, never over the mesh.
+channel.  The kernel here loops over one path, never over the mesh.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
+from planner.refine import _corner, _fan, _remove_loops, _shared_edge
 from planner.topology import MeshTopology
 
 __all__ = ["channel_from_nodes"]
 
+_NONE = np.full(1, -1, dtype=np.int64)
 
-def _node_faces(topo: MeshTopology, n_vertices: int, k: int, node: int) -> list[int]:
+
+@njit(cache=True, nogil=True)
+def _node_faces(node: int, n_vertices: int, k: int, vf_ptr: NDArray[np.int64],
+                vf: NDArray[np.int64], edge_faces: NDArray[np.int64],
+                out: NDArray[np.int64]) -> int:
+    """Faces holding graph node ``node``, written to ``out``; returns how many."""
     if node < n_vertices:
-        return topo.vertex_faces[topo.vertex_faces_ptr[node]:
-                                 topo.vertex_faces_ptr[node + 1]].tolist()
+        n = 0
+        for q in range(vf_ptr[node], min(vf_ptr[node + 1], vf_ptr[node] + out.shape[0])):
+            out[n] = vf[q]
+            n += 1
+        return n
     e = (node - n_vertices) // k
-    return [int(f) for f in topo.edge_faces[e] if f >= 0]
+    n = 0
+    for s in range(2):
+        if edge_faces[e, s] >= 0:
+            out[n] = edge_faces[e, s]
+            n += 1
+    return n
 
 
-def _shared_edge(topo: MeshTopology, f: int, g: int) -> int:
-    fe = topo.face_edges[f]
-    ge = set(topo.face_edges[g].tolist())
-    for e in fe.tolist():
-        if e in ge:
-            return int(e)
-    return -1
-
-
-def _fan(topo: MeshTopology, v: int, f: int, g: int, avoid: int) -> list[int] | None:
-    """Faces strictly between ``f`` and ``g`` going round vertex ``v``.
-
-    Leaves ``f`` through its edge at ``v`` other than edge ``avoid``
-    (``avoid = -1``: either; the first found is used).  Returns None when the
-    walk meets the rim before reaching ``g``.
-    """
-    faces, face_edges, edge_faces, edges = topo.faces, topo.face_edges, topo.edge_faces, topo.edges
-    out: list[int] = []
-    cur = f
-    came = avoid
-    for _ in range(64):
-        nxt_edge = -1
-        for e in face_edges[cur].tolist():
-            if e != came and (edges[e, 0] == v or edges[e, 1] == v):
-                nxt_edge = e
-                break
-        if nxt_edge < 0:
-            return None
-        a, b = edge_faces[nxt_edge].tolist()
-        nxt = b if a == cur else a
-        if nxt < 0:
-            return None
-        if nxt == g:
-            return out
-        out.append(nxt)
-        cur = nxt
-        came = nxt_edge
-    del faces
-    return None
-
-
-def _fan_angle(topo: MeshTopology, v: int, fan: list[int]) -> float:
-    total = 0.0
-    for f in fan:
-        k = int(np.flatnonzero(topo.faces[f] == v)[0])
-        total += float(topo.corner_angles[f, k])
-    return total
-
-
-def _remove_loops(channel: list[int]) -> list[int]:
-    out: list[int] = []
-    where: dict[int, int] = {}
-    for f in channel:
-        if f in where:
-            cut = where[f]
-            for g in out[cut + 1:]:
-                del where[g]
-            del out[cut + 1:]
+@njit(cache=True, nogil=True)
+def _seed_channel(nodes: NDArray[np.int64], n_vertices: int, k: int,
+                  vf_ptr: NDArray[np.int64], vf: NDArray[np.int64], faces: NDArray[np.int64],
+                  face_edges: NDArray[np.int64], edge_faces: NDArray[np.int64],
+                  edges: NDArray[np.int64], corner_angles: NDArray[np.float64],
+                  start_face: int, end_face: int, mark: NDArray[np.int64]
+                  ) -> NDArray[np.int64]:
+    seq = np.empty(nodes.shape[0] + 2, dtype=np.int64)
+    seq[0] = start_face
+    ns = 1
+    prev = np.empty(64, dtype=np.int64)
+    cur = np.empty(64, dtype=np.int64)
+    prev[0] = start_face
+    n_prev = 1
+    for node in nodes:
+        n_cur = _node_faces(node, n_vertices, k, vf_ptr, vf, edge_faces, cur)
+        if n_cur == 0:
+            return _NONE
+        last = seq[ns - 1]
+        keep_last = False
+        low_both = -1
+        low_cur = cur[0]
+        for a in range(n_cur):
+            fa = cur[a]
+            if fa < low_cur:
+                low_cur = fa
+            for b in range(n_prev):
+                if prev[b] == fa:
+                    if fa == last:
+                        keep_last = True
+                    if low_both < 0 or fa < low_both:
+                        low_both = fa
+        if low_both >= 0:
+            if not keep_last:
+                seq[ns] = low_both
+                ns += 1
         else:
-            where[f] = len(out)
-            out.append(f)
-    return out
-
-
-def _join(topo: MeshTopology, seq: list[int]) -> list[int] | None:
-    """Make consecutive faces edge-adjacent, filling vertex-only contacts with a fan."""
-    if not seq:
-        return None
-    out = [seq[0]]
-    for g in seq[1:]:
-        f = out[-1]
+            seq[ns] = low_cur
+            ns += 1
+        for a in range(n_cur):
+            prev[a] = cur[a]
+        n_prev = n_cur
+    if seq[ns - 1] != end_face:
+        seq[ns] = end_face
+        ns += 1
+    # join: consecutive faces sharing only a vertex get the narrower fan between them
+    cap = 16 * ns + 64
+    out = np.empty(cap, dtype=np.int64)
+    out[0] = seq[0]
+    no = 1
+    for q in range(1, ns):
+        g = seq[q]
+        f = out[no - 1]
         if g == f:
             continue
-        if _shared_edge(topo, f, g) >= 0:
-            out.append(g)
+        if _shared_edge(face_edges, f, g) >= 0:
+            out[no] = g
+            no += 1
             continue
-        common = set(topo.faces[f].tolist()) & set(topo.faces[g].tolist())
-        if len(common) != 1:
-            return None
-        v = common.pop()
-        best: list[int] | None = None
+        v = -1
+        n_common = 0
+        for a in range(3):
+            for b in range(3):
+                if faces[f, a] == faces[g, b]:
+                    v = faces[f, a]
+                    n_common += 1
+        if n_common != 1:
+            return _NONE
+        best = _NONE
         best_angle = np.inf
-        fe = [e for e in topo.face_edges[f].tolist()
-              if topo.edges[e, 0] == v or topo.edges[e, 1] == v]
-        for avoid in fe:
-            fan = _fan(topo, v, f, g, avoid)
-            if fan is None:
+        for s in range(3):
+            e = face_edges[f, s]
+            if edges[e, 0] != v and edges[e, 1] != v:
                 continue
-            angle = _fan_angle(topo, v, fan)
+            fan = _fan(face_edges, edge_faces, edges, v, f, g, e)
+            if fan.shape[0] == 1 and fan[0] < 0:
+                continue
+            angle = 0.0
+            for h in fan:
+                angle += _corner(faces, corner_angles, h, v)
             if angle < best_angle:
                 best, best_angle = fan, angle
-        if best is None:
-            return None
-        out.extend(best)
-        out.append(g)
-    return _remove_loops(out)
+        if best.shape[0] == 1 and best[0] < 0:
+            return _NONE
+        if no + best.shape[0] + 1 > cap:
+            return _NONE
+        for h in best:
+            out[no] = h
+            no += 1
+        out[no] = g
+        no += 1
+    return _remove_loops(out[:no], mark)
 
 
 def channel_from_nodes(topo: MeshTopology, n_vertices: int, k: int, nodes: list[int],
-                       start_face: int, end_face: int) -> NDArray[np.int64] | None:
+                       start_face: int, end_face: int,
+                       mark: NDArray[np.int64]) -> NDArray[np.int64] | None:
     """The channel of faces a Steiner-graph path crosses.
 
     Parameters
     ----------
     nodes : graph nodes of the path, without the query end points
     start_face, end_face : faces holding the start and end points
+    mark : (M,) int64 scratch filled with -1 (left as found)
 
     Returns
     -------
     channel : (m,) int64, or None when the path does not give a channel
     """
-    seq = [start_face]
-    prev = {start_face}
-    for node in nodes:
-        cur = set(_node_faces(topo, n_vertices, k, node))
-        both = prev & cur
-        if both:
-            f = seq[-1] if seq[-1] in both else min(both)
-            if f != seq[-1]:
-                seq.append(f)
-        else:
-            seq.append(min(cur))
-        prev = cur
-    if seq[-1] != end_face:
-        seq.append(end_face)
-    joined = _join(topo, seq)
-    if joined is None:
+    out = _seed_channel(np.asarray(nodes, dtype=np.int64), n_vertices, k, topo.vertex_faces_ptr,
+                        topo.vertex_faces, topo.faces, topo.face_edges, topo.edge_faces,
+                        topo.edges, topo.corner_angles, int(start_face), int(end_face), mark)
+    if out.shape[0] == 1 and out[0] < 0:
         return None
-    return np.asarray(joined, dtype=np.int64)
+    return out

@@ -247,7 +247,8 @@ class SurfaceSolver:
         return SurfacePath(distance=float(length), points=pts, method="extended")
 
     def matrix(self, sources: ArrayLike, destinations: ArrayLike | None = None, *,
-               method: str = "extended", deadline: float | None = None) -> NDArray[np.float64]:
+               method: str = "extended", deadline: float | None = None,
+               effort: str = "exact") -> NDArray[np.float64]:
         """Surface distances from every source to every destination.
 
         Parameters
@@ -257,12 +258,19 @@ class SurfaceSolver:
         method : ``"extended"`` or ``"dijkstra"``
         deadline : float, optional
             ``time.monotonic()`` value after which :class:`SolveTimeout` is raised.
+        effort : ``"exact"`` or ``"fast"``
+            ``"fast"`` refines only the two Steiner seeds of each pair (no via
+            seeds, no side flips): a true surface path length, never shorter than
+            the geodesic and usually equal to it, several times cheaper; good
+            for ranking targets in a plan, whose legs are then routed exactly.
 
         Returns
         -------
         dist : (S, D) float64, np.inf where no passable path exists
         """
         _check_method(method)
+        if effort not in ("exact", "fast"):
+            raise InvalidInput(f"unknown effort {effort!r}; use exact or fast", {"field": "effort"})
         src = self._snap(sources, "sources")
         dst = src if destinations is None else self._snap(destinations, "destinations")
         s, d = len(src.face), len(dst.face)
@@ -295,7 +303,7 @@ class SurfaceSolver:
                 if key in done:
                     out[i, j] = done[key]
                     continue
-                route = self._refine_pair(dist, pred, pts, qa, qb)
+                route = self._refine_pair(dist, pred, pts, qa, qb, full=effort != "fast")
                 value = np.inf if route is None else route.length
                 done[key] = value
                 out[i, j] = value
@@ -314,7 +322,7 @@ class SurfaceSolver:
         return out
 
     def _refine_pair(self, dist: NDArray[np.float64], pred: NDArray[np.int32], pts: _Snapped,
-                     qa: int, qb: int) -> _Route | None:
+                     qa: int, qb: int, full: bool = True) -> _Route | None:
         """Exact-refined route from query ``qa`` to query ``qb`` (rows of ``dist``)."""
         fa, fb = int(pts.face[qa]), int(pts.face[qb])
         a, b = pts.xyz[qa], pts.xyz[qb]
@@ -336,6 +344,8 @@ class SurfaceSolver:
             self._try_seed(nodes, fa, fb, a, b, tried, covered)
         if not tried:
             return None
+        if not full:
+            return min(tried, key=lambda r: r.length)
         # via-vertex alternatives: valleys of d(a, u) + d(u, b) away from tried channels
         total = dist[qa, :n] + dist[qb, :n]
         bound = min(d[0, 0], d[1, 1]) * (1.0 + self.via_slack)
@@ -392,7 +402,8 @@ class SurfaceSolver:
                   covered: NDArray[np.bool_]) -> None:
         """Refine the channel of one seed path and remember it."""
         t = self.topology
-        channel = channel_from_nodes(t, t.vertices.shape[0], self.steiner_points, nodes, fa, fb)
+        channel = channel_from_nodes(t, t.vertices.shape[0], self.steiner_points, nodes, fa, fb,
+                                     self._scratch())
         if channel is None:
             return
         final, length = refine(t.vertices, t.faces, t.face_edges, t.edge_faces, t.edges,

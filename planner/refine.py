@@ -241,6 +241,7 @@ def refine(verts: NDArray[np.float64], faces: NDArray[np.int64],
         m = ch.shape[0]
         nb = bv.shape[0]
         walls = np.full(nb, np.inf)
+        runs = np.zeros((nb, 2), dtype=np.int64)
         for k in range(nb):
             vid = bv[k]
             i = bport[k] - 1
@@ -270,8 +271,34 @@ def refine(verts: NDArray[np.float64], faces: NDArray[np.int64],
             for q in range(i + 1, j):
                 beta += _corner(faces, corner_angles, ch[q], vid)
             walls[k] = vertex_angle[vid] - beta
-        order = np.argsort(walls)
+            runs[k, 0] = i
+            runs[k, 1] = j
         improved = False
+        # all improvable bends at once (their runs of faces taken in channel order,
+        # overlapping ones skipped); most rounds end here
+        pieces = np.empty(0, dtype=np.int64)
+        pos = 0
+        n_fix = 0
+        for k in range(nb):
+            if not walls[k] < np.pi - 1e-9 or runs[k, 0] < pos:
+                continue
+            i, j = runs[k, 0], runs[k, 1]
+            shared = _shared_edge(face_edges, ch[i], ch[i + 1])
+            fan = _fan(face_edges, edge_faces, edges, bv[k], ch[i], ch[j], shared)
+            if fan.shape[0] == 1 and fan[0] < 0:
+                continue
+            pieces = np.concatenate((pieces, ch[pos:i + 1], fan))
+            pos = j
+            n_fix += 1
+        if n_fix > 1:
+            new = _remove_loops(np.concatenate((pieces, ch[pos:])), mark)
+            new = _trim(verts, faces, new, start, end)
+            res = route_length(verts, faces, new, start, end)
+            if res[0] < length - _TOL * max(length, 1.0):
+                ch = new
+                length, _, bv, bport, lid, rid, lam = res
+                continue
+        order = np.argsort(walls)
         for k in order:
             if not walls[k] < np.pi - 1e-9:
                 break

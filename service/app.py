@@ -61,6 +61,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:
+        pool.start()
         log.info("surfplan ready", extra={"data_dir": str(settings.data_dir),
                                           "workers": settings.workers})
         yield

@@ -99,7 +99,8 @@ def compute_plan(solvers: SolverCache, request: PlanRequest, *, started: float,
         map_id=request.map_id, objective=request.objective, method=request.method,
         routes=routes, unassigned=_unassigned(request, pts, fleet),
         summary=PlanSummary(
-            total_distance=float(fleet.total_distance), makespan=float(fleet.makespan),
+            total_distance=float(sum(r.distance for r in routes)),
+            makespan=float(max((r.duration for r in routes), default=0.0)),
             assigned=sum(len(r.targets) for r in fleet.routes),
             unassigned=len(fleet.unassigned) + len(pts.rejected),
             timings_ms=Timings(matrix=matrix_ms, solve=solve_ms, geometry=geometry_ms),
@@ -158,8 +159,10 @@ def _distances(solver: SurfaceSolver, request: PlanRequest, pts: _Points, deadli
                              ).reshape(-1, 3)
     if len(destinations):
         try:
+            # allocation needs ranking-quality distances: the fast effort (true surface
+            # paths, usually exact); legs with geometry are then routed exactly
             dist = solver.matrix(sources, destinations, method=request.method,
-                                 deadline=deadline)
+                                 deadline=deadline, effort="fast")
         except SolveTimeout:
             raise Timeout(f"the distance matrix did not finish within the "
                           f"{request.time_limit_ms} ms time limit",
@@ -203,11 +206,14 @@ def _routes(solver: SurfaceSolver, request: PlanRequest, pts: _Points, fleet: Fl
                                       {"reason": "time_bound", "phase": "geometry"})
                     path = solver.route(points[k], points[k + 1], method=request.method)
                     geometry = LineString(coordinates=xyz_list(path.points))
+                    dists[k] = min(dists[k], float(path.distance))
                 legs.append(Leg(from_=names[k], to=names[k + 1], distance=dists[k],
                                 geometry=geometry))
+        distance = float(sum(leg.distance for leg in legs)) if legs else float(plan.distance)
+        service = sum(request.targets[pts.valid[t]].service_time for t in order)
+        duration = distance / robot.speed + service if legs else float(plan.duration)
         out.append(RoutePlan(robot=robot.id, targets=list(plan.targets),
-                             distance=float(plan.distance), duration=float(plan.duration),
-                             legs=legs))
+                             distance=distance, duration=duration, legs=legs))
     return out
 
 

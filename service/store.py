@@ -123,9 +123,11 @@ class MapStore:
                 return self._error
         probe = self.maps_dir / f"{_TMP_PREFIX}{os.getpid()}-{_BOOT}-probe-{secrets.token_hex(4)}"
         try:
-            with open(probe, "xb") as f:
-                f.write(b"ok")
-            probe.unlink()
+            try:
+                with open(probe, "xb") as f:
+                    f.write(b"ok")
+            finally:
+                probe.unlink(missing_ok=True)
             os.listdir(self.maps_dir)
         except OSError as exc:
             return f"map store at {self.root} is not writable: {exc}"

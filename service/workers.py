@@ -45,8 +45,7 @@ class WorkerPool:
         self.workers = workers
         self.capacity = workers + queue_size
         self.retry_after_s = retry_after_s
-        self._executor = ThreadPoolExecutor(max_workers=workers,
-                                            thread_name_prefix="surfplan-worker")
+        self._executor = self._new_executor()
         self._lock = threading.Lock()
         self._admitted = 0
         self._on_reject = on_reject
@@ -98,6 +97,15 @@ class WorkerPool:
     def _release(self, _future: Future[Any] | None) -> None:
         with self._lock:
             self._admitted -= 1
+
+    def _new_executor(self) -> ThreadPoolExecutor:
+        return ThreadPoolExecutor(max_workers=self.workers, thread_name_prefix="surfplan-worker")
+
+    def start(self) -> None:
+        """(Re)open the pool: an app's lifespan may run more than once (test clients)."""
+        with self._lock:
+            if getattr(self._executor, "_shutdown", False):
+                self._executor = self._new_executor()
 
     def shutdown(self) -> None:
         """Stop accepting work; running computations finish in the background."""

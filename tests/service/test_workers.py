@@ -91,3 +91,14 @@ def test_pool_unit() -> None:
         pool.shutdown()
 
     anyio.run(main)
+
+
+def test_regression_pool_reopens_when_the_lifespan_runs_again(make_app, body) -> None:
+    """A second start-up of the same app (a new test client) must not find the pool shut."""
+    app = make_app()
+    with TestClient(app) as c:
+        mid = c.post("/v1/maps", json=body()).json()["map_id"]
+    with TestClient(app) as c:
+        r = c.post(f"/v1/maps/{mid}/route", json={"from": [0.5, 0.5], "to": [2.5, 2.0]})
+        assert r.status_code == 200, r.text
+        assert r.json()["distance"] > 0

@@ -1,0 +1,249 @@
+"""Crashes and damaged or unwritable stores: a real ``surfplan serve`` process."""
+
+from __future__ import annotations
+
+import os
+import socket
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+from fastapi.testclient import TestClient
+from rel_helpers import GOOD_ROUTE, Server, terrain
+
+from service.app import create_app
+from service.settings import Settings
+
+
+def _upload(c: httpx.Client, body: dict[str, Any]) -> dict[str, Any]:
+    r = c.post("/v1/maps", json=body)
+    assert r.status_code in (200, 201), r.text
+    return r.json()
+
+
+def _assert_intact(server: Server, metas: list[dict[str, Any]]) -> None:
+    """Every earlier map is listed and serves a route; nothing partial is listed or left."""
+    with server.client() as c:
+        listed = c.get("/v1/maps")
+        assert listed.status_code == 200, listed.text
+        ids = [m["map_id"] for m in listed.json()["maps"]]
+        for meta in metas:
+            assert meta["map_id"] in ids
+            assert c.get(f"/v1/maps/{meta['map_id']}").json() == meta
+            r = c.post(f"/v1/maps/{meta['map_id']}/route", json=GOOD_ROUTE)
+            assert r.status_code == 200, r.text
+        for mid in ids:  # anything else listed (a finished in-flight upload) must be whole
+            assert c.get(f"/v1/maps/{mid}").status_code == 200
+        assert c.get("/readyz").status_code == 200
+    names = os.listdir(server.data_dir / "maps")
+    assert not [n for n in names if n.startswith(".tmp-")], names
+    assert len([n for n in names if n.endswith(".map")]) == len(ids)
+
+
+def test_sigkill_during_upload_leaves_store_intact(server: Server) -> None:
+    with server.client() as c:
+        metas = [_upload(c, terrain("a", seed=1)), _upload(c, terrain("b", seed=2))]
+    # 1) killed while the body is still arriving (headers and half the body sent)
+    body = httpx.Request("POST", "/", json=terrain("big", size=120, seed=3)).content
+    sock = socket.create_connection(("127.0.0.1", server.port), timeout=30)
+    sock.sendall((f"POST /v1/maps HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
+                  f"Content-Length: {len(body)}\r\n\r\n").encode() + body[: len(body) // 2])
+    time.sleep(0.3)
+    server.kill()
+    sock.close()
+    server.start()
+    _assert_intact(server, metas)
+
+    # 2) killed while the full body is being meshed / written
+    def send() -> None:
+        try:
+            with httpx.Client(base_url=server.url, timeout=30) as c2:
+                c2.post("/v1/maps", content=body, headers={"content-type": "application/json"})
+        except httpx.HTTPError:
+            pass
+
+    t = threading.Thread(target=send)
+    t.start()
+    time.sleep(0.4)
+    server.kill()
+    t.join(timeout=30)
+    server.start()
+    _assert_intact(server, metas)
+
+
+def test_sigkill_during_plan_leaves_store_intact(server: Server) -> None:
+    with server.client() as c:
+        metas = [_upload(c, terrain("p", size=40, obstacles=False))]
+    mid = metas[0]["map_id"]
+    plan = {"map_id": mid, "time_limit_ms": 20000,
+            "robots": [{"id": f"r{i}", "start": [1 + i, 1]} for i in range(4)],
+            "targets": [{"id": f"t{j}", "location": [2 + (j * 7) % 36, 2 + (j * 11) % 36]}
+                        for j in range(60)]}
+    started = threading.Event()
+
+    def send() -> None:
+        started.set()
+        try:
+            with httpx.Client(base_url=server.url, timeout=60) as c2:
+                c2.post("/v1/plan", json=plan)
+        except httpx.HTTPError:
+            pass
+
+    t = threading.Thread(target=send)
+    t.start()
+    started.wait()
+    time.sleep(0.5)
+    server.kill()
+    t.join(timeout=30)
+    server.start()
+    _assert_intact(server, metas)
+
+
+def _three_maps(data: Path) -> tuple[list[dict[str, Any]], Settings]:
+    settings = Settings(data_dir=data, workers=1)
+    app = create_app(settings)
+    c = TestClient(app)
+    metas = [_upload(c, terrain(f"c{i}", seed=i)) for i in range(3)]  # type: ignore[arg-type]
+    app.state.pool.shutdown()
+    return metas, settings
+
+
+def _damage(data: Path, metas: list[dict[str, Any]]) -> tuple[str, str, str]:
+    truncated, flipped, good = (m["map_id"] for m in metas)
+    path = data / "maps" / f"{truncated}.map"
+    raw = path.read_bytes()
+    path.write_bytes(raw[: len(raw) // 2])
+    path = data / "maps" / f"{flipped}.map"
+    raw = bytearray(path.read_bytes())
+    raw[len(raw) - 40] ^= 0x10  # one bit in the payload; the size stays the same
+    path.write_bytes(bytes(raw))
+    return truncated, flipped, good
+
+
+def _assert_damage_detected(c: TestClient, data: Path, truncated: str, flipped: str,
+                            good: str) -> None:
+    for bad in (truncated, flipped):
+        r = c.get(f"/v1/maps/{bad}")
+        assert r.status_code == 404 and r.json()["code"] == "MapNotFound", r.text
+        r = c.post(f"/v1/maps/{bad}/route", json=GOOD_ROUTE)
+        assert r.status_code == 404 and r.json()["code"] == "MapNotFound", r.text
+    assert [m["map_id"] for m in c.get("/v1/maps").json()["maps"]] == [good]
+    r = c.post(f"/v1/maps/{good}/route", json=GOOD_ROUTE)
+    assert r.status_code == 200, r.text
+    assert sorted(os.listdir(data / "maps")) == [f"{good}.map"]
+    assert len(os.listdir(data / "quarantine")) == 2
+
+
+def test_damaged_files_detected_at_start(tmp_path: Path) -> None:
+    data = tmp_path / "data"
+    metas, settings = _three_maps(data)
+    truncated, flipped, good = _damage(data, metas)
+    app = create_app(settings)
+    try:
+        _assert_damage_detected(TestClient(app), data, truncated, flipped, good)
+    finally:
+        app.state.pool.shutdown()
+
+
+def test_damaged_files_detected_while_running(tmp_path: Path) -> None:
+    """The files are damaged after the running app has verified and cached them."""
+    data = tmp_path / "data"
+    app = create_app(Settings(data_dir=data, workers=1))
+    try:
+        c = TestClient(app)
+        metas = [_upload(c, terrain(f"c{i}", seed=i)) for i in range(3)]  # type: ignore[arg-type]
+        for m in metas:
+            assert c.post(f"/v1/maps/{m['map_id']}/route", json=GOOD_ROUTE).status_code == 200
+        assert len(c.get("/v1/maps").json()["maps"]) == 3
+        time.sleep(0.01)  # so a rewrite gets a new mtime even on coarse clocks
+        truncated, flipped, good = _damage(data, metas)
+        # the flipped payload keeps the size: only an mtime change tells it apart, and a
+        # warm solver may answer a route from memory, which is fine; the map must no
+        # longer be listed or described once the file has been re-checked.
+        _assert_damage_detected(c, data, truncated, flipped, good)
+    finally:
+        app.state.pool.shutdown()
+
+
+def test_full_disk_not_ready_uploads_fail_reads_work(tmp_path: Path) -> None:
+    """Unwritable store.  We run as root, which ignores chmod 0o555, so the disk is made
+    "full" instead: the server runs under RLIMIT_FSIZE=1 byte, so every write of a
+    regular file fails with EFBIG (as ENOSPC would) while reads keep working."""
+    data = tmp_path / "data"
+    srv = Server(data, tmp_path)
+    srv.start()
+    with srv.client() as c:
+        meta = _upload(c, terrain("before"))
+    srv.stop()
+    full = Server(data, tmp_path, fsize_limit=1)
+    full.start()
+    try:
+        with full.client() as c:
+            assert c.get("/healthz").status_code == 200
+            ready = c.get("/readyz")
+            assert ready.status_code == 503, ready.text
+            assert ready.json()["code"] == "NotReady" and ready.json()["message"]
+            r = c.post("/v1/maps", json=terrain("after", seed=5))
+            assert r.status_code >= 500 or r.status_code == 507, r.text
+            body = r.json()
+            assert body["code"] == "StoreUnavailable" and body["message"], body
+            assert c.get("/v1/maps").json() == {"maps": [meta]}
+            assert c.get(f"/v1/maps/{meta['map_id']}").json() == meta
+            ok = c.post(f"/v1/maps/{meta['map_id']}/route", json=GOOD_ROUTE)
+            assert ok.status_code == 200, ok.text
+        names = os.listdir(data / "maps")
+        assert [n for n in names if n.endswith(".map")] == [f"{meta['map_id']}.map"]
+        assert not [n for n in names if n.startswith(".tmp-") and "probe" not in n], names
+    finally:
+        full.kill()
+
+
+def test_full_disk_readyz_leaves_no_probe_files(tmp_path: Path) -> None:
+    data = tmp_path / "data"
+    full = Server(data, tmp_path, fsize_limit=1)
+    full.start()
+    try:
+        with full.client() as c:
+            for _ in range(3):
+                assert c.get("/readyz").status_code == 503
+        assert os.listdir(data / "maps") == []
+    finally:
+        full.kill()
+
+
+def test_data_dir_is_a_file(tmp_path: Path) -> None:
+    """A store that cannot even be created: the process lives, /readyz says why."""
+    data = tmp_path / "not-a-dir"
+    data.write_text("x")
+    app = create_app(Settings(data_dir=data, workers=1))
+    try:
+        c = TestClient(app)
+        assert c.get("/healthz").status_code == 200
+        ready = c.get("/readyz")
+        assert ready.status_code == 503 and ready.json()["code"] == "NotReady", ready.text
+        r = c.post("/v1/maps", json=terrain())
+        assert r.status_code >= 500, r.text
+        assert r.json()["code"] in ("StoreUnavailable", "NotReady") and r.json()["message"]
+        assert data.read_text() == "x"
+    finally:
+        app.state.pool.shutdown()
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root ignores chmod; see the full-disk test")
+def test_read_only_data_dir(tmp_path: Path) -> None:
+    data = tmp_path / "data"
+    _metas, settings = _three_maps(data)
+    os.chmod(data / "maps", 0o555)
+    app = create_app(settings)
+    try:
+        c = TestClient(app)
+        assert c.get("/readyz").status_code == 503
+        r = c.post("/v1/maps", json=terrain("new", seed=9))
+        assert r.json()["code"] == "StoreUnavailable"
+        assert len(c.get("/v1/maps").json()["maps"]) == 3
+    finally:
+        os.chmod(data / "maps", 0o755)
+        app.state.pool.shutdown()

@@ -1,0 +1,137 @@
+"""Concurrency and overload against a real ``surfplan serve`` process."""
+
+from __future__ import annotations
+
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import httpx
+from rel_helpers import GOOD_ROUTE, Server, terrain
+
+
+def _points(n: int, extent: int) -> list[list[float]]:
+    return [[1.0 + (i * 7) % (extent - 2), 1.0 + (i * 13) % (extent - 2)] for i in range(n)]
+
+
+def test_concurrent_clients_on_cached_map(server: Server) -> None:
+    with server.client() as c:
+        r = c.post("/v1/maps", json=terrain("load"))
+        assert r.status_code == 201, r.text
+        mid = r.json()["map_id"]
+        expected = c.post(f"/v1/maps/{mid}/route", json=GOOD_ROUTE).json()  # warms the cache
+
+    def client(k: int) -> list[tuple[int, str]]:
+        seen = []
+        with httpx.Client(base_url=server.url, timeout=30) as c2:
+            for i in range(12):
+                kind = (k + i) % 3
+                if kind == 0:
+                    r = c2.post(f"/v1/maps/{mid}/route", json=GOOD_ROUTE)
+                    if r.status_code == 200 and r.json()["distance"] != expected["distance"]:
+                        seen.append((-1, "different distance"))
+                elif kind == 1:
+                    r = c2.post(f"/v1/maps/{mid}/matrix",
+                                json={"sources": [[1, 1], [10, 2], [2, 10]]})
+                else:
+                    r = c2.get(f"/v1/maps/{mid}")
+                seen.append((r.status_code, r.text[:200]))
+        return seen
+
+    with ThreadPoolExecutor(8) as ex:
+        results = [x for part in ex.map(client, range(8)) for x in part]
+    bad = [x for x in results if x[0] != 200]
+    assert not bad, bad[:5]
+    assert len(results) == 96
+
+
+def test_healthz_fast_while_heavy_work_runs(server: Server) -> None:
+    with server.client() as c:
+        r = c.post("/v1/maps", json=terrain("heavy", size=40, obstacles=False))
+        assert r.status_code == 201, r.text
+        mid = r.json()["map_id"]
+    pts = _points(30, 40)
+    answers: dict[str, int] = {}
+
+    def heavy(kind: str) -> None:
+        with httpx.Client(base_url=server.url, timeout=120) as c2:
+            if kind == "matrix":
+                r = c2.post(f"/v1/maps/{mid}/matrix", json={"sources": pts})
+            else:
+                r = c2.post("/v1/plan", json={
+                    "map_id": mid, "time_limit_ms": 4000,
+                    "robots": [{"id": f"r{i}", "start": [1 + i, 1]} for i in range(3)],
+                    "targets": [{"id": f"t{j}", "location": p} for j, p in enumerate(pts)]})
+            answers[kind] = r.status_code
+
+    threads = [threading.Thread(target=heavy, args=(k,)) for k in ("matrix", "plan")]
+    for t in threads:
+        t.start()
+    time.sleep(0.3)
+    polls = []
+    with httpx.Client(base_url=server.url, timeout=5) as c:
+        for _ in range(6):
+            busy = any(t.is_alive() for t in threads)
+            t0 = time.monotonic()
+            r = c.get("/healthz")
+            polls.append((busy, r.status_code, time.monotonic() - t0))
+            time.sleep(0.2)
+    for t in threads:
+        t.join(timeout=120)
+    assert polls[0][0], "the heavy requests finished before /healthz was polled"
+    assert all(status == 200 and dt < 1.0 for _busy, status, dt in polls), polls
+    # both heavy requests answered: a result, or the contract's 503 Timeout for the plan
+    assert answers.get("matrix") == 200, answers
+    assert answers.get("plan") in (200, 503), answers
+
+
+def test_saturated_pool_answers_503_not_hang(tmp_path: Path) -> None:
+    srv = Server(tmp_path / "data", tmp_path, workers=1,
+                 env={"SURFPLAN_QUEUE_SIZE": "0", "SURFPLAN_RETRY_AFTER_S": "1",
+                      "SURFPLAN_COMPUTE_TIMEOUT_S": "1.5"})
+    srv.start()
+    try:
+        with srv.client() as c:
+            small = c.post("/v1/maps", json=terrain("small")).json()["map_id"]
+            r = c.post("/v1/maps", json=terrain("big", size=40, obstacles=False))
+            assert r.status_code == 201, r.text
+            big = r.json()["map_id"]
+            assert c.post(f"/v1/maps/{small}/route", json=GOOD_ROUTE).status_code == 200
+        heavy: dict[str, Any] = {}
+
+        def run_heavy() -> None:
+            t0 = time.monotonic()
+            with httpx.Client(base_url=srv.url, timeout=60) as c2:
+                r = c2.post(f"/v1/maps/{big}/matrix", json={"sources": _points(40, 40)})
+            heavy.update(status=r.status_code, body=r.json(), dt=time.monotonic() - t0)
+
+        t = threading.Thread(target=run_heavy)
+        t.start()
+        time.sleep(0.4)
+        with httpx.Client(base_url=srv.url, timeout=10) as c:
+            t0 = time.monotonic()
+            r = c.post(f"/v1/maps/{small}/route", json=GOOD_ROUTE)
+            dt = time.monotonic() - t0
+            assert r.status_code == 503, r.text
+            assert r.json()["code"] == "Timeout" and r.json()["message"]
+            assert r.headers.get("retry-after") == "1"
+            assert dt < 1.0, dt
+            assert c.get("/healthz").status_code == 200
+        t.join(timeout=60)
+        # the heavy matrix itself hit its 1.5 s bound: 503 Timeout, not a hang
+        assert heavy["status"] == 503 and heavy["body"]["code"] == "Timeout", heavy
+        assert heavy["dt"] < 10, heavy
+        # once the worker is free again the service serves normally
+        deadline = time.monotonic() + 60
+        with httpx.Client(base_url=srv.url, timeout=10) as c:
+            while True:
+                r = c.post(f"/v1/maps/{small}/route", json=GOOD_ROUTE)
+                if r.status_code == 200 or time.monotonic() > deadline:
+                    break
+                assert r.status_code == 503 and r.json()["code"] == "Timeout", r.text
+                time.sleep(0.5)
+            assert r.status_code == 200, r.text
+    finally:
+        srv.kill()
