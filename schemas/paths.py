@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import BaseModel, ConfigDict, Field
 
 from schemas.common import LineString, Method, Point, StrictModel, SurfacePoint
+
+Effort = Literal["exact", "fast"]
 
 __all__ = ["MatrixRequest", "MatrixResponse", "RouteRequest", "RouteResponse"]
 
@@ -46,6 +50,13 @@ class MatrixRequest(StrictModel):
         default=None, min_length=1, description="Defaults to `sources`.", examples=[[[6, 7]]]
     )
     method: Method = Field(default="extended", description=_METHOD_DOC)
+    effort: Effort = Field(
+        default="exact",
+        description="`exact` (default) runs the full search of every pair; `fast` refines "
+        "only the two seed paths of each pair: still true surface path lengths, never "
+        "shorter than the geodesic and usually equal to it, several times cheaper "
+        "(used by `/v1/plan` to rank targets).",
+    )
 
 
 class MatrixResponse(BaseModel):

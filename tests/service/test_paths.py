@@ -148,3 +148,17 @@ def test_route_validation(client: TestClient, map_id: str, raw: str, error) -> N
 )
 def test_matrix_validation(client: TestClient, map_id: str, payload, error) -> None:
     error(client.post(f"/v1/maps/{map_id}/matrix", json=payload), 422, "InvalidInput")
+
+
+def test_fast_matrix_is_a_true_path_length_close_to_exact(client: TestClient,
+                                                          map_id: str, error) -> None:
+    pts = [[0.5, 0.5], [3.5, 3.2], [1.0, 3.8], [3.9, 0.4]]
+    exact = client.post(f"/v1/maps/{map_id}/matrix", json={"sources": pts}).json()["distances"]
+    fast = client.post(f"/v1/maps/{map_id}/matrix",
+                       json={"sources": pts, "effort": "fast"}).json()["distances"]
+    for row_e, row_f in zip(exact, fast, strict=True):
+        for e, f in zip(row_e, row_f, strict=True):
+            assert f >= e - 1e-9 * max(e, 1.0)  # never shorter than the exact answer
+            assert f <= e * 1.01 + 1e-12
+    bad = client.post(f"/v1/maps/{map_id}/matrix", json={"sources": pts, "effort": "quick"})
+    error(bad, 422, "InvalidInput")
