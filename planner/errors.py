@@ -40,6 +40,10 @@ class PlannerError(Exception):
         self.message = message
         self.detail = detail
 
+    def __reduce__(self) -> tuple[Any, ...]:
+        # keep ``detail`` when the error crosses a process boundary
+        return (self.__class__, (self.message, self.detail))
+
 
 class InvalidInput(PlannerError):
     """Malformed or degenerate input (shapes, NaN/inf, duplicates)."""

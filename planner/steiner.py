@@ -75,13 +75,17 @@ class SearchGraph:
         data = np.concatenate([self.weights, w.reshape(-1)])
         total = self.n_nodes + q
         graph = csr_matrix((data, indices, indptr), shape=(total, total))
-        src = np.arange(self.n_nodes, total)
-        if predecessors:
-            dist, pred = dijkstra(graph, directed=True, indices=src, return_predecessors=True,
-                                  limit=limit)
-            return dist, pred
-        dist = dijkstra(graph, directed=True, indices=src, limit=limit)
-        return dist, None
+        dist = np.empty((q, total))
+        pred = np.empty((q, total), dtype=np.int32) if predecessors else None
+        # one source per call: csgraph holds the GIL for a whole call, and shorter
+        # calls keep the service's event loop (health checks) responsive
+        for i in range(q):
+            if pred is not None:
+                dist[i], pred[i] = dijkstra(graph, directed=True, indices=self.n_nodes + i,
+                                            return_predecessors=True, limit=limit)
+            else:
+                dist[i] = dijkstra(graph, directed=True, indices=self.n_nodes + i, limit=limit)
+        return dist, pred
 
     def gather(self, dist: NDArray[np.float64], faces: NDArray[np.int64],
                points: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.int64]]:

@@ -32,6 +32,7 @@ from service.errors import Timeout, TooBig
 from service.queries import point_error, xy, xyz_list
 from service.settings import Settings
 from service.solvers import SolverCache
+from service.workers import WorkerPool
 
 __all__ = ["check_plan_size", "compute_plan"]
 
@@ -63,14 +64,17 @@ class _Points:
 
 
 def compute_plan(solvers: SolverCache, request: PlanRequest, *, started: float,
-                 geometry_timeout_s: float) -> PlanResponse:
+                 geometry_timeout_s: float, pool: WorkerPool) -> PlanResponse:
     """Solve ``request``; ``started`` is the ``time.monotonic()`` of its arrival.
 
     The time limit runs from arrival, not counting the preparation of the map's solver
-    when the cache had to build it (a cold cache is not the request's solving time).
+    when the cache had to build it, nor the start of the solver process (a cold cache
+    is not the request's solving time).  The fleet solve runs in ``pool``'s process
+    pool: OR-Tools holds the GIL for its whole time limit.
     """
     before = time.monotonic()
     solver = solvers.get(request.map_id)
+    pool.warm_processes()
     deadline = started + (time.monotonic() - before) + request.time_limit_ms / 1000.0
     t0 = time.perf_counter()
     pts = _snap(solver, request)
@@ -88,8 +92,8 @@ def compute_plan(solvers: SolverCache, request: PlanRequest, *, started: float,
                       priority=request.targets[i].priority,
                       skills=frozenset(request.targets[i].skills)) for i in pts.valid]
     t1 = time.perf_counter()
-    fleet = plan_fleet(r2t, t2t, t2e, robots, targets, objective=request.objective,
-                       time_limit_s=remaining, seed=0)
+    fleet = pool.in_process(plan_fleet, r2t, t2t, t2e, robots, targets,
+                            objective=request.objective, time_limit_s=remaining, seed=0)
     solve_ms = (time.perf_counter() - t1) * 1000.0
     t2 = time.perf_counter()
     routes = _routes(solver, request, pts, fleet, r2t, t2t, t2e,

@@ -6,14 +6,21 @@ computations are admitted; beyond that a request is refused at once with
 503 ``Timeout`` and ``Retry-After``.  A computation that does not finish within its
 time bound answers 503 ``Timeout``; a queued one is cancelled, a running one keeps
 its thread until it returns (Python threads cannot be interrupted).
+
+Some libraries hold the GIL for a whole call (OR-Tools' routing solve does, for its
+full time limit); :meth:`WorkerPool.in_process` runs such a call in a separate
+process, started on first use and kept, so the event loop is never starved.
 """
 
 from __future__ import annotations
 
 import asyncio
+import multiprocessing
 import threading
+import time
 from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from typing import Any, ParamSpec, TypeVar
 
 from service.errors import Timeout
@@ -50,6 +57,8 @@ class WorkerPool:
         self._admitted = 0
         self._on_reject = on_reject
         self._on_timeout = on_timeout
+        self._processes: ProcessPoolExecutor | None = None
+        self._process_lock = threading.Lock()
 
     @property
     def in_flight(self) -> int:
@@ -107,6 +116,41 @@ class WorkerPool:
             if getattr(self._executor, "_shutdown", False):
                 self._executor = self._new_executor()
 
+    def warm_processes(self) -> float:
+        """Start the process pool if it is not running; returns the seconds it took."""
+        began = time.monotonic()
+        with self._process_lock:
+            if self._processes is None:
+                ctx = multiprocessing.get_context("spawn")
+                self._processes = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx)
+                self._processes.submit(_import_fleet).result()
+        return time.monotonic() - began
+
+    def in_process(self, fn: Callable[P, T], /, *args: P.args, **kwargs: P.kwargs) -> T:
+        """Run ``fn`` (picklable, with picklable arguments) in the process pool and wait.
+
+        Called from a worker thread; the thread waits without holding the GIL.
+        """
+        self.warm_processes()
+        assert self._processes is not None
+        try:
+            return self._processes.submit(fn, *args, **kwargs).result()
+        except BrokenProcessPool:
+            with self._process_lock:
+                self._processes = None
+            raise Timeout("the solver process stopped unexpectedly; retry",
+                          {"reason": "solver_process"},
+                          headers={"Retry-After": str(self.retry_after_s)}) from None
+
     def shutdown(self) -> None:
         """Stop accepting work; running computations finish in the background."""
         self._executor.shutdown(wait=False, cancel_futures=True)
+        with self._process_lock:
+            if self._processes is not None:
+                self._processes.shutdown(wait=False, cancel_futures=True)
+                self._processes = None
+
+
+def _import_fleet() -> None:
+    """Load the fleet solver in a fresh process (its first plan then starts at once)."""
+    import planner.fleet  # noqa: F401
