@@ -51,19 +51,50 @@ OBJECTIVES = ("total_distance", "makespan")
 METHODS = ("ortools", "greedy", "brute_force")
 REASONS = ("unreachable", "skills", "max_targets", "max_distance", "time_limit")
 
-# Default OR-Tools search, tuned with bench/planning.py (see BENCHMARKS there).
-_FIRST_SOLUTION = "PATH_CHEAPEST_ARC"
-_METAHEURISTIC = "GUIDED_LOCAL_SEARCH"
 
-# Integer scaling for OR-Tools: every objective value the solver can meet
-# (all targets dropped, every arc at its longest) stays below _BUDGET, far from
-# the int64 limit 2**63, so sums, penalties and guided-local-search penalties
-# never saturate.
+@dataclass(frozen=True)
+class _Search:
+    """One OR-Tools search: how the first solution is found and improved."""
+
+    first_solution: str  # FirstSolutionStrategy name
+    metaheuristic: str  # LocalSearchMetaheuristic name
+    warm_start: bool  # start from the greedy routes instead of the first solution strategy
+
+
+# Default OR-Tools searches per objective, tuned with bench/planning.py on seeded
+# terrain-like instances up to 10 robots x 100 targets and on the random small
+# cases of tests/planner/test_fleet.py.  Large problems run the first search
+# for the whole time limit; problems of at most _PORTFOLIO_MAX_TARGETS targets
+# split the time between all of them (each converges in a fraction of it, and
+# different starts escape different local optima) and keep the best plan.
+# For makespan the span landscape is flat and a cheapest-arc start (one long
+# route) takes the local search too long to spread out: the greedy routes are a
+# balanced start, and tabu search moves along plateaus where guided local
+# search stalls.
+_PORTFOLIO: dict[str, tuple[_Search, ...]] = {
+    "total_distance": (
+        _Search("PATH_CHEAPEST_ARC", "GUIDED_LOCAL_SEARCH", warm_start=False),
+        _Search("PARALLEL_CHEAPEST_INSERTION", "TABU_SEARCH", warm_start=False),
+        _Search("PARALLEL_CHEAPEST_INSERTION", "GUIDED_LOCAL_SEARCH", warm_start=True),
+    ),
+    "makespan": (
+        _Search("PARALLEL_CHEAPEST_INSERTION", "TABU_SEARCH", warm_start=True),
+        _Search("PARALLEL_CHEAPEST_INSERTION", "GUIDED_LOCAL_SEARCH", warm_start=False),
+        _Search("PATH_CHEAPEST_ARC", "TABU_SEARCH", warm_start=False),
+    ),
+}
+_PORTFOLIO_MAX_TARGETS = 12
+
+# Integer scaling for OR-Tools: every objective value the solver can meet (all
+# targets dropped, every leg at its longest) stays below _BUDGET, far from the
+# int64 limit 2**63, so sums, drop penalties and metaheuristic penalties never
+# saturate.
 _BUDGET = 2**58
 _MAX_UNITS = 2**30  # resolution of the longest arc (total_distance)
 _MAX_TIME_UNITS = 2**26  # resolution of the longest timed arc (makespan)
 _MAX_SECONDARY_UNITS = 2**14  # resolution of the tie-breaking distance (makespan)
-_MIN_UNITS = 2**10  # below this, priority weights are compressed
+_MIN_UNITS = {"lexicographic": 2**16, "rank": 2**10, "count": 2**10}  # else compress weights
+_MAX_MATRIX_ENTRIES = 25_000_000  # time matrices kept in OR-Tools (8 bytes each)
 _BRUTE_FORCE_MAX_TARGETS = 9
 _BRUTE_FORCE_MAX_ASSIGNMENTS = 2_000_000
 _TIME_MARGIN_S = 0.02  # kept back from the time limit for building and reading the answer
@@ -241,24 +272,26 @@ def plan_fleet(
         (ties broken by the smaller total distance).
     time_limit_s : float
         Wall-time budget of the call, ``> 0``.  OR-Tools searches until it is
-        spent; the other methods ignore it.
+        spent or until ``0.25 + 0.02 * len(targets)`` seconds have passed,
+        whichever comes first (small problems converge long before); the other
+        methods ignore it.
     seed : int
         Accepted for the pluggable interface.  Every engine here is
-        deterministic (OR-Tools' routing search has no random seed; greedy and
-        brute force break ties by index), so the seed changes nothing yet.
+        deterministic given the same amount of search (OR-Tools' routing
+        search has no random seed; greedy and brute force break ties by
+        index), so the seed changes nothing yet.
     method : {"ortools", "greedy", "brute_force"}
-        OR-Tools routing with guided local search, a nearest-target greedy
-        baseline, or exact enumeration (at most 9 targets; the test oracle).
+        OR-Tools routing (the default), a nearest-target greedy baseline, or
+        exact enumeration (at most 9 targets; the test oracle).
     first_solution : str, optional
-        OR-Tools ``FirstSolutionStrategy`` name, e.g. ``"SAVINGS"``; default
-        ``"PATH_CHEAPEST_ARC"``.
+        OR-Tools ``FirstSolutionStrategy`` name, e.g. ``"SAVINGS"``.  Giving
+        this or ``metaheuristic`` runs that one search for the whole time
+        limit instead of the tuned default (see Notes).
     metaheuristic : str, optional
-        OR-Tools ``LocalSearchMetaheuristic`` name; default
-        ``"GUIDED_LOCAL_SEARCH"``.
+        OR-Tools ``LocalSearchMetaheuristic`` name, e.g. ``"TABU_SEARCH"``.
     solution_limit : int, optional
-        Stop OR-Tools after this many solutions (``1``: the first solution
-        only).  With a solution limit and a time limit that is not reached the
-        answer is bit-for-bit reproducible.
+        Stop each OR-Tools search after this many solutions (``1``: the first
+        solution only).
 
     Returns
     -------
@@ -293,27 +326,35 @@ def plan_fleet(
       Else the robot with the cheapest finite insertion decides: ``max_targets``
       if its route is full, ``max_distance`` otherwise.
 
+    The default OR-Tools search, tuned on bench/planning.py: for
+    ``total_distance`` the cheapest-arc first solution improved by guided
+    local search; for ``makespan`` the greedy routes as first solution,
+    improved by tabu search.  With at most 12 targets three different searches
+    share the time limit and the best plan is kept.
+
     OR-Tools works on integers.  Distances are scaled by a power of two so the
     longest finite leg has about 2**30 units (fewer when many targets or
     priority levels must fit the int64 budget) and rounded *up*, so a route the
     solver accepts never exceeds ``max_distance`` in floats; a route within a
     few units of its bound may be rejected.  Dropping a target costs more than
-    any set of routes, scaled by its priority weight.  The makespan model
-    keeps each robot's time (distance / speed + service time) in a time
-    dimension whose global span is minimised, with the total distance as a
-    strictly smaller secondary term.  Reported distances and durations are
-    recomputed from the float arrays.
+    any set of routes, times its priority weight (when the lexicographic
+    weights do not fit in int64, the weights fall back to the rank of the
+    priority level, then to 1).  The makespan model keeps each robot's time
+    (distance / speed + service time) in a time dimension whose global span is
+    minimised, with the total distance as a strictly smaller secondary term.
+    Reported distances and durations are recomputed from the float arrays.
 
-    With the default time limit the search runs until the limit and the
-    answer depends on how much work fitted in it: the same input on the same
-    machine load gives the same answer, a slower machine may give a
-    different, usually slightly worse, one.  Pass ``solution_limit`` for runs
-    that are reproducible everywhere.
+    Reproducibility: validation, greedy, brute force and the reasons of a
+    given set of routes are deterministic.  An OR-Tools search ended by the
+    time limit is not: how far it gets depends on the machine and its load,
+    so two runs may return different (equally valid) plans.  A search ended by
+    ``solution_limit``, or by a ``"GREEDY_DESCENT"`` local optimum, before the
+    time limit is reproducible.
 
     The routing model follows the OR-Tools vehicle routing library (Perron and
     Furnon, Google OR-Tools): one start depot per robot, a free dummy end node
-    per open route, disjunctions for optional visits and guided local search
-    (Voudouris and Tsang, 1999).
+    per open route, disjunctions for optional visits, guided local search
+    (Voudouris and Tsang, 1999) and tabu search (Glover, 1989).
 
     Examples
     --------
@@ -350,6 +391,10 @@ def plan_fleet(
                                        or solution_limit < 1):
         raise InvalidProblem(f"solution_limit must be a positive integer, got {solution_limit!r}",
                              {"field": "solution_limit"})
+    if first_solution is not None:
+        _enum(routing_enums_pb2.FirstSolutionStrategy.Value, first_solution, "first_solution")
+    if metaheuristic is not None:
+        _enum(routing_enums_pb2.LocalSearchMetaheuristic.Value, metaheuristic, "metaheuristic")
     prob = _validate(robot_to_target, target_to_target, target_to_end, robots, targets)
     if method == "brute_force":
         _check_brute_force_size(prob)
@@ -361,14 +406,27 @@ def plan_fleet(
     elif method == "brute_force":
         routes = _solve_brute_force(prob, objective)
     else:
-        deadline = t0 + time_limit_s
-        routes = _solve_ortools(prob, objective, deadline=deadline,
-                                first_solution=first_solution or _FIRST_SOLUTION,
-                                metaheuristic=metaheuristic or _METAHEURISTIC,
-                                solution_limit=solution_limit)
+        if first_solution is None and metaheuristic is None:
+            searches = _PORTFOLIO[objective]
+        else:
+            default = _PORTFOLIO[objective][0]
+            searches = (_Search(first_solution or default.first_solution,
+                                metaheuristic or default.metaheuristic, warm_start=False),)
+        budget = min(float(time_limit_s), _search_budget(len(targets)))
+        routes = _solve_portfolio(prob, objective, searches, deadline=t0 + budget,
+                                  solution_limit=solution_limit)
         if routes is None:
             routes, used = _solve_greedy(prob, objective), "greedy"
     return _assemble(prob, robots, targets, routes, t0, used)
+
+
+def _search_budget(n_targets: int) -> float:
+    """Seconds of search a problem of this size is given at most.
+
+    ``time_limit_s`` is an upper bound, not a target: small problems converge in a
+    fraction of a second, and a fleet asking for 3 targets should not wait 2 s.
+    """
+    return 0.25 + 0.02 * n_targets
 
 
 # -------------------------------------------------------------------- validation
@@ -425,8 +483,10 @@ def _validate(robot_to_target: ArrayLike, target_to_target: ArrayLike,
 
     has_end = np.array([bool(r.has_end) for r in robots], dtype=bool)
     start_dist = _distances(robot_to_target, "robot_to_target", (n_r, n_t))
-    dist = _distances(target_to_target, "target_to_target", (n_t, n_t))
-    np.fill_diagonal(dist, 0.0)
+    raw_dist = _as_float(target_to_target, "target_to_target")
+    if raw_dist.ndim == 2 and raw_dist.shape[0] == raw_dist.shape[1]:
+        np.fill_diagonal(raw_dist, 0.0)  # ignored, whatever it holds
+    dist = _distances(raw_dist, "target_to_target", (n_t, n_t))
     end_dist = np.zeros((n_t, n_r))
     if has_end.any():
         if target_to_end is None:
@@ -441,8 +501,9 @@ def _validate(robot_to_target: ArrayLike, target_to_target: ArrayLike,
                                           columns=np.flatnonzero(has_end))
     _check_magnitude(start_dist, dist, end_dist, speed, service)
 
-    skill_sets = [frozenset(r.skills) for r in robots]
-    skilled = np.array([[frozenset(t.skills) <= have for t in targets] for have in skill_sets],
+    skill_sets = [_skills(r.skills, f"robot {r.id!r}") for r in robots]
+    needs = [_skills(t.skills, f"target {t.id!r}") for t in targets]
+    skilled = np.array([[need <= have for need in needs] for have in skill_sets],
                        dtype=bool).reshape(n_r, n_t)
     reachable = _reachable(start_dist, dist, end_dist, has_end, skilled)
     return _Problem(start_dist, dist, end_dist, speed, service, priority, max_targets,
@@ -464,6 +525,14 @@ def _number(value: object, what: str, where: dict[str, object]) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
         raise InvalidProblem(f"{what} must be a number, got {value!r}", where)
     return float(value)
+
+
+def _skills(skills: object, owner: str) -> frozenset[str]:
+    if isinstance(skills, str) or not isinstance(skills, frozenset | set | list | tuple) \
+            or not all(isinstance(s, str) for s in skills):
+        raise InvalidProblem(f"{owner}: skills must be a set of strings, got {skills!r}",
+                             {"field": "skills"})
+    return frozenset(skills)
 
 
 def _as_float(values: ArrayLike, what: str) -> NDArray[np.float64]:
@@ -673,12 +742,19 @@ def _power_of_two_scale(units: float, longest: float) -> float:
 
 
 def _scaling(objective: str, n_arcs: int, total_weight: int, longest: float,
-             longest_time: float) -> _Scaling | None:
-    """Integer units that keep every objective value below ``_BUDGET``; None if too coarse."""
+             longest_time: float, min_units: int) -> _Scaling | None:
+    """Integer units that keep every objective value below ``_BUDGET``; None if too coarse.
+
+    ``total_distance``: the longest leg gets up to ``_MAX_UNITS`` units and a
+    dropped target of weight 1 costs more than all legs together.
+    ``makespan``: the longest timed leg gets up to ``_MAX_TIME_UNITS``, the
+    secondary distance up to ``_MAX_SECONDARY_UNITS``; one time unit of span
+    costs more than all distance units together, and a drop more than both.
+    """
     room = _BUDGET // (total_weight + 1)
     if objective == "total_distance":
         units = min(_MAX_UNITS, (room - 1) // n_arcs)
-        if units < _MIN_UNITS:
+        if units < min_units:
             return None
         scale = _power_of_two_scale(units, longest)
         dist_units = math.ceil(longest * scale)
@@ -687,7 +763,7 @@ def _scaling(objective: str, n_arcs: int, total_weight: int, longest: float,
     per_product = room // (4 * n_arcs * n_arcs)
     secondary = min(_MAX_SECONDARY_UNITS, math.isqrt(max(per_product, 0)))
     time_units = min(_MAX_TIME_UNITS, per_product // max(secondary, 1))
-    if secondary < 1 or time_units < _MIN_UNITS:
+    if secondary < 1 or time_units < min_units:
         return None
     scale = _power_of_two_scale(secondary, longest)
     dist_units = math.ceil(longest * scale)
@@ -697,8 +773,51 @@ def _scaling(objective: str, n_arcs: int, total_weight: int, longest: float,
     return _Scaling(scale, t_scale, span_coef, span_coef * span_max + span_coef, dist_units)
 
 
+def _solve_portfolio(prob: _Problem, objective: str, searches: tuple[_Search, ...], *,
+                     deadline: float, solution_limit: int | None) -> list[list[int]] | None:
+    """Run the searches one after the other and keep the best plan (None if none found)."""
+    if prob.n_targets > _PORTFOLIO_MAX_TARGETS:
+        searches = searches[:1]
+    best: list[list[int]] | None = None
+    for k, search in enumerate(searches):
+        now = time.perf_counter()
+        share = now + (deadline - now) / (len(searches) - k)
+        warm = _solve_greedy(prob, objective) if search.warm_start else None
+        routes = _solve_ortools(prob, objective, deadline=share,
+                                first_solution=search.first_solution,
+                                metaheuristic=search.metaheuristic,
+                                solution_limit=solution_limit, warm_start=warm)
+        if routes is not None and (best is None or _plan_key(prob, routes, objective)
+                                   < _plan_key(prob, best, objective)):
+            best = routes
+    return best
+
+
+def _plan_key(prob: _Problem, routes: Sequence[Sequence[int]],
+              objective: str) -> tuple[tuple[int, ...], float, float]:
+    """Sort key of a plan, smaller is better.
+
+    Served targets per priority level (highest level first, negated), then the
+    objective (total distance or makespan), then the total distance.
+    """
+    served = np.zeros(prob.n_targets, dtype=bool)
+    for route in routes:
+        served[list(route)] = True
+    levels = np.unique(prob.priority)[::-1]
+    counts = tuple(-int(np.count_nonzero(served & (prob.priority == level))) for level in levels)
+    distance = [_route_distance(prob, r, route) for r, route in enumerate(routes)]
+    total = float(sum(distance))
+    if objective == "makespan":
+        span = max((_route_duration(prob, r, route, d)
+                    for r, (route, d) in enumerate(zip(routes, distance, strict=True))),
+                   default=0.0)
+        return counts, span, total
+    return counts, total, total
+
+
 def _solve_ortools(prob: _Problem, objective: str, *, deadline: float, first_solution: str,
-                   metaheuristic: str, solution_limit: int | None) -> list[list[int]] | None:
+                   metaheuristic: str, solution_limit: int | None,
+                   warm_start: list[list[int]] | None = None) -> list[list[int]] | None:
     """Routes from the OR-Tools routing library; None when it finds no solution."""
     n_r = prob.n_robots
     trip, alone = _single_trip(prob)
@@ -709,9 +828,10 @@ def _solve_ortools(prob: _Problem, objective: str, *, deadline: float, first_sol
     if n <= 1:  # at most one target: its route is the single trip, no search needed
         if n == 1 and alone[:, active[0]].any():
             t = int(active[0])
-            cost = trip[:, t] / prob.speed + prob.service[t] if objective == "makespan" \
-                else trip[:, t]
-            routes[int(np.argmin(np.where(alone[:, t], cost, np.inf)))].append(t)
+            duration = trip[:, t] / prob.speed + prob.service[t]
+            cost = duration if objective == "makespan" else trip[:, t]
+            order = np.lexsort((trip[:, t], np.where(alone[:, t], cost, np.inf)))
+            routes[int(order[0])].append(t)
         return routes
 
     sub = prob.dist[np.ix_(active, active)]
@@ -723,7 +843,8 @@ def _solve_ortools(prob: _Problem, objective: str, *, deadline: float, first_sol
     n_arcs = n + n_r
     for scheme in ("lexicographic", "rank", "count"):
         weights = _priority_weights(prob.priority, active, scheme)
-        scaling = _scaling(objective, n_arcs, sum(weights), longest, longest_time)
+        scaling = _scaling(objective, n_arcs, sum(weights), longest, longest_time,
+                           _MIN_UNITS[scheme])
         if scaling is not None:
             break
     else:
@@ -757,39 +878,51 @@ def _solve_ortools(prob: _Problem, objective: str, *, deadline: float, first_sol
         model.AddDimensionWithVehicleCapacity(count_cb, 0, caps, True, "count")
     if any(md is not None for md in prob.max_distance):
         big = n_arcs * scaling.dist_units + 1
-        caps = [big if md is None else min(big, math.floor(md * scaling.dist_scale))
+        caps = [big if md is None else math.floor(min(big, md * scaling.dist_scale))
                 for md in prob.max_distance]
         model.AddDimensionWithVehicleCapacity(dist_cb, 0, caps, True, "distance")
     if objective == "makespan":
         service = np.zeros(n_nodes)
         service[:n] = prob.service[active]
+        finite_legs = np.where(inf_legs, 0.0, legs)
+        speeds = sorted(set(prob.speed.tolist()))
         callbacks: dict[float, int] = {}
-        for s in sorted(set(prob.speed.tolist())):
-            with np.errstate(invalid="ignore"):
-                timed = np.rint((legs / s + service[:, None]) * scaling.time_scale)
-            callbacks[s] = model.RegisterTransitMatrix(
-                np.where(inf_legs, 0, timed).astype(np.int64).tolist())
+        for s in speeds:
+            if len(speeds) * n_nodes**2 <= _MAX_MATRIX_ENTRIES:
+                timed = np.rint((finite_legs / s + service[:, None]) * scaling.time_scale)
+                callbacks[s] = model.RegisterTransitMatrix(timed.astype(np.int64).tolist())
+            else:  # many speeds on a big problem: one matrix each would not fit in memory
+                callbacks[s] = model.RegisterTransitCallback(
+                    _timed_leg(manager, finite_legs, service, s, scaling.time_scale))
         cap = n_arcs * (math.ceil(longest_time * scaling.time_scale) + 1)
         model.AddDimensionWithVehicleTransits([callbacks[float(s)] for s in prob.speed], 0, cap,
                                               True, "time")
         model.GetDimensionOrDie("time").SetGlobalSpanCostCoefficient(scaling.span_coef)
 
+    # Without bounds and infinite legs every target fits somewhere: keep them all
+    # mandatory (no disjunction), which keeps the huge drop penalties out of the
+    # objective the local search compares.
+    optional = (inf_legs.any() or any(mt is not None for mt in prob.max_targets)
+                or any(md is not None for md in prob.max_distance))
     for k, t in enumerate(active.tolist()):
-        model.AddDisjunction([index_of[k]], scaling.penalty_unit * weights[t])
+        if optional:
+            model.AddDisjunction([index_of[k]], scaling.penalty_unit * weights[t])
         barred = np.flatnonzero(~capable[:, t])
         if barred.size:  # skills, reachability, max_targets == 0 (-1, unperformed, stays)
             model.VehicleVar(index_of[k]).RemoveValues(barred.tolist())
 
-    params = pywrapcp.DefaultRoutingSearchParameters()
-    params.first_solution_strategy = _enum(routing_enums_pb2.FirstSolutionStrategy.Value,
-                                           first_solution, "first_solution")
-    params.local_search_metaheuristic = _enum(routing_enums_pb2.LocalSearchMetaheuristic.Value,
-                                              metaheuristic, "metaheuristic")
     remaining = max(deadline - time.perf_counter() - _TIME_MARGIN_S, 0.001)
-    params.time_limit.FromMilliseconds(max(1, int(remaining * 1000)))
-    if solution_limit is not None:
-        params.solution_limit = solution_limit
-    solution = model.SolveWithParameters(params)
+    params = _search_parameters(first_solution, metaheuristic, remaining, solution_limit)
+    solution = None
+    if warm_start is not None:
+        local = {int(t): k for k, t in enumerate(active)}
+        model.CloseModelWithParameters(params)
+        initial = model.ReadAssignmentFromRoutes(
+            [[index_of[local[t]] for t in route if t in local] for route in warm_start], True)
+        if initial is not None:
+            solution = model.SolveFromAssignmentWithParameters(initial, params)
+    if solution is None:
+        solution = model.SolveWithParameters(params)
     if solution is None:
         return None
     for r in range(n_r):
@@ -798,6 +931,29 @@ def _solve_ortools(prob: _Problem, objective: str, *, deadline: float, first_sol
             routes[r].append(int(active[manager.IndexToNode(index)]))
             index = solution.Value(model.NextVar(index))
     return routes
+
+
+def _timed_leg(manager: Any, legs: NDArray[np.float64], service: NDArray[np.float64],
+               speed: float, time_scale: float) -> Any:
+    """Transit callback: integer time of the leg between two routing indices."""
+    def timed(i: int, j: int) -> int:
+        a, b = manager.IndexToNode(i), manager.IndexToNode(j)
+        return round((legs[a, b] / speed + service[a]) * time_scale)
+    return timed
+
+
+def _search_parameters(first_solution: str, metaheuristic: str, seconds: float,
+                       solution_limit: int | None) -> Any:
+    """OR-Tools search parameters for one solve."""
+    params = pywrapcp.DefaultRoutingSearchParameters()
+    params.first_solution_strategy = _enum(routing_enums_pb2.FirstSolutionStrategy.Value,
+                                           first_solution, "first_solution")
+    params.local_search_metaheuristic = _enum(routing_enums_pb2.LocalSearchMetaheuristic.Value,
+                                              metaheuristic, "metaheuristic")
+    params.time_limit.FromMilliseconds(max(1, int(seconds * 1000)))
+    if solution_limit is not None:
+        params.solution_limit = solution_limit
+    return params
 
 
 def _enum(enum: Any, name: str, what: str) -> int:
@@ -884,8 +1040,9 @@ def _solve_brute_force(prob: _Problem, objective: str) -> list[list[int]]:
     for r in range(n_r):
         table: dict[int, tuple[float, tuple[int, ...]]] = {0: (0.0, ())}
         pool = [t for t in range(n_t) if prob.reachable[r, t]]
-        limit = len(pool) if prob.max_targets[r] is None else prob.max_targets[r]
-        for size in range(1, min(len(pool), limit or 0) + 1):
+        mt = prob.max_targets[r]
+        limit = len(pool) if mt is None else min(len(pool), mt)
+        for size in range(1, limit + 1):
             for subset in itertools.combinations(pool, size):
                 cost, order = min((_route_distance(prob, r, p), p)
                                   for p in itertools.permutations(subset))
