@@ -2,7 +2,13 @@
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import pytest
+
+# shared test helpers (tests/server_process.py) importable under --import-mode=importlib
+sys.path.insert(0, str(Path(__file__).parent / "tests"))
 
 
 def pytest_configure(config: pytest.Config) -> None:

@@ -2,86 +2,12 @@
 
 from __future__ import annotations
 
-import os
-import signal
-import socket
-import subprocess
-import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
-import httpx
 import numpy as np
 import pytest
-
-
-def console_script() -> str:
-    path = Path(sys.executable).parent / "surfplan"
-    if not path.exists():
-        pytest.fail(f"{path} not found: install the package first (pip install -e .)")
-    return str(path)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-class Server:
-    """One ``surfplan serve`` process; :meth:`start` again after a stop is a restart."""
-
-    def __init__(self, data_dir: Path, log_dir: Path) -> None:
-        self.data_dir = data_dir
-        self.log_dir = log_dir
-        self.proc: subprocess.Popen[bytes] | None = None
-        self.port = 0
-        self.starts = 0
-
-    @property
-    def url(self) -> str:
-        return f"http://127.0.0.1:{self.port}"
-
-    @property
-    def log_path(self) -> Path:
-        return self.log_dir / f"server-{self.starts}.log"
-
-    def start(self, timeout_s: float = 60.0) -> None:
-        self.starts += 1
-        self.port = free_port()
-        env = {k: v for k, v in os.environ.items() if not k.startswith("SURFPLAN_")}
-        with open(self.log_path, "wb") as log:
-            self.proc = subprocess.Popen(
-                [console_script(), "serve", "--host", "127.0.0.1", "--port", str(self.port),
-                 "--data-dir", str(self.data_dir), "--workers", "2"],
-                stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                raise AssertionError(f"server exited: {self.log_path.read_text()}")
-            try:
-                if httpx.get(f"{self.url}/healthz", timeout=1.0).status_code == 200:
-                    return
-            except httpx.TransportError:
-                pass
-            time.sleep(0.1)
-        raise AssertionError(f"server did not come up: {self.log_path.read_text()}")
-
-    def stop(self) -> None:
-        """Graceful stop (SIGTERM)."""
-        assert self.proc is not None
-        self.proc.send_signal(signal.SIGTERM)
-        self.proc.wait(timeout=30)
-
-    def kill(self) -> None:
-        """Abrupt stop (SIGKILL): no cleanup code runs."""
-        assert self.proc is not None
-        self.proc.send_signal(signal.SIGKILL)
-        self.proc.wait(timeout=30)
-
-    def client(self) -> httpx.Client:
-        return httpx.Client(base_url=self.url, timeout=60.0)
+from server_process import Server
 
 
 @pytest.fixture

@@ -11,7 +11,7 @@ import pytest
 # --import-mode=importlib: make rel_helpers importable from the test modules
 sys.path.insert(0, str(Path(__file__).parent))
 
-from rel_helpers import Server
+from server_process import Server
 
 
 @pytest.fixture(scope="session", autouse=True)

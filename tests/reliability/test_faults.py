@@ -12,7 +12,8 @@ from typing import Any
 import httpx
 import pytest
 from fastapi.testclient import TestClient
-from rel_helpers import GOOD_ROUTE, Server, terrain
+from rel_helpers import GOOD_ROUTE, terrain
+from server_process import Server
 
 from service.app import create_app
 from service.settings import Settings

@@ -9,7 +9,8 @@ from pathlib import Path
 from typing import Any
 
 import httpx
-from rel_helpers import GOOD_ROUTE, Server, terrain
+from rel_helpers import GOOD_ROUTE, terrain
+from server_process import Server
 
 
 def _points(n: int, extent: int) -> list[list[float]]:
