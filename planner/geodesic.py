@@ -157,7 +157,12 @@ class SurfaceSolver:
         xyz : (K, 3) float64, nan rows where the status is not ``"ok"``
         status : list of ``"ok"``, ``"outside_map"`` or ``"in_obstacle"``
         """
-        xy = check_query_points(points)
+        _, xyz, status = self._classify(check_query_points(points))
+        return xyz, status
+
+    def _classify(self, xy: NDArray[np.float64]
+                  ) -> tuple[NDArray[np.int64], NDArray[np.float64], list[str]]:
+        """Faces (of the whole mesh), surface points and statuses of validated ``xy``."""
         loc = self._locator.locate(xy)
         status = np.where(loc.face < 0, "outside_map",
                           np.where(loc.passable, "ok", "in_obstacle")).astype(object)
@@ -168,7 +173,7 @@ class SurfaceSolver:
                                         shapely.points(xy)) <= 1e-9 * self._scale
             status[(status == "ok") & inside & ~near_rim] = "in_obstacle"
         xyz = np.where((status == "ok")[:, None], loc.xyz, np.nan)
-        return xyz, [str(s) for s in status]
+        return loc.face, xyz, [str(s) for s in status]
 
     def locate(self, points: ArrayLike) -> NDArray[np.float64]:
         """Drop points onto the surface.
@@ -186,8 +191,7 @@ class SurfaceSolver:
 
     def _snap(self, points: ArrayLike, what: str) -> _Snapped:
         xy = check_query_points(points, what)
-        loc = self._locator.locate(xy)
-        xyz, status = self.classify(xy)
+        face, xyz, status = self._classify(xy)
         for i, s in enumerate(status):
             if s == "outside_map":
                 raise OutsideMap(f"{what}[{i}] {xy[i].tolist()} lies outside the map",
@@ -195,7 +199,7 @@ class SurfaceSolver:
             if s == "in_obstacle":
                 raise InObstacle(f"{what}[{i}] {xy[i].tolist()} lies inside an obstacle or an "
                                  f"impassable area", {"field": what, "index": i})
-        return _Snapped(face=self._to_pass[loc.face], xyz=xyz)
+        return _Snapped(face=self._to_pass[face], xyz=xyz)
 
     # ----------------------------------------------------------------- queries
     def route(self, a: ArrayLike, b: ArrayLike, *, method: str = "extended") -> SurfacePath:
@@ -287,7 +291,7 @@ class SurfaceSolver:
         dist, pred = self._steiner.search(pts.face, pts.xyz)
         assert pred is not None
         out = np.full((s, d), np.inf)
-        done: dict[tuple[int, int], float] = {}
+        done: dict[tuple[tuple[int, ...], tuple[int, ...]], float] = {}
         keys = [tuple(p) for p in np.round(pts.xyz / self._scale * 1e12).astype(np.int64)]
         for i in range(s):
             for j in range(d):
@@ -299,7 +303,7 @@ class SurfaceSolver:
                     continue
                 if _canonical_flip(pts.xyz[qa], pts.xyz[qb]):
                     qa, qb = qb, qa
-                key = (hash(keys[qa]), hash(keys[qb]))
+                key = (keys[qa], keys[qb])
                 if key in done:
                     out[i, j] = done[key]
                     continue
