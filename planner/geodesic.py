@@ -287,7 +287,13 @@ class SurfaceSolver:
                           1e-12 * self._scale, axis=2)
             out[same | (out < 1e-200)] = 0.0
             return out
-        pts = _Snapped(np.concatenate([src.face, dst.face]), np.concatenate([src.xyz, dst.xyz]))
+        # one search per distinct query row: a square matrix searches its points once
+        if destinations is None:
+            pts, offset = src, 0
+        else:
+            pts = _Snapped(np.concatenate([src.face, dst.face]),
+                           np.concatenate([src.xyz, dst.xyz]))
+            offset = s
         dist, pred = self._steiner.search(pts.face, pts.xyz)
         assert pred is not None
         out = np.full((s, d), np.inf)
@@ -297,7 +303,7 @@ class SurfaceSolver:
             for j in range(d):
                 if deadline is not None and time.monotonic() > deadline:
                     raise SolveTimeout("the distance matrix did not finish within its time bound")
-                qa, qb = i, s + j
+                qa, qb = i, offset + j
                 if keys[qa] == keys[qb]:
                     out[i, j] = 0.0
                     continue

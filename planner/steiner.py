@@ -132,7 +132,7 @@ def steiner_graph(topo: MeshTopology, k: int = 2) -> SearchGraph:
     SearchGraph
     """
     verts, faces, edges = topo.vertices, topo.faces, topo.edges
-    n, m, e = len(verts), len(faces), len(edges)
+    n, e = len(verts), len(edges)
     t = (np.arange(1, k + 1) / (k + 1))[None, :, None]  # (1, k, 1)
     edge_pts = verts[edges[:, 0]][:, None, :] * (1 - t) + verts[edges[:, 1]][:, None, :] * t
     positions = np.concatenate([verts, edge_pts.reshape(-1, 3)])
@@ -163,7 +163,6 @@ def steiner_graph(topo: MeshTopology, k: int = 2) -> SearchGraph:
     w = np.linalg.norm(positions[u] - positions[v], axis=1)
     total = n + e * k
     indptr, indices, data = _csr(total, u, v, w)
-    del m
     return SearchGraph(n_nodes=total, positions=positions, indptr=indptr, indices=indices,
                        weights=data, face_nodes=face_nodes)
 

@@ -48,15 +48,6 @@ class MeshTopology:
             "edges", "face_edges", "edge_faces", "corner_angles", "vertex_angle",
             "rim_vertex", "vertex_faces_ptr", "vertex_faces")))
 
-    def saddle_or_rim(self, tol: float = 1e-9) -> NDArray[np.bool_]:
-        """Vertices where a shortest path may bend: total angle above 2π, or on the rim.
-
-        Returns
-        -------
-        mask : (N,) bool
-        """
-        return self.rim_vertex | (self.vertex_angle > 2.0 * np.pi + tol)
-
 
 def build_topology(vertices: NDArray[np.float64], faces: NDArray[np.int64]) -> MeshTopology:
     """Compute the adjacency of a (validated, manifold) triangle mesh.
