@@ -4,26 +4,31 @@
 adjacency, Steiner graph, edge graph) so the service can cache one per map;
 :func:`shortest_path` and :func:`distance_matrix` are one-shot wrappers.
 
-Method ``"extended"`` (the default) answers the shortest path *on the
-surface*: a Steiner-graph Dijkstra seeds a channel of faces from each end,
-every channel is unfolded and funnelled, bends that are not at saddle or rim
-vertices are removed by rerouting, and the shortest result wins
-(see :mod:`planner.channel`).  Method ``"dijkstra"`` is the traditional
-baseline of the paper (Algorithm 1): Dijkstra over mesh edges with 3-D
-Euclidean lengths.
+Method ``"extended"`` (the default) answers the exact shortest path *on the
+surface*: a window search (:mod:`planner.exact`) unfolds cones of straight rays
+face by face from the source, bends only at saddle and rim vertices, and runs
+in A* order towards the target, so it touches little more than the ellipse
+round the answer; the chain of faces it found is then funnelled into the 3-D
+polyline.  ``effort="fast"`` matrices instead refine the two Steiner-graph
+seeds of each pair (:mod:`planner.channel`): a true surface path, usually the
+geodesic, never shorter.  Method ``"dijkstra"`` is the traditional baseline of
+the paper (Algorithm 1): Dijkstra over mesh edges with 3-D Euclidean lengths.
 
 Notes
 -----
 Method after Surface Optimal Path Planning Using an Extended Dijkstra
 Algorithm (IEEE Access, 2020); the channel/funnel form follows Lee and
 Preparata (1984); the bend rule follows the characterisation of shortest
-paths on polyhedra (Mitchell, Mount and Papadimitriou 1987).
+paths on polyhedra (Mitchell, Mount and Papadimitriou 1987); the window search
+follows Chen and Han (1990) with the filter of Xin and Wang (2009).
 """
 
 from __future__ import annotations
 
+import os
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,6 +37,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from planner.channel import channel_from_nodes
 from planner.errors import InObstacle, InvalidInput, OutsideMap, SolveTimeout, Unreachable
+from planner.exact import exact_search
 from planner.locate import FaceLocator
 from planner.mesh import TerrainMesh
 from planner.refine import improve_sides, refine, route_length
@@ -94,6 +100,11 @@ class SurfaceSolver:
         How many of the best distinct channels get side flips.
     max_flips : int
         Side flips tried per round, most promising first (by the angle test).
+    threads : int, optional
+        Threads a matrix spreads its pairs over (default: the usable cores, at most 4).
+
+    The seed parameters serve ``effort="fast"`` matrices; routes and exact
+    matrices use the exact window search of :mod:`planner.exact`.
 
     Examples
     --------
@@ -109,8 +120,9 @@ class SurfaceSolver:
 
     def __init__(self, terrain: TerrainMesh, *, steiner_points: int = 2, max_via: int = 10,
                  via_slack: float = 0.3, via_rings: int = 2, n_improve: int = 1,
-                 max_flips: int = 24) -> None:
+                 max_flips: int = 24, threads: int | None = None) -> None:
         self.terrain = terrain
+        self.threads = int(threads) if threads is not None else _default_threads()
         self.n_improve = int(n_improve)
         self.max_flips = int(max_flips)
         self.max_via = int(max_via)
@@ -227,26 +239,12 @@ class SurfaceSolver:
         flip = _canonical_flip(ends.xyz[0], ends.xyz[1])
         if flip:
             ends = _Snapped(ends.face[::-1].copy(), ends.xyz[::-1].copy())
-        # Dijkstra pruned at a multiple of the straight distance; widened until
-        # the other end is reached (a surface path is never shorter than straight)
-        straight = float(np.linalg.norm(ends.xyz[1] - ends.xyz[0]))
-        limit = 1.5 * straight + 1e-9 * self._scale
-        while True:
-            bounded = limit < 64.0 * self._scale
-            dist, pred = self._steiner.search(ends.face, ends.xyz,
-                                              limit=limit if bounded else np.inf)
-            reach, _ = self._steiner.gather(dist[:1], ends.face[1:], ends.xyz[1:])
-            # vias may use nodes up to the seed length plus the slack: keep them inside
-            if not bounded or reach[0, 0] * (1.0 + self.via_slack) < limit:
-                break
-            limit *= 2.0
-        assert pred is not None
-        route = self._refine_pair(dist, pred, ends, 0, 1)
-        if route is None:
+        dist, channel = self._exact_pair(int(ends.face[0]), ends.xyz[0], int(ends.face[1]),
+                                         ends.xyz[1], path=True)
+        if not np.isfinite(dist) or channel is None:
             raise Unreachable("no passable path joins the two points")
         t = self.topology
-        length, pts = route_length(t.vertices, t.faces, route.channel, ends.xyz[0],
-                                   ends.xyz[1])[:2]
+        length, pts = route_length(t.vertices, t.faces, channel, ends.xyz[0], ends.xyz[1])[:2]
         pts = pts[::-1].copy() if flip else pts
         return SurfacePath(distance=float(length), points=pts, method="extended")
 
@@ -287,22 +285,19 @@ class SurfaceSolver:
                           1e-12 * self._scale, axis=2)
             out[same | (out < 1e-200)] = 0.0
             return out
-        # one search per distinct query row: a square matrix searches its points once
         if destinations is None:
             pts, offset = src, 0
         else:
             pts = _Snapped(np.concatenate([src.face, dst.face]),
                            np.concatenate([src.xyz, dst.xyz]))
             offset = s
-        dist, pred = self._steiner.search(pts.face, pts.xyz)
-        assert pred is not None
-        out = np.full((s, d), np.inf)
-        done: dict[tuple[tuple[int, ...], tuple[int, ...]], float] = {}
+        # each distinct pair once, its ends in canonical order (the matrix is symmetric)
         keys = [tuple(p) for p in np.round(pts.xyz / self._scale * 1e12).astype(np.int64)]
+        cells: dict[tuple[tuple[int, ...], tuple[int, ...]], list[tuple[int, int]]] = {}
+        ends: dict[tuple[tuple[int, ...], tuple[int, ...]], tuple[int, int]] = {}
+        out = np.full((s, d), np.inf)
         for i in range(s):
             for j in range(d):
-                if deadline is not None and time.monotonic() > deadline:
-                    raise SolveTimeout("the distance matrix did not finish within its time bound")
                 qa, qb = i, offset + j
                 if keys[qa] == keys[qb]:
                     out[i, j] = 0.0
@@ -310,16 +305,109 @@ class SurfaceSolver:
                 if _canonical_flip(pts.xyz[qa], pts.xyz[qb]):
                     qa, qb = qb, qa
                 key = (keys[qa], keys[qb])
-                if key in done:
-                    out[i, j] = done[key]
-                    continue
-                route = self._refine_pair(dist, pred, pts, qa, qb, full=effort != "fast")
-                value = np.inf if route is None else route.length
-                done[key] = value
+                cells.setdefault(key, []).append((i, j))
+                ends.setdefault(key, (qa, qb))
+        pairs = list(ends.items())
+        if effort == "fast":
+            dist, pred = self._steiner.search(pts.face, pts.xyz)
+            assert pred is not None
+
+            def solve(qa: int, qb: int) -> float:
+                route = self._refine_pair(dist, pred, pts, qa, qb, full=False)
+                return np.inf if route is None else route.length
+        else:
+            def solve(qa: int, qb: int) -> float:
+                return self._exact_pair(int(pts.face[qa]), pts.xyz[qa], int(pts.face[qb]),
+                                        pts.xyz[qb], path=False)[0]
+
+        def run(chunk: list[tuple[tuple[tuple[int, ...], tuple[int, ...]], tuple[int, int]]]
+                ) -> list[float]:
+            values = []
+            for _, (qa, qb) in chunk:
+                if deadline is not None and time.monotonic() > deadline:
+                    raise SolveTimeout("the distance matrix did not finish within its time bound")
+                values.append(solve(qa, qb))
+            return values
+
+        n_run = max(1, min(self.threads, len(pairs)))
+        if n_run == 1:
+            values = run(pairs)
+        else:
+            # the kernels release the GIL: pairs run side by side, interleaved so
+            # that near and far pairs spread evenly over the threads
+            chunks = [pairs[k::n_run] for k in range(n_run)]
+            with ThreadPoolExecutor(max_workers=n_run) as pool:
+                parts = list(pool.map(run, chunks))
+            values = [0.0] * len(pairs)
+            for k, part in enumerate(parts):
+                values[k::n_run] = part
+        for (key, _), value in zip(pairs, values, strict=True):
+            for i, j in cells[key]:
                 out[i, j] = value
         return out
 
     # ---------------------------------------------------------------- internals
+    def _holding(self, face: int, p: NDArray[np.float64]) -> tuple[NDArray[np.int64], int]:
+        """Faces holding surface point ``p`` of ``face`` (its fan at a vertex) and the vertex."""
+        t = self.topology
+        bary = _bary(t.vertices[t.faces[face]], p)
+        k = int(np.argmax(bary))
+        if bary[k] >= 1.0 - 1e-9:
+            v = int(t.faces[face, k])
+            return t.vertex_faces[t.vertex_faces_ptr[v]:t.vertex_faces_ptr[v + 1]], v
+        k = int(np.argmin(bary))
+        if bary[k] <= 1e-9:
+            e = t.face_edges[face, (k + 1) % 3]  # the edge opposite corner k
+            other = t.edge_faces[e]
+            return other[other >= 0].astype(np.int64), -1
+        return np.array([face], dtype=np.int64), -1
+
+    def _exact_pair(self, fa: int, a: NDArray[np.float64], fb: int, b: NDArray[np.float64], *,
+                    path: bool) -> tuple[float, NDArray[np.int64] | None]:
+        """Exact distance from ``a`` (in face ``fa``) to ``b`` and, if asked, its channel."""
+        t = self.topology
+        src_faces, src_vertex = self._holding(fa, a)
+        bary = _bary(t.vertices[t.faces[fb]], b)
+        k = int(np.argmax(bary))
+        tv = int(t.faces[fb, k]) if bary[k] >= 1.0 - 1e-9 else -1
+        res = exact_search(t.vertices, t.faces, t.face_edges, t.edge_faces, t.vertex_faces_ptr,
+                           t.vertex_faces, t.vertex_angle, t.corner_angles, t.rim_vertex,
+                           src_faces, a, src_vertex, np.array([fb], dtype=np.int64),
+                           bary[None, :], np.array([tv], dtype=np.int64), np.inf, b)
+        t_dist, v_dist, t_win, t_src, v_win, v_src, w_edge, w_parent, _ = res
+        at_vertex = tv >= 0 and v_dist[tv] <= t_dist[0]
+        dist = float(v_dist[tv] if at_vertex else t_dist[0])
+        if not path or not np.isfinite(dist):
+            return dist, None
+        n = t.vertices.shape[0]
+        rev: list[int] = []
+        if at_vertex:
+            rev.append(tv)
+            win, ps = int(v_win[tv]), int(v_src[tv])
+        else:
+            win, ps = int(t_win[0]), int(t_src[0])
+        for _ in range(n + 1):
+            while win >= 0:
+                rev.append(n + int(w_edge[win]))
+                win = int(w_parent[win])
+            if ps < 0 or ps == src_vertex:
+                break
+            rev.append(ps)
+            win, ps = int(v_win[ps]), int(v_src[ps])
+        if src_vertex >= 0:
+            rev.append(src_vertex)
+        channel = channel_from_nodes(t, n, 1, rev[::-1], fa, fb, self._scratch())
+        if channel is None:
+            # not seen in tests; should it happen, the seeded refinement gives the geometry
+            ends = _Snapped(np.array([fa, fb]), np.stack([a, b]))
+            sdist, pred = self._steiner.search(ends.face, ends.xyz)
+            assert pred is not None
+            route = self._refine_pair(sdist, pred, ends, 0, 1)
+            return (dist, None) if route is None else (min(dist, route.length), route.channel)
+        final, _ = refine(t.vertices, t.faces, t.face_edges, t.edge_faces, t.edges,
+                          t.corner_angles, t.vertex_angle, channel, a, b, self._scratch())
+        return dist, final
+
     def _tree_nodes(self, pred: NDArray[np.int32], row: int, node: int) -> list[int]:
         """Graph nodes from the query of ``row`` to ``node`` (query excluded)."""
         graph_n = self._steiner.n_nodes
@@ -473,6 +561,26 @@ def _point(p: ArrayLike, what: str) -> NDArray[np.float64]:
     if len(arr) != 1:
         raise InvalidInput(f"{what} must be one [x, y] point", {"field": what})
     return arr[0]
+
+
+def _default_threads() -> int:
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        cores = os.cpu_count() or 1
+    return max(1, min(cores, 4))
+
+
+def _bary(tri: NDArray[np.float64], p: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Barycentric coordinates of ``p`` in triangle ``tri`` (3, 3), clipped to the face."""
+    e1, e2, r = tri[1] - tri[0], tri[2] - tri[0], p - tri[0]
+    a11, a12, a22 = e1 @ e1, e1 @ e2, e2 @ e2
+    b1, b2 = r @ e1, r @ e2
+    det = a11 * a22 - a12 * a12
+    u = (b1 * a22 - b2 * a12) / det
+    w = (a11 * b2 - a12 * b1) / det
+    out = np.clip(np.array([1.0 - u - w, u, w]), 0.0, 1.0)
+    return out / out.sum()
 
 
 def _canonical_flip(a: NDArray[np.float64], b: NDArray[np.float64]) -> bool:

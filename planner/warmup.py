@@ -28,6 +28,7 @@ def warmup() -> float:
     solver = SurfaceSolver(terrain_from_heightmap(z, 1.0))
     solver.route([0.0, 0.0], [3.0, 3.0])
     solver.matrix([[0.0, 0.0], [3.0, 0.5], [0.2, 2.9]])
+    solver.matrix([[0.0, 0.0], [3.0, 0.5], [0.2, 2.9]], effort="fast")
     return time.perf_counter() - began
 
 

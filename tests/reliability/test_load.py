@@ -17,6 +17,12 @@ def _points(n: int, extent: int) -> list[list[float]]:
     return [[1.0 + (i * 7) % (extent - 2), 1.0 + (i * 13) % (extent - 2)] for i in range(n)]
 
 
+def _spread(n: int, extent: int) -> list[list[float]]:
+    """``n`` distinct points over the map (an additive recurrence, no repeats)."""
+    return [[1.0 + (extent - 3) * ((i * 0.6180339887) % 1.0),
+             1.0 + (extent - 3) * ((i * 0.7548776662) % 1.0)] for i in range(n)]
+
+
 def test_concurrent_clients_on_cached_map(server: Server) -> None:
     with server.client() as c:
         r = c.post("/v1/maps", json=terrain("load"))
@@ -105,7 +111,7 @@ def test_saturated_pool_answers_503_not_hang(tmp_path: Path) -> None:
         def run_heavy() -> None:
             t0 = time.monotonic()
             with httpx.Client(base_url=srv.url, timeout=60) as c2:
-                r = c2.post(f"/v1/maps/{big}/matrix", json={"sources": _points(40, 40)})
+                r = c2.post(f"/v1/maps/{big}/matrix", json={"sources": _spread(200, 40)})
             heavy.update(status=r.status_code, body=r.json(), dt=time.monotonic() - t0)
 
         t = threading.Thread(target=run_heavy)

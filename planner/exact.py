@@ -1,0 +1,668 @@
+"""Exact surface distances by window propagation from one source.
+
+A *window* is a cone of straight rays from a pseudo-source (the source, or a
+pivot vertex: saddle, flat or rim vertex, where shortest paths may bend),
+unfolded face by face: it crosses an edge over an interval, and the distance of
+a point in it is the pseudo-source's distance plus the straight length in the
+unfolding.  Windows are taken from a heap by their nearest point, so every
+vertex's distance is final when it is popped, and a pivot then becomes a
+pseudo-source for the faces round it.  A window is dropped when an end vertex of
+its edge already reaches the whole interval more cheaply (the filter of Xin and
+Wang's improved Chen-Han algorithm, 2009); this keeps the count of windows near
+linear in practice while the answer stays exact.
+
+The search stops when every target's distance is final (no window left nearer
+than it), so one search answers a source against many targets at once.  Given
+one ``goal``, entries are keyed by their distance plus the straight 3-D
+distance to the goal (a lower bound of the rest, so the order is A*'s and the
+answer stays exact): the search then covers little more than the ellipse
+round the answer.  It
+loops over windows, never over the mesh, and holds no Python objects
+(``nogil``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+__all__ = ["exact_search"]
+
+_INF = np.inf
+_RAY_TOL = 1e-12  # relative slack of the inside-the-cone tests
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _cross(ax: float, ay: float, bx: float, by: float) -> float:
+    return ax * by - ay * bx
+
+
+@njit(cache=True, nogil=True)
+def _seg_dist(px: float, py: float, qx: float, qy: float) -> float:
+    """Distance from the origin to segment PQ."""
+    dx, dy = qx - px, qy - py
+    l2 = dx * dx + dy * dy
+    t = 0.0
+    if l2 > 0.0:
+        t = min(max(-(px * dx + py * dy) / l2, 0.0), 1.0)
+    x, y = px + t * dx, py + t * dy
+    return np.sqrt(x * x + y * y)
+
+
+@njit(cache=True, nogil=True)
+def _ray_hit(dx: float, dy: float, ax: float, ay: float, bx: float, by: float
+             ) -> tuple[float, float]:
+    """Where the ray from the origin along D meets segment AB (clamped to it)."""
+    ca = _cross(dx, dy, ax, ay)
+    cb = _cross(dx, dy, bx, by)
+    den = ca - cb
+    t = 0.5 if den == 0.0 else min(max(ca / den, 0.0), 1.0)
+    return ax + t * (bx - ax), ay + t * (by - ay)
+
+
+@njit(cache=True, nogil=True)
+def _edge_of(faces: NDArray[np.int64], face_edges: NDArray[np.int64], g: int, u: int,
+             v: int) -> int:
+    for k in range(3):
+        a, b = faces[g, k], faces[g, (k + 1) % 3]
+        if (a == u and b == v) or (a == v and b == u):
+            return face_edges[g, k]
+    return -1
+
+
+@njit(cache=True, nogil=True)
+def _grow_i(a: NDArray[np.int64], n: int) -> NDArray[np.int64]:
+    out = np.empty(2 * a.shape[0], dtype=np.int64)
+    out[:n] = a[:n]
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _heap_push(keys: NDArray[np.float64], items: NDArray[np.int64], n: int, key: float,
+               item: int) -> tuple[NDArray[np.float64], NDArray[np.int64], int]:
+    if n == keys.shape[0]:
+        k2 = np.empty(2 * n)
+        k2[:n] = keys[:n]
+        keys = k2
+        items = _grow_i(items, n)
+    i = n
+    while i > 0:
+        p = (i - 1) >> 1
+        if keys[p] <= key:
+            break
+        keys[i] = keys[p]
+        items[i] = items[p]
+        i = p
+    keys[i] = key
+    items[i] = item
+    return keys, items, n + 1
+
+
+@njit(cache=True, nogil=True)
+def _heap_pop(keys: NDArray[np.float64], items: NDArray[np.int64], n: int
+              ) -> tuple[float, int, int]:
+    key, item = keys[0], items[0]
+    n -= 1
+    if n > 0:
+        lk, li = keys[n], items[n]
+        i = 0
+        while True:
+            c = 2 * i + 1
+            if c >= n:
+                break
+            if c + 1 < n and keys[c + 1] < keys[c]:
+                c += 1
+            if keys[c] >= lk:
+                break
+            keys[i] = keys[c]
+            items[i] = items[c]
+            i = c
+        keys[i] = lk
+        items[i] = li
+    return key, item, n
+
+
+@njit(cache=True, nogil=True)
+def _grow_store(geo: NDArray[np.float64], wi: NDArray[np.int64], sig: NDArray[np.float64],
+                n: int) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.float64]]:
+    g2 = np.empty((2 * n, geo.shape[1]))
+    g2[:n] = geo[:n]
+    i2 = np.empty((2 * n, wi.shape[1]), dtype=np.int64)
+    i2[:n] = wi[:n]
+    s2 = np.empty(2 * n)
+    s2[:n] = sig[:n]
+    return g2, i2, s2
+
+
+@njit(cache=True, nogil=True)
+def _angle2(ux: float, uy: float, wx: float, wy: float) -> float:
+    """Angle between two plane vectors, 0 when either is zero."""
+    nu = np.sqrt(ux * ux + uy * uy)
+    nw = np.sqrt(wx * wx + wy * wy)
+    if nu == 0.0 or nw == 0.0:
+        return 0.0
+    c = (ux * wx + uy * wy) / (nu * nw)
+    return np.arccos(min(max(c, -1.0), 1.0))
+
+
+@njit(cache=True, nogil=True)
+def _face_frame(verts: NDArray[np.float64], faces: NDArray[np.int64], f: int,
+                pos: NDArray[np.float64]) -> None:
+    """Lay face ``f`` in the plane: corner 0 at the origin, corner 1 on +x."""
+    p0, p1, p2 = verts[faces[f, 0]], verts[faces[f, 1]], verts[faces[f, 2]]
+    d01 = np.sqrt(np.sum((p1 - p0) ** 2))
+    l02 = np.sum((p2 - p0) ** 2)
+    l12 = np.sum((p2 - p1) ** 2)
+    x2 = (l02 - l12 + d01 * d01) / (2.0 * d01)
+    pos[0, 0], pos[0, 1] = 0.0, 0.0
+    pos[1, 0], pos[1, 1] = d01, 0.0
+    pos[2, 0], pos[2, 1] = x2, np.sqrt(max(l02 - x2 * x2, 0.0))
+
+
+@njit(cache=True, nogil=True)
+def _to_goal(p: NDArray[np.float64], goal: NDArray[np.float64]) -> float:
+    """Straight 3-D distance to the goal: a lower bound of the rest (0 without one)."""
+    if np.isnan(goal[0]):
+        return 0.0
+    return np.sqrt(np.sum((p - goal) ** 2))
+
+
+@njit(cache=True, nogil=True)
+def _window_key(verts: NDArray[np.float64], a: int, b: int, sigma: float, ax: float, ay: float,
+                bx: float, by: float, lx: float, ly: float, rx: float, ry: float,
+                goal: NDArray[np.float64]) -> float:
+    """Lower bound of any path through the window: nearest point, plus the goal bound."""
+    key = sigma + _seg_dist(lx, ly, rx, ry)
+    if np.isnan(goal[0]):
+        return key
+    ab = np.sqrt((bx - ax) ** 2 + (by - ay) ** 2)
+    tl = np.sqrt((lx - ax) ** 2 + (ly - ay) ** 2) / ab
+    tr = np.sqrt((rx - ax) ** 2 + (ry - ay) ** 2) / ab
+    pa, pb = verts[a], verts[b]
+    p = pa + tl * (pb - pa)
+    d = (pa + tr * (pb - pa)) - p
+    dd = np.sum(d * d)
+    t = 0.0
+    if dd > 0.0:
+        t = min(max(np.sum((goal - p) * d) / dd, 0.0), 1.0)
+    return key + np.sqrt(np.sum((p + t * d - goal) ** 2))
+
+
+@njit(cache=True, nogil=True)
+def _arrival_side(faces: NDArray[np.int64], face_edges: NDArray[np.int64],
+                  edge_faces: NDArray[np.int64], corner_angles: NDArray[np.float64], c: int,
+                  g: int, a: int, b: int, alpha_a: float, alpha_b: float, f1: int, x1: int,
+                  ang1: float) -> int:
+    """Side of a window's ray into ``c`` on which the best path reaches ``c``.
+
+    The window arrives at ``c`` inside face ``g`` through portal (a, b), at
+    ``alpha_a`` from edge (c, a) and ``alpha_b`` from edge (c, b); the best path
+    arrives in face ``f1`` at ``ang1`` from edge (c, x1).  Returns 0 when that
+    arrival is within π round ``c`` on the side of ``a``, 1 on the side of
+    ``b``, -1 otherwise.
+    """
+    if f1 == g:
+        beta = alpha_a - ang1 if x1 == a else ang1 - alpha_b
+        return 0 if beta > 0.0 else 1
+    for side in range(2):
+        x = a if side == 0 else b
+        phi = alpha_a if side == 0 else alpha_b
+        cur = g
+        for _ in range(256):
+            e = _edge_of(faces, face_edges, cur, c, x)
+            nxt = edge_faces[e, 0] if edge_faces[e, 0] != cur else edge_faces[e, 1]
+            if nxt < 0:
+                break
+            y = faces[nxt, 0] + faces[nxt, 1] + faces[nxt, 2] - c - x
+            corner = 0.0
+            for k in range(3):
+                if faces[nxt, k] == c:
+                    corner = corner_angles[nxt, k]
+            if nxt == f1:
+                beta = phi + ang1 if x1 == x else phi + corner - ang1
+                if beta <= np.pi:
+                    return side
+                break
+            phi += corner
+            if phi >= np.pi:
+                break
+            cur = nxt
+            x = y
+    return -1
+
+
+@njit(cache=True, nogil=True)
+def _emit_shadow(verts, faces, face_edges, edge_faces, corner_angles, vertex_angle, v, sigma,
+                 g0, x, alpha, t_ptr, t_idx, t_bary, t_dist, t_win, t_src, v_dist, v_win, v_src,
+                 v_in, v_ang, pivot, pos, geo, wi, w_sigma, n_win, hkeys, hitems,
+                 n_heap, goal):
+    """Windows from saddle ``v`` into its shadow only.
+
+    A shortest path through a saddle leaves it at least π away from its
+    arrival direction on both sides: the wedge from π to (total angle - π),
+    measured round ``v`` from the arrival direction (which lies ``alpha`` from
+    the edge to ``x`` inside face ``g0``).
+    """
+    lo, hi = np.pi, vertex_angle[v] - np.pi
+    if hi <= lo:
+        return n_win, n_heap, geo, wi, w_sigma, hkeys, hitems
+    phi = alpha
+    cur = g0
+    for _ in range(256):
+        e = _edge_of(faces, face_edges, cur, v, x)
+        nxt = edge_faces[e, 0] if edge_faces[e, 0] != cur else edge_faces[e, 1]
+        if nxt < 0:
+            break
+        y = faces[nxt, 0] + faces[nxt, 1] + faces[nxt, 2] - v - x
+        kv, kx, ky = 0, 0, 0
+        for k in range(3):
+            if faces[nxt, k] == v:
+                kv = k
+            elif faces[nxt, k] == x:
+                kx = k
+            else:
+                ky = k
+        phi1 = phi + corner_angles[nxt, kv]
+        if phi1 > lo and phi < hi:
+            _face_frame(verts, faces, nxt, pos)
+            ox, oy = pos[kv, 0], pos[kv, 1]
+            xx, xy = pos[kx, 0] - ox, pos[kx, 1] - oy
+            yx, yy = pos[ky, 0] - ox, pos[ky, 1] - oy
+            sgn = 1.0 if _cross(xx, xy, yx, yy) > 0.0 else -1.0
+            nx = np.sqrt(xx * xx + xy * xy)
+            ux, uy = xx / nx, xy / nx
+            t0 = sgn * (max(lo, phi) - phi)
+            t1 = sgn * (min(hi, phi1) - phi)
+            d0x, d0y = ux * np.cos(t0) - uy * np.sin(t0), ux * np.sin(t0) + uy * np.cos(t0)
+            d1x, d1y = ux * np.cos(t1) - uy * np.sin(t1), ux * np.sin(t1) + uy * np.cos(t1)
+            p0x, p0y = _ray_hit(d0x, d0y, xx, xy, yx, yy)
+            p1x, p1y = _ray_hit(d1x, d1y, xx, xy, yx, yy)
+            # vertices straight along the wedge's edges, targets inside it
+            for vv, ang, px, py in ((x, phi, xx, xy), (y, phi1, yx, yy)):
+                if lo <= ang <= hi:
+                    d = sigma + np.sqrt(px * px + py * py)
+                    if d < v_dist[vv]:
+                        v_dist[vv] = d
+                        v_win[vv] = -1
+                        v_src[vv] = v
+                        v_in[vv, 0], v_in[vv, 1] = nxt, v
+                        v_ang[vv] = 0.0
+                        if pivot[vv]:
+                            hkeys, hitems, n_heap = _heap_push(
+                                hkeys, hitems, n_heap, d + _to_goal(verts[vv], goal), -vv - 1)
+            for q in range(t_ptr[nxt], t_ptr[nxt + 1]):
+                j = t_idx[q]
+                qx = t_bary[j, 0] * pos[0, 0] + t_bary[j, 1] * pos[1, 0] + \
+                    t_bary[j, 2] * pos[2, 0] - ox
+                qy = t_bary[j, 0] * pos[0, 1] + t_bary[j, 1] * pos[1, 1] + \
+                    t_bary[j, 2] * pos[2, 1] - oy
+                if sgn * _cross(d0x, d0y, qx, qy) >= 0.0 and \
+                        sgn * _cross(qx, qy, d1x, d1y) >= 0.0:
+                    d = sigma + np.sqrt(qx * qx + qy * qy)
+                    if d < t_dist[j]:
+                        t_dist[j] = d
+                        t_win[j] = -1
+                        t_src[j] = v
+            e2 = _edge_of(faces, face_edges, nxt, x, y)
+            into = edge_faces[e2, 0] if edge_faces[e2, 0] != nxt else edge_faces[e2, 1]
+            if into >= 0:
+                if _cross(yx, yy, xx, xy) > 0.0:
+                    ia, ib = x, y
+                    ax_, ay_, bx_, by_ = xx, xy, yx, yy
+                    lx, ly, rx, ry = p0x, p0y, p1x, p1y
+                else:
+                    ia, ib = y, x
+                    ax_, ay_, bx_, by_ = yx, yy, xx, xy
+                    lx, ly, rx, ry = p1x, p1y, p0x, p0y
+                if _cross(rx, ry, lx, ly) > 0.0:
+                    if n_win == geo.shape[0]:
+                        geo, wi, w_sigma = _grow_store(geo, wi, w_sigma, n_win)
+                    geo[n_win, 0], geo[n_win, 1], geo[n_win, 2], geo[n_win, 3] = \
+                        ax_, ay_, bx_, by_
+                    geo[n_win, 4], geo[n_win, 5], geo[n_win, 6], geo[n_win, 7] = lx, ly, rx, ry
+                    wi[n_win, 0], wi[n_win, 1], wi[n_win, 2] = ia, ib, e2
+                    wi[n_win, 3], wi[n_win, 4], wi[n_win, 5] = into, -1, v
+                    w_sigma[n_win] = sigma
+                    key = _window_key(verts, ia, ib, sigma, ax_, ay_, bx_, by_, lx, ly, rx, ry,
+                                      goal)
+                    hkeys, hitems, n_heap = _heap_push(hkeys, hitems, n_heap, key, n_win)
+                    n_win += 1
+        if phi1 >= hi:
+            break
+        phi = phi1
+        cur = nxt
+        x = y
+    return n_win, n_heap, geo, wi, w_sigma, hkeys, hitems
+
+
+@njit(cache=True, nogil=True)
+def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
+                 face_edges: NDArray[np.int64], edge_faces: NDArray[np.int64],
+                 vertex_faces_ptr: NDArray[np.int64], vertex_faces: NDArray[np.int64],
+                 vertex_angle: NDArray[np.float64], corner_angles: NDArray[np.float64],
+                 rim: NDArray[np.bool_], src_faces: NDArray[np.int64],
+                 src_point: NDArray[np.float64], src_vertex: int, t_face: NDArray[np.int64],
+                 t_bary: NDArray[np.float64], t_vertex: NDArray[np.int64],
+                 limit: float, goal: NDArray[np.float64]
+                 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64],
+                            NDArray[np.int64], NDArray[np.int64], NDArray[np.int64],
+                            NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """Exact distances from one surface point to target points (and vertices).
+
+    Parameters
+    ----------
+    vertex_angle, corner_angles, rim : from :class:`planner.topology.MeshTopology`;
+        saddles (total angle above 2π) and rim vertices become pseudo-sources
+    src_faces : the faces holding the source (one, the two of its edge, or its
+        vertex's fan); src_point : (3,) the source; src_vertex : its vertex or -1
+    t_face, t_bary : (T,) faces and (T, 3) barycentric coordinates of the targets
+    t_vertex : (T,) the vertex a target sits on, or -1
+    limit : drop every window and vertex whose lower bound is beyond this
+    goal : (3,) the one target's point, for an A* order (nan: plain Dijkstra order)
+
+    Returns
+    -------
+    t_dist : (T,) exact distances, inf where not reached
+    v_dist : (N,) vertex distances (exact where below every target's)
+    t_win, v_win : the window that reached each target / vertex (-1: straight
+        from the pseudo-source inside one face)
+    t_src, v_src : the pseudo-source each target / vertex was reached from (-1: the
+        source point)
+    win_edge, win_parent, win_src : (W,) edge crossed by each window, the window
+        it came from (-1 at a pseudo-source) and its pseudo-source (-1: the source)
+    """
+    n_v = verts.shape[0]
+    pivot = rim | (vertex_angle > 2.0 * np.pi + 1e-9)
+    n_t = t_face.shape[0]
+    v_dist = np.full(n_v, _INF)
+    v_win = np.full(n_v, -1, dtype=np.int64)
+    v_src = np.full(n_v, -1, dtype=np.int64)
+    t_dist = np.full(n_t, _INF)
+    t_win = np.full(n_t, -1, dtype=np.int64)
+    t_src = np.full(n_t, -1, dtype=np.int64)
+    # targets by face (CSR)
+    t_ptr = np.zeros(faces.shape[0] + 1, dtype=np.int64)
+    for j in range(n_t):
+        t_ptr[t_face[j] + 1] += 1
+    for f in range(faces.shape[0]):
+        t_ptr[f + 1] += t_ptr[f]
+    t_idx = np.empty(n_t, dtype=np.int64)
+    fill = t_ptr[:-1].copy()
+    for j in range(n_t):
+        t_idx[fill[t_face[j]]] = j
+        fill[t_face[j]] += 1
+
+    cap = 4096
+    geo = np.empty((cap, 8))  # A, B (portal, A on the left), L, R (the cone on AB)
+    # a, b (portal vertices), edge crossed, face entered, parent window, pseudo-source
+    wi = np.empty((cap, 6), dtype=np.int64)
+    w_sigma = np.empty(cap)  # distance of the pseudo-source
+    v_in = np.full((n_v, 2), -1, dtype=np.int64)  # arrival face, reference neighbour
+    v_ang = np.zeros(n_v)  # arrival direction: angle from the reference neighbour
+    n_win = 0
+    hkeys = np.empty(cap)
+    hitems = np.empty(cap, dtype=np.int64)
+    n_heap = 0
+    pos = np.empty((3, 2))
+    child = np.empty((2, 8))
+    child_ab = np.empty((2, 2), dtype=np.int64)
+
+    # pseudo-source queue entries: item >= 0 is a window, item < 0 is vertex -item - 1
+    # the source itself is emitted first, as pseudo-source id -1
+    ps = -1
+    sigma = 0.0
+    init = src_faces
+    for step in range(2 ** 62):
+        # ---------------------------------------------------------- emit
+        if step == 0:
+            ps = src_vertex
+            sigma = 0.0
+            if src_vertex >= 0:
+                v_dist[src_vertex] = 0.0
+            init = src_faces
+        else:
+            if n_heap == 0:
+                break
+            key, item, n_heap = _heap_pop(hkeys, hitems, n_heap)
+            if key > limit:
+                break
+            if n_t > 0:
+                # stop once no remaining entry can improve any target
+                done = True
+                for j in range(n_t):
+                    dj = t_dist[j]
+                    if t_vertex[j] >= 0:
+                        dj = min(dj, v_dist[t_vertex[j]])
+                    if dj > key:
+                        done = False
+                        break
+                if done:
+                    break
+            if item < 0:
+                v = -item - 1
+                if key > v_dist[v] + _to_goal(verts[v], goal):
+                    continue  # stale
+                ps = v
+                sigma = v_dist[v]
+                init = vertex_faces[vertex_faces_ptr[v]:vertex_faces_ptr[v + 1]]
+                if not rim[v] and v_in[v, 0] >= 0:
+                    n_win, n_heap, geo, wi, w_sigma, hkeys, hitems = _emit_shadow(
+                        verts, faces, face_edges, edge_faces, corner_angles, vertex_angle, v,
+                        sigma, v_in[v, 0], v_in[v, 1], v_ang[v], t_ptr, t_idx, t_bary,
+                        t_dist, t_win, t_src, v_dist, v_win, v_src, v_in, v_ang, pivot, pos,
+                        geo, wi, w_sigma, n_win, hkeys, hitems, n_heap, goal)
+                    continue
+            else:
+                ps = -2
+        if ps >= -1:
+            for f in init:
+                _face_frame(verts, faces, f, pos)
+                at = -1
+                if ps >= 0:
+                    for k in range(3):
+                        if faces[f, k] == ps:
+                            at = k
+                    sx, sy = pos[at, 0], pos[at, 1]
+                else:
+                    p0 = verts[faces[f, 0]]
+                    e1 = verts[faces[f, 1]] - p0
+                    e2 = verts[faces[f, 2]] - p0
+                    r = src_point - p0
+                    a11, a12, a22 = np.dot(e1, e1), np.dot(e1, e2), np.dot(e2, e2)
+                    b1, b2 = np.dot(r, e1), np.dot(r, e2)
+                    det = a11 * a22 - a12 * a12
+                    u = (b1 * a22 - b2 * a12) / det
+                    w = (a11 * b2 - a12 * b1) / det
+                    sx = u * pos[1, 0] + w * pos[2, 0]
+                    sy = u * pos[1, 1] + w * pos[2, 1]
+                for k in range(3):
+                    pos[k, 0] -= sx
+                    pos[k, 1] -= sy
+                scale = max(abs(pos[1, 0]), 1e-300)
+                for k in range(3):
+                    if k == at:
+                        continue
+                    v = faces[f, k]
+                    d = sigma + np.sqrt(pos[k, 0] ** 2 + pos[k, 1] ** 2)
+                    if d < v_dist[v]:
+                        v_dist[v] = d
+                        v_win[v] = -1
+                        v_src[v] = ps
+                        k3 = at if at >= 0 else (k + 1) % 3
+                        v_in[v, 0], v_in[v, 1] = f, faces[f, k3]
+                        v_ang[v] = _angle2(pos[k3, 0] - pos[k, 0], pos[k3, 1] - pos[k, 1],
+                                           -pos[k, 0], -pos[k, 1])
+                        if pivot[v]:
+                            hkeys, hitems, n_heap = _heap_push(
+                                hkeys, hitems, n_heap, d + _to_goal(verts[v], goal), -v - 1)
+                for q in range(t_ptr[f], t_ptr[f + 1]):
+                    j = t_idx[q]
+                    qx = t_bary[j, 0] * pos[0, 0] + t_bary[j, 1] * pos[1, 0] + \
+                        t_bary[j, 2] * pos[2, 0]
+                    qy = t_bary[j, 0] * pos[0, 1] + t_bary[j, 1] * pos[1, 1] + \
+                        t_bary[j, 2] * pos[2, 1]
+                    d = sigma + np.sqrt(qx * qx + qy * qy)
+                    if d < t_dist[j]:
+                        t_dist[j] = d
+                        t_win[j] = -1
+                        t_src[j] = ps
+                for k in range(3):
+                    k2 = (k + 1) % 3
+                    if k == at or k2 == at:
+                        continue
+                    xx, xy, yx, yy = pos[k, 0], pos[k, 1], pos[k2, 0], pos[k2, 1]
+                    if _seg_dist(xx, xy, yx, yy) <= 1e-12 * scale:
+                        continue
+                    ia, ib = faces[f, k], faces[f, k2]
+                    if _cross(yx, yy, xx, xy) < 0.0:
+                        xx, xy, yx, yy = yx, yy, xx, xy
+                        ia, ib = ib, ia
+                    e = face_edges[f, k]
+                    g = edge_faces[e, 0] if edge_faces[e, 0] != f else edge_faces[e, 1]
+                    if g < 0:
+                        continue
+                    if n_win == geo.shape[0]:
+                        geo, wi, w_sigma = _grow_store(geo, wi, w_sigma, n_win)
+                    geo[n_win, 0], geo[n_win, 1], geo[n_win, 2], geo[n_win, 3] = xx, xy, yx, yy
+                    geo[n_win, 4], geo[n_win, 5], geo[n_win, 6], geo[n_win, 7] = xx, xy, yx, yy
+                    wi[n_win, 0], wi[n_win, 1], wi[n_win, 2] = ia, ib, e
+                    wi[n_win, 3], wi[n_win, 4], wi[n_win, 5] = g, -1, ps
+                    w_sigma[n_win] = sigma
+                    key = _window_key(verts, ia, ib, sigma, xx, xy, yx, yy, xx, xy, yx, yy,
+                                      goal)
+                    hkeys, hitems, n_heap = _heap_push(hkeys, hitems, n_heap, key, n_win)
+                    n_win += 1
+            continue
+
+        # ------------------------------------------------------ propagate
+        w = item
+        sigma = w_sigma[w]
+        a, b = wi[w, 0], wi[w, 1]
+        ax, ay, bx, by = geo[w, 0], geo[w, 1], geo[w, 2], geo[w, 3]
+        lx, ly, rx, ry = geo[w, 4], geo[w, 5], geo[w, 6], geo[w, 7]
+        # filter: an end vertex that reaches the whole interval more cheaply
+        if v_dist[b] + np.sqrt((bx - lx) ** 2 + (by - ly) ** 2) < \
+                sigma + np.sqrt(lx * lx + ly * ly) * (1.0 - 1e-12):
+            continue
+        if v_dist[a] + np.sqrt((ax - rx) ** 2 + (ay - ry) ** 2) < \
+                sigma + np.sqrt(rx * rx + ry * ry) * (1.0 - 1e-12):
+            continue
+        g = wi[w, 3]
+        c = faces[g, 0] + faces[g, 1] + faces[g, 2] - a - b
+        la2 = np.sum((verts[c] - verts[a]) ** 2)
+        lb2 = np.sum((verts[c] - verts[b]) ** 2)
+        ex, ey = bx - ax, by - ay
+        dd = np.sqrt(ex * ex + ey * ey)
+        ex, ey = ex / dd, ey / dd
+        along = (la2 - lb2 + dd * dd) / (2.0 * dd)
+        h = np.sqrt(max(la2 - along * along, 0.0))
+        cx = ax + along * ex - h * ey
+        cy = ay + along * ey + h * ex
+        # inside the cone up to rounding: a vertex exactly on a ray (a flat
+        # regular grid) must not slip between the two cones that share the ray
+        cc = np.sqrt(cx * cx + cy * cy)
+        cr = _cross(rx, ry, cx, cy) + _RAY_TOL * np.sqrt(rx * rx + ry * ry) * cc
+        cl = _cross(cx, cy, lx, ly) + _RAY_TOL * np.sqrt(lx * lx + ly * ly) * cc
+        if t_ptr[g + 1] > t_ptr[g]:
+            for kk in range(3):
+                v = faces[g, kk]
+                if v == a:
+                    pos[kk, 0], pos[kk, 1] = ax, ay
+                elif v == b:
+                    pos[kk, 0], pos[kk, 1] = bx, by
+                else:
+                    pos[kk, 0], pos[kk, 1] = cx, cy
+            for q in range(t_ptr[g], t_ptr[g + 1]):
+                j = t_idx[q]
+                qx = t_bary[j, 0] * pos[0, 0] + t_bary[j, 1] * pos[1, 0] + \
+                    t_bary[j, 2] * pos[2, 0]
+                qy = t_bary[j, 0] * pos[0, 1] + t_bary[j, 1] * pos[1, 1] + \
+                    t_bary[j, 2] * pos[2, 1]
+                qq = _RAY_TOL * np.sqrt(qx * qx + qy * qy)
+                if _cross(rx, ry, qx, qy) >= -qq * np.sqrt(rx * rx + ry * ry) and \
+                        _cross(qx, qy, lx, ly) >= -qq * np.sqrt(lx * lx + ly * ly):
+                    d = sigma + np.sqrt(qx * qx + qy * qy)
+                    if d < t_dist[j]:
+                        t_dist[j] = d
+                        t_win[j] = w
+                        t_src[j] = wi[w, 5]
+        n_child = 0
+        if cr >= 0.0 and cl >= 0.0:
+            d = sigma + np.sqrt(cx * cx + cy * cy)
+            if d < v_dist[c]:
+                v_dist[c] = d
+                v_win[c] = w
+                v_src[c] = wi[w, 5]
+                v_in[c, 0], v_in[c, 1] = g, a
+                v_ang[c] = _angle2(ax - cx, ay - cy, -cx, -cy)
+                if pivot[c]:
+                    hkeys, hitems, n_heap = _heap_push(
+                        hkeys, hitems, n_heap, d + _to_goal(verts[c], goal), -c - 1)
+            # one angle, one split (Chen and Han): a window reaching c later than
+            # the best path keeps only the child away from that path's arrival
+            drop = -1
+            if d > v_dist[c] * (1.0 + 1e-12) and v_in[c, 0] >= 0:
+                drop = _arrival_side(faces, face_edges, edge_faces, corner_angles, c, g, a, b,
+                                     _angle2(ax - cx, ay - cy, -cx, -cy),
+                                     _angle2(bx - cx, by - cy, -cx, -cy),
+                                     v_in[c, 0], v_in[c, 1], v_ang[c])
+            if drop != 0:
+                px, py = _ray_hit(lx, ly, ax, ay, cx, cy)
+                child[n_child, 0], child[n_child, 1] = ax, ay
+                child[n_child, 2], child[n_child, 3] = cx, cy
+                child[n_child, 4], child[n_child, 5], child[n_child, 6], child[n_child, 7] = \
+                    px, py, cx, cy
+                child_ab[n_child, 0], child_ab[n_child, 1] = a, c
+                n_child += 1
+            if drop != 1:
+                px, py = _ray_hit(rx, ry, cx, cy, bx, by)
+                child[n_child, 0], child[n_child, 1] = cx, cy
+                child[n_child, 2], child[n_child, 3] = bx, by
+                child[n_child, 4], child[n_child, 5], child[n_child, 6], child[n_child, 7] = \
+                    cx, cy, px, py
+                child_ab[n_child, 0], child_ab[n_child, 1] = c, b
+                n_child += 1
+        elif cr < 0.0:
+            px, py = _ray_hit(lx, ly, ax, ay, cx, cy)
+            qx, qy = _ray_hit(rx, ry, ax, ay, cx, cy)
+            child[0, 0], child[0, 1], child[0, 2], child[0, 3] = ax, ay, cx, cy
+            child[0, 4], child[0, 5], child[0, 6], child[0, 7] = px, py, qx, qy
+            child_ab[0, 0], child_ab[0, 1] = a, c
+            n_child = 1
+        else:
+            px, py = _ray_hit(lx, ly, cx, cy, bx, by)
+            qx, qy = _ray_hit(rx, ry, cx, cy, bx, by)
+            child[0, 0], child[0, 1], child[0, 2], child[0, 3] = cx, cy, bx, by
+            child[0, 4], child[0, 5], child[0, 6], child[0, 7] = px, py, qx, qy
+            child_ab[0, 0], child_ab[0, 1] = c, b
+            n_child = 1
+        for s in range(n_child):
+            clx, cly, crx, cry = child[s, 4], child[s, 5], child[s, 6], child[s, 7]
+            if _cross(crx, cry, clx, cly) <= 0.0:
+                continue  # an empty cone
+            ca, cb = child_ab[s, 0], child_ab[s, 1]
+            e = _edge_of(faces, face_edges, g, ca, cb)
+            g2 = edge_faces[e, 0] if edge_faces[e, 0] != g else edge_faces[e, 1]
+            if g2 < 0:
+                continue  # the rim
+            if v_dist[cb] + np.sqrt((child[s, 2] - clx) ** 2 + (child[s, 3] - cly) ** 2) < \
+                    sigma + np.sqrt(clx * clx + cly * cly) * (1.0 - 1e-12):
+                continue
+            if v_dist[ca] + np.sqrt((child[s, 0] - crx) ** 2 + (child[s, 1] - cry) ** 2) < \
+                    sigma + np.sqrt(crx * crx + cry * cry) * (1.0 - 1e-12):
+                continue
+            key = _window_key(verts, ca, cb, sigma, child[s, 0], child[s, 1], child[s, 2],
+                              child[s, 3], clx, cly, crx, cry, goal)
+            if key > limit:
+                continue
+            if n_win == geo.shape[0]:
+                geo, wi, w_sigma = _grow_store(geo, wi, w_sigma, n_win)
+            geo[n_win] = child[s]
+            wi[n_win, 0], wi[n_win, 1], wi[n_win, 2] = ca, cb, e
+            wi[n_win, 3], wi[n_win, 4], wi[n_win, 5] = g2, w, wi[w, 5]
+            w_sigma[n_win] = sigma
+            hkeys, hitems, n_heap = _heap_push(hkeys, hitems, n_heap, key, n_win)
+            n_win += 1
+    return (t_dist, v_dist, t_win, t_src, v_win, v_src, wi[:n_win, 2].copy(),
+            wi[:n_win, 4].copy(), wi[:n_win, 5].copy())
