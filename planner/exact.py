@@ -81,6 +81,7 @@ def _grow_i(a: NDArray[np.int64], n: int) -> NDArray[np.int64]:
 @njit(cache=True, nogil=True)
 def _heap_push(keys: NDArray[np.float64], items: NDArray[np.int64], n: int, key: float,
                item: int) -> tuple[NDArray[np.float64], NDArray[np.int64], int]:
+    """Push onto a 4-ary min-heap (fewer levels than a binary one, cache-friendlier)."""
     if n == keys.shape[0]:
         k2 = np.empty(2 * n)
         k2[:n] = keys[:n]
@@ -88,7 +89,7 @@ def _heap_push(keys: NDArray[np.float64], items: NDArray[np.int64], n: int, key:
         items = _grow_i(items, n)
     i = n
     while i > 0:
-        p = (i - 1) >> 1
+        p = (i - 1) >> 2
         if keys[p] <= key:
             break
         keys[i] = keys[p]
@@ -108,11 +109,13 @@ def _heap_pop(keys: NDArray[np.float64], items: NDArray[np.int64], n: int
         lk, li = keys[n], items[n]
         i = 0
         while True:
-            c = 2 * i + 1
+            c = 4 * i + 1
             if c >= n:
                 break
-            if c + 1 < n and keys[c + 1] < keys[c]:
-                c += 1
+            last = min(c + 4, n)
+            for cc in range(c + 1, last):
+                if keys[cc] < keys[c]:
+                    c = cc
             if keys[c] >= lk:
                 break
             keys[i] = keys[c]
@@ -150,22 +153,34 @@ def _angle2(ux: float, uy: float, wx: float, wy: float) -> float:
 def _face_frame(verts: NDArray[np.float64], faces: NDArray[np.int64], f: int,
                 pos: NDArray[np.float64]) -> None:
     """Lay face ``f`` in the plane: corner 0 at the origin, corner 1 on +x."""
-    p0, p1, p2 = verts[faces[f, 0]], verts[faces[f, 1]], verts[faces[f, 2]]
-    d01 = np.sqrt(np.sum((p1 - p0) ** 2))
-    l02 = np.sum((p2 - p0) ** 2)
-    l12 = np.sum((p2 - p1) ** 2)
+    i0, i1, i2 = faces[f, 0], faces[f, 1], faces[f, 2]
+    d01 = np.sqrt(_sq3(verts, i0, i1))
+    l02 = _sq3(verts, i0, i2)
+    l12 = _sq3(verts, i1, i2)
     x2 = (l02 - l12 + d01 * d01) / (2.0 * d01)
     pos[0, 0], pos[0, 1] = 0.0, 0.0
     pos[1, 0], pos[1, 1] = d01, 0.0
     pos[2, 0], pos[2, 1] = x2, np.sqrt(max(l02 - x2 * x2, 0.0))
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _sq3(verts: NDArray[np.float64], i: int, j: int) -> float:
+    """Squared 3-D length of mesh edge (i, j), without temporaries."""
+    dx = verts[i, 0] - verts[j, 0]
+    dy = verts[i, 1] - verts[j, 1]
+    dz = verts[i, 2] - verts[j, 2]
+    return dx * dx + dy * dy + dz * dz
+
+
 @njit(cache=True, nogil=True)
-def _to_goal(p: NDArray[np.float64], goal: NDArray[np.float64]) -> float:
-    """Straight 3-D distance to the goal: a lower bound of the rest (0 without one)."""
+def _to_goal(verts: NDArray[np.float64], v: int, goal: NDArray[np.float64]) -> float:
+    """Straight 3-D distance from vertex ``v`` to the goal: a lower bound of the rest."""
     if np.isnan(goal[0]):
         return 0.0
-    return np.sqrt(np.sum((p - goal) ** 2))
+    dx = verts[v, 0] - goal[0]
+    dy = verts[v, 1] - goal[1]
+    dz = verts[v, 2] - goal[2]
+    return np.sqrt(dx * dx + dy * dy + dz * dz)
 
 
 @njit(cache=True, nogil=True)
@@ -179,14 +194,20 @@ def _window_key(verts: NDArray[np.float64], a: int, b: int, sigma: float, ax: fl
     ab = np.sqrt((bx - ax) ** 2 + (by - ay) ** 2)
     tl = np.sqrt((lx - ax) ** 2 + (ly - ay) ** 2) / ab
     tr = np.sqrt((rx - ax) ** 2 + (ry - ay) ** 2) / ab
-    pa, pb = verts[a], verts[b]
-    p = pa + tl * (pb - pa)
-    d = (pa + tr * (pb - pa)) - p
-    dd = np.sum(d * d)
+    # the interval in 3-D: p + s * d for s in [0, 1]; nearest point to the goal
+    ex = verts[b, 0] - verts[a, 0]
+    ey = verts[b, 1] - verts[a, 1]
+    ez = verts[b, 2] - verts[a, 2]
+    px = verts[a, 0] + tl * ex - goal[0]
+    py = verts[a, 1] + tl * ey - goal[1]
+    pz = verts[a, 2] + tl * ez - goal[2]
+    dx, dy, dz = (tr - tl) * ex, (tr - tl) * ey, (tr - tl) * ez
+    dd = dx * dx + dy * dy + dz * dz
     t = 0.0
     if dd > 0.0:
-        t = min(max(np.sum((goal - p) * d) / dd, 0.0), 1.0)
-    return key + np.sqrt(np.sum((p + t * d - goal) ** 2))
+        t = min(max(-(px * dx + py * dy + pz * dz) / dd, 0.0), 1.0)
+    qx, qy, qz = px + t * dx, py + t * dy, pz + t * dz
+    return key + np.sqrt(qx * qx + qy * qy + qz * qz)
 
 
 @njit(cache=True, nogil=True)
@@ -290,7 +311,7 @@ def _emit_shadow(verts, faces, face_edges, edge_faces, corner_angles, vertex_ang
                         v_ang[vv] = 0.0
                         if pivot[vv]:
                             hkeys, hitems, n_heap = _heap_push(
-                                hkeys, hitems, n_heap, d + _to_goal(verts[vv], goal), -vv - 1)
+                                hkeys, hitems, n_heap, d + _to_goal(verts, vv, goal), -vv - 1)
             for q in range(t_ptr[nxt], t_ptr[nxt + 1]):
                 j = t_idx[q]
                 qx = t_bary[j, 0] * pos[0, 0] + t_bary[j, 1] * pos[1, 0] + \
@@ -441,7 +462,7 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                     break
             if item < 0:
                 v = -item - 1
-                if key > v_dist[v] + _to_goal(verts[v], goal):
+                if key > v_dist[v] + _to_goal(verts, v, goal):
                     continue  # stale
                 ps = v
                 sigma = v_dist[v]
@@ -495,7 +516,7 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                                            -pos[k, 0], -pos[k, 1])
                         if pivot[v]:
                             hkeys, hitems, n_heap = _heap_push(
-                                hkeys, hitems, n_heap, d + _to_goal(verts[v], goal), -v - 1)
+                                hkeys, hitems, n_heap, d + _to_goal(verts, v, goal), -v - 1)
                 for q in range(t_ptr[f], t_ptr[f + 1]):
                     j = t_idx[q]
                     qx = t_bary[j, 0] * pos[0, 0] + t_bary[j, 1] * pos[1, 0] + \
@@ -550,8 +571,8 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
             continue
         g = wi[w, 3]
         c = faces[g, 0] + faces[g, 1] + faces[g, 2] - a - b
-        la2 = np.sum((verts[c] - verts[a]) ** 2)
-        lb2 = np.sum((verts[c] - verts[b]) ** 2)
+        la2 = _sq3(verts, c, a)
+        lb2 = _sq3(verts, c, b)
         ex, ey = bx - ax, by - ay
         dd = np.sqrt(ex * ex + ey * ey)
         ex, ey = ex / dd, ey / dd
@@ -598,7 +619,7 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                 v_ang[c] = _angle2(ax - cx, ay - cy, -cx, -cy)
                 if pivot[c]:
                     hkeys, hitems, n_heap = _heap_push(
-                        hkeys, hitems, n_heap, d + _to_goal(verts[c], goal), -c - 1)
+                        hkeys, hitems, n_heap, d + _to_goal(verts, c, goal), -c - 1)
             # one angle, one split (Chen and Han): a window reaching c later than
             # the best path keeps only the child away from that path's arrival
             drop = -1
@@ -656,6 +677,7 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                               child[s, 3], clx, cly, crx, cry, goal)
             if key > limit:
                 continue
+
             if n_win == geo.shape[0]:
                 geo, wi, w_sigma = _grow_store(geo, wi, w_sigma, n_win)
             geo[n_win] = child[s]

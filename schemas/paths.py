@@ -52,10 +52,11 @@ class MatrixRequest(StrictModel):
     method: Method = Field(default="extended", description=_METHOD_DOC)
     effort: Effort = Field(
         default="exact",
-        description="`exact` (default) runs the full search of every pair; `fast` refines "
-        "only the two seed paths of each pair: still true surface path lengths, never "
-        "shorter than the geodesic and usually equal to it, several times cheaper "
-        "(used by `/v1/plan` to rank targets).",
+        description="`exact` (default): the exact surface geodesic of every pair (a window "
+        "search); `fast`: refines only the two Steiner-graph seed paths of each pair, true "
+        "surface path lengths that are never shorter than the geodesic and usually equal to "
+        "it (used by `/v1/plan` to rank targets; on the benchmark terrains it costs about as "
+        "much as `exact`).",
     )
 
 

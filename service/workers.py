@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import multiprocessing
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -122,7 +123,9 @@ class WorkerPool:
         with self._process_lock:
             if self._processes is None:
                 ctx = multiprocessing.get_context("spawn")
-                self._processes = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx)
+                self._processes = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx,
+                                                      initializer=_exit_with_parent,
+                                                      initargs=(os.getpid(),))
                 self._processes.submit(_import_fleet).result()
         return time.monotonic() - began
 
@@ -149,6 +152,17 @@ class WorkerPool:
             if self._processes is not None:
                 self._processes.shutdown(wait=False, cancel_futures=True)
                 self._processes = None
+
+
+def _exit_with_parent(parent: int) -> None:
+    """In a solver process: exit once the service is gone, even after a SIGKILL."""
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(0)
+
+    threading.Thread(target=watch, name="surfplan-parent-watch", daemon=True).start()
 
 
 def _import_fleet() -> None:

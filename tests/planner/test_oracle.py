@@ -49,16 +49,35 @@ def peaks_scatter() -> TerrainMesh:
     return terrain_from_points(np.column_stack([xy, z]))
 
 
+def peaks_obstacles() -> TerrainMesh:
+    """The 33x33 grid with two obstacles cut in (paths bend round their corners)."""
+    rng = np.random.default_rng(34)
+    h = 6.0 / 32
+    ax = -3.0 + h * np.arange(33)
+    z = peaks(ax[None, :], ax[:, None]) + rng.normal(0.0, 0.02, (33, 33))
+    return terrain_from_heightmap(z, h, origin=(-3.0, -3.0), obstacles=[
+        [[-1.3, -1.1], [0.4, -1.6], [0.9, -0.2], [-0.6, 0.3]],
+        [[0.6, 1.2], [2.1, 0.9], [1.7, 2.3]]])
+
+
+def passable_submesh(terrain: TerrainMesh) -> tuple[np.ndarray, np.ndarray]:
+    """The passable faces and the vertices they use (the oracle needs no unused ones)."""
+    faces = terrain.faces[terrain.passable]
+    used = np.unique(faces)
+    index = np.full(terrain.n_vertices, -1)
+    index[used] = np.arange(len(used))
+    return terrain.vertices[used], index[faces]
+
+
 TERRAINS: dict[str, tuple[Callable[[], TerrainMesh], int]] = {
     "grid": (peaks_grid, 1),
     "scatter": (peaks_scatter, 2),
+    "obstacles": (peaks_obstacles, 3),
 }
 
-# What the current engine was measured to reach on these terrains (figures in the
-# report of the run that wrote this file): a guard against losing accuracy while the
-# internals change.  Tighten them as the engine improves.
-FLOOR_SHARE = {"grid": 0.99, "scatter": 0.99}
-FLOOR_WORST = {"grid": 0.001, "scatter": 0.001}
+# The window search is exact: every pair equal to the oracle up to rounding.
+FLOOR_SHARE = {"grid": 1.0, "scatter": 1.0, "obstacles": 1.0}
+FLOOR_WORST = {"grid": 1e-9, "scatter": 1e-9, "obstacles": 1e-9}
 
 
 @pytest.fixture(scope="module", params=sorted(TERRAINS))
@@ -67,15 +86,19 @@ def comparison(request: pytest.FixtureRequest) -> dict[str, Any]:
     name = request.param
     build, seed = TERRAINS[name]
     terrain = build()
+    verts, faces = passable_submesh(terrain)
     rng = np.random.default_rng(seed)
-    pairs = np.array([rng.choice(terrain.n_vertices, 2, replace=False)
-                      for _ in range(N_PAIRS)])
-    exact_solver = geodesic.PyGeodesicAlgorithmExact(terrain.vertices, terrain.faces)
+    pairs = np.array([rng.choice(len(verts), 2, replace=False) for _ in range(N_PAIRS)])
+    exact_solver = geodesic.PyGeodesicAlgorithmExact(verts, faces)
     exact = np.array([exact_solver.geodesicDistance(int(i), int(j))[0] for i, j in pairs])
     solver = SurfaceSolver(terrain)
-    xy = terrain.vertices[:, :2]
+    xy = verts[:, :2]
     ours = np.array([solver.route(xy[i], xy[j]).distance for i, j in pairs])
     rel = (ours - exact) / exact
+    # a matrix of 12 points, each row against the oracle's one-source run
+    points = rng.choice(len(verts), 12, replace=False)
+    want = np.array([exact_solver.geodesicDistances(np.array([p]), points)[0] for p in points])
+    got = solver.matrix(xy[points])
     figures = {
         "terrain": name,
         "vertices": terrain.n_vertices,
@@ -87,7 +110,7 @@ def comparison(request: pytest.FixtureRequest) -> dict[str, Any]:
         "worst_pair": pairs[int(np.argmax(rel))].tolist(),
     }
     return {"name": name, "pairs": pairs, "exact": exact, "ours": ours, "rel": rel,
-            "figures": figures}
+            "figures": figures, "matrix": (want, got)}
 
 
 def test_figures_and_never_shorter_than_exact(comparison: dict[str, Any],
@@ -113,17 +136,13 @@ def test_no_worse_than_measured_floor(comparison: dict[str, Any]) -> None:
     assert f["worst_excess"] <= FLOOR_WORST[comparison["name"]]
 
 
-# Known misses (channels on the wrong side of saddles or peaks: neither the Steiner
-# seed nor the via-vertex alternatives find the exact corridor), measured when this
-# file was written.  strict: the test fails once the target is met, to drop the mark.
-KNOWN_MISSES: dict[str, str] = {}
+def test_matrix_equals_the_oracle(comparison: dict[str, Any]) -> None:
+    want, got = comparison["matrix"]
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
 
 
-def test_accuracy_target(comparison: dict[str, Any], request: pytest.FixtureRequest) -> None:
-    """At least 99 % of pairs exact to 1e-6 and the worst within 0.1 %."""
-    name = comparison["name"]
-    if name in KNOWN_MISSES:
-        request.applymarker(pytest.mark.xfail(strict=True, reason=KNOWN_MISSES[name]))
+def test_accuracy_target(comparison: dict[str, Any]) -> None:
+    """At least 99 % of pairs exact to 1e-6 and the worst within 0.1 % (the issue's bar)."""
     f = comparison["figures"]
     assert f["share_exact"] >= TARGET_SHARE, f
     assert f["worst_excess"] <= TARGET_WORST, f

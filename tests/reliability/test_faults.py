@@ -248,3 +248,26 @@ def test_read_only_data_dir(tmp_path: Path) -> None:
     finally:
         os.chmod(data / "maps", 0o755)
         app.state.pool.shutdown()
+
+
+def test_solver_processes_exit_when_the_service_is_killed(server: Server) -> None:
+    """A SIGKILLed service leaves no solver process behind (they watch their parent)."""
+    with server.client() as c:
+        map_id = _upload(c, terrain("plan", seed=5))["map_id"]
+        plan = {"map_id": map_id, "robots": [{"id": "r1", "start": [1.0, 1.0]}],
+                "targets": [{"id": "t1", "location": [5.0, 6.0]},
+                            {"id": "t2", "location": [9.0, 3.0]}]}
+        r = c.post("/v1/plan", json=plan)
+        assert r.status_code == 200, r.text
+    assert server.proc is not None
+    group = server.proc.pid  # the service leads its own process group
+    server.kill()
+    deadline = time.monotonic() + 15
+    while True:
+        try:
+            os.killpg(group, 0)
+        except ProcessLookupError:
+            break  # nothing of the group is left
+        assert time.monotonic() < deadline, "a solver process outlived the service"
+        time.sleep(0.2)
+    server.start()
