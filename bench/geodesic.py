@@ -23,9 +23,12 @@ wide) it measures
 - accuracy of every method against MMP on the matrix pairs and the route pairs,
   and property checks (extended <= dijkstra, >= straight 3-D distance, symmetry).
 
-Every timing is taken both as wall time and as process CPU time: all four
-engines are single-threaded, so CPU time is the figure to trust when the
-machine is shared (the load average is printed).  Single-route loops stop
+Every timing is taken both as wall time and as process CPU time.  MMP, the
+heat method and our routes are single-threaded; our matrix spreads its pairs
+over the usable cores (``SurfaceSolver(threads=...)``), so for it wall time is
+what a caller waits and CPU time what the machine spends; the target line
+reports both.  CPU time is the figure to trust when the machine is shared (the
+load average is printed).  Single-route loops stop
 early (after at least 3 pairs) once ``--budget`` wall seconds are spent on one
 method at one size; the tables say how many pairs were measured.
 """
