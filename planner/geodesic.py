@@ -34,6 +34,8 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 from numpy.typing import ArrayLike, NDArray
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import connected_components
 
 from planner.channel import channel_from_nodes
 from planner.errors import InObstacle, InvalidInput, OutsideMap, SolveTimeout, Unreachable
@@ -140,6 +142,12 @@ class SurfaceSolver:
         self.topology: MeshTopology = build_topology(verts, pfaces)
         self._steiner: SearchGraph = steiner_graph(self.topology, self.steiner_points)
         self._edges: SearchGraph = edge_graph(self.topology)
+        # passable pieces (joined through shared vertices too): a pair in two pieces is
+        # unreachable without a search over the whole of its piece
+        n_v = len(verts)
+        adjacency = csr_matrix((np.ones(len(self._edges.indices)), self._edges.indices,
+                                self._edges.indptr), shape=(n_v, n_v))
+        self._piece = connected_components(adjacency, directed=False)[1].astype(np.int64)
         polys = [shapely.Polygon(r) for r in terrain.obstacles]
         self._blocked = shapely.union_all(polys) if polys else None
         if self._blocked is not None:
@@ -153,7 +161,8 @@ class SurfaceSolver:
         t = self.terrain
         return int(t.vertices.nbytes + t.faces.nbytes + t.passable.nbytes +
                    self._locator.nbytes + self.topology.nbytes + self._steiner.nbytes +
-                   self._edges.nbytes + self._pass_faces.nbytes + self._to_pass.nbytes)
+                   self._edges.nbytes + self._pass_faces.nbytes + self._to_pass.nbytes +
+                   self._piece.nbytes)
 
     @property
     def bytes_per_vertex(self) -> float:
@@ -366,6 +375,8 @@ class SurfaceSolver:
                     path: bool) -> tuple[float, NDArray[np.int64] | None]:
         """Exact distance from ``a`` (in face ``fa``) to ``b`` and, if asked, its channel."""
         t = self.topology
+        if self._piece[t.faces[fa, 0]] != self._piece[t.faces[fb, 0]]:
+            return np.inf, None
         src_faces, src_vertex = self._holding(fa, a)
         bary = _bary(t.vertices[t.faces[fb]], b)
         k = int(np.argmax(bary))
