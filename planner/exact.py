@@ -365,7 +365,7 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                  rim: NDArray[np.bool_], src_faces: NDArray[np.int64],
                  src_point: NDArray[np.float64], src_vertex: int, t_face: NDArray[np.int64],
                  t_bary: NDArray[np.float64], t_vertex: NDArray[np.int64],
-                 limit: float, goal: NDArray[np.float64]
+                 limit: float, goal: NDArray[np.float64], max_windows: int
                  ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64],
                             NDArray[np.int64], NDArray[np.int64], NDArray[np.int64],
                             NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
@@ -381,6 +381,8 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
     t_vertex : (T,) the vertex a target sits on, or -1
     limit : drop every window and vertex whose lower bound is beyond this
     goal : (3,) the one target's point, for an A* order (nan: plain Dijkstra order)
+    max_windows : give up (every target distance nan) past this many windows, which
+        bounds the memory of one search (about 120 bytes a window)
 
     Returns
     -------
@@ -435,6 +437,9 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
     sigma = 0.0
     init = src_faces
     for step in range(2 ** 62):
+        if n_win > max_windows:
+            t_dist[:] = np.nan  # gave up: the caller falls back to a bounded method
+            break
         # ---------------------------------------------------------- emit
         if step == 0:
             ps = src_vertex

@@ -104,6 +104,9 @@ class SurfaceSolver:
         Side flips tried per round, most promising first (by the angle test).
     threads : int, optional
         Threads a matrix spreads its pairs over (default: the usable cores, at most 4).
+    max_windows : int
+        Windows one exact search may hold (about 120 bytes each); a pair that needs
+        more is answered from the seeds instead, so memory stays bounded on huge maps.
 
     The seed parameters serve ``effort="fast"`` matrices; routes and exact
     matrices use the exact window search of :mod:`planner.exact`.
@@ -122,8 +125,10 @@ class SurfaceSolver:
 
     def __init__(self, terrain: TerrainMesh, *, steiner_points: int = 2, max_via: int = 10,
                  via_slack: float = 0.3, via_rings: int = 2, n_improve: int = 1,
-                 max_flips: int = 24, threads: int | None = None) -> None:
+                 max_flips: int = 24, threads: int | None = None,
+                 max_windows: int = 2_000_000) -> None:
         self.terrain = terrain
+        self.max_windows = int(max_windows)
         self.threads = int(threads) if threads is not None else _default_threads()
         self.n_improve = int(n_improve)
         self.max_flips = int(max_flips)
@@ -371,6 +376,15 @@ class SurfaceSolver:
             return other[other >= 0].astype(np.int64), -1
         return np.array([face], dtype=np.int64), -1
 
+    def _seeded_pair(self, fa: int, a: NDArray[np.float64], fb: int, b: NDArray[np.float64]
+                     ) -> tuple[float, NDArray[np.int64] | None]:
+        """Length and channel from the Steiner seeds (bounded memory, usually exact)."""
+        ends = _Snapped(np.array([fa, fb]), np.stack([a, b]))
+        dist, pred = self._steiner.search(ends.face, ends.xyz)
+        assert pred is not None
+        route = self._refine_pair(dist, pred, ends, 0, 1)
+        return (np.inf, None) if route is None else (route.length, route.channel)
+
     def _exact_pair(self, fa: int, a: NDArray[np.float64], fb: int, b: NDArray[np.float64], *,
                     path: bool) -> tuple[float, NDArray[np.int64] | None]:
         """Exact distance from ``a`` (in face ``fa``) to ``b`` and, if asked, its channel."""
@@ -384,8 +398,11 @@ class SurfaceSolver:
         res = exact_search(t.vertices, t.faces, t.face_edges, t.edge_faces, t.vertex_faces_ptr,
                            t.vertex_faces, t.vertex_angle, t.corner_angles, t.rim_vertex,
                            src_faces, a, src_vertex, np.array([fb], dtype=np.int64),
-                           bary[None, :], np.array([tv], dtype=np.int64), np.inf, b)
+                           bary[None, :], np.array([tv], dtype=np.int64), np.inf, b,
+                           self.max_windows)
         t_dist, v_dist, t_win, t_src, v_win, v_src, w_edge, w_parent, _ = res
+        if np.isnan(t_dist[0]):
+            return self._seeded_pair(fa, a, fb, b)
         at_vertex = tv >= 0 and v_dist[tv] <= t_dist[0]
         dist = float(v_dist[tv] if at_vertex else t_dist[0])
         if not path or not np.isfinite(dist):
@@ -408,13 +425,9 @@ class SurfaceSolver:
         if src_vertex >= 0:
             rev.append(src_vertex)
         channel = channel_from_nodes(t, n, 1, rev[::-1], fa, fb, self._scratch())
-        if channel is None:
-            # not seen in tests; should it happen, the seeded refinement gives the geometry
-            ends = _Snapped(np.array([fa, fb]), np.stack([a, b]))
-            sdist, pred = self._steiner.search(ends.face, ends.xyz)
-            assert pred is not None
-            route = self._refine_pair(sdist, pred, ends, 0, 1)
-            return (dist, None) if route is None else (min(dist, route.length), route.channel)
+        if channel is None:  # not seen in tests; the seeded refinement gives the geometry
+            seeded, channel = self._seeded_pair(fa, a, fb, b)
+            return min(dist, seeded), channel
         final, _ = refine(t.vertices, t.faces, t.face_edges, t.edge_faces, t.edges,
                           t.corner_angles, t.vertex_angle, channel, a, b, self._scratch())
         return dist, final
