@@ -347,14 +347,19 @@ class SurfaceSolver:
         if n_run == 1:
             values = run(pairs)
         else:
-            # the kernels release the GIL: pairs run side by side, interleaved so
-            # that near and far pairs spread evenly over the threads
-            chunks = [pairs[k::n_run] for k in range(n_run)]
+            # the kernels release the GIL: pairs run side by side, taken from a shared
+            # queue in small chunks, the farthest first (a pair's cost grows with the
+            # square of its length), so no thread is left with the long tail
+            span = np.array([np.linalg.norm(pts.xyz[qa] - pts.xyz[qb]) for _, (qa, qb) in pairs])
+            order = np.argsort(-span, kind="stable")
+            size = 4
+            chunks = [[pairs[k] for k in order[c:c + size]] for c in range(0, len(order), size)]
             with ThreadPoolExecutor(max_workers=n_run) as pool:
                 parts = list(pool.map(run, chunks))
             values = [0.0] * len(pairs)
-            for k, part in enumerate(parts):
-                values[k::n_run] = part
+            for c, part in zip(range(0, len(order), size), parts, strict=True):
+                for k, value in zip(order[c:c + size], part, strict=True):
+                    values[k] = value
         for (key, _), value in zip(pairs, values, strict=True):
             for i, j in cells[key]:
                 out[i, j] = value
