@@ -1,24 +1,26 @@
 """Exact surface distances by window propagation from one source.
 
 A *window* is a cone of straight rays from a pseudo-source (the source, or a
-pivot vertex: saddle, flat or rim vertex, where shortest paths may bend),
-unfolded face by face: it crosses an edge over an interval, and the distance of
-a point in it is the pseudo-source's distance plus the straight length in the
-unfolding.  Windows are taken from a heap by their nearest point, so every
-vertex's distance is final when it is popped, and a pivot then becomes a
-pseudo-source for the faces round it.  A window is dropped when an end vertex of
-its edge already reaches the whole interval more cheaply (the filter of Xin and
-Wang's improved Chen-Han algorithm, 2009); this keeps the count of windows near
-linear in practice while the answer stays exact.
+pivot vertex: a saddle, total angle above 2π, or a rim vertex, where shortest
+paths may bend), unfolded face by face: it crosses an edge over an interval,
+and the distance of a point in it is the pseudo-source's distance plus the
+straight length in the unfolding.  Entries are taken from a heap by their
+nearest point, so a vertex's distance is final when its entry is taken; a
+saddle then emits windows only into its shadow (directions at least π from the
+arrival on both sides), a rim vertex into all its faces.  Three rules keep the
+count of windows down while the answer stays exact: a window is dropped when an
+end vertex of its edge already reaches the whole interval more cheaply (the
+filter of Xin and Wang's improved Chen-Han algorithm, 2009); a window that
+reaches a vertex later than the best path keeps only its child away from that
+path (Chen and Han's "one angle, one split", 1990); flat vertices emit nothing.
 
-The search stops when every target's distance is final (no window left nearer
-than it), so one search answers a source against many targets at once.  Given
-one ``goal``, entries are keyed by their distance plus the straight 3-D
-distance to the goal (a lower bound of the rest, so the order is A*'s and the
-answer stays exact): the search then covers little more than the ellipse
-round the answer.  It
-loops over windows, never over the mesh, and holds no Python objects
-(``nogil``).
+The search stops when every target's distance is final (no entry left nearer
+than it), so one search can answer a source against many targets.  Given one
+``goal``, entries are keyed by their distance plus the straight 3-D distance
+to the goal (a lower bound of the rest, so the order is A*'s and the answer
+stays exact): the search then covers little more than the ellipse round the
+answer.  It loops over windows, never over the mesh, and holds no Python
+objects (``nogil``).
 """
 
 from __future__ import annotations
@@ -81,7 +83,7 @@ def _grow_i(a: NDArray[np.int64], n: int) -> NDArray[np.int64]:
 @njit(cache=True, nogil=True)
 def _heap_push(keys: NDArray[np.float64], items: NDArray[np.int64], n: int, key: float,
                item: int) -> tuple[NDArray[np.float64], NDArray[np.int64], int]:
-    """Push onto a 4-ary min-heap (fewer levels than a binary one, cache-friendlier)."""
+    """Push onto a 4-ary min-heap held as two arrays (keys, items); grows by doubling."""
     if n == keys.shape[0]:
         k2 = np.empty(2 * n)
         k2[:n] = keys[:n]
@@ -103,6 +105,7 @@ def _heap_push(keys: NDArray[np.float64], items: NDArray[np.int64], n: int, key:
 @njit(cache=True, nogil=True)
 def _heap_pop(keys: NDArray[np.float64], items: NDArray[np.int64], n: int
               ) -> tuple[float, int, int]:
+    """Take the smallest key of the heap (``n`` > 0)."""
     key, item = keys[0], items[0]
     n -= 1
     if n > 0:
@@ -480,7 +483,7 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                         geo, wi, w_sigma, n_win, hkeys, hitems, n_heap, goal)
                     continue
             else:
-                ps = -2
+                ps = -2  # a window: propagate it below
         if ps >= -1:
             for f in init:
                 _face_frame(verts, faces, f, pos)
