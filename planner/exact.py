@@ -74,21 +74,14 @@ def _edge_of(faces: NDArray[np.int64], face_edges: NDArray[np.int64], g: int, u:
 
 
 @njit(cache=True, nogil=True)
-def _grow_i(a: NDArray[np.int64], n: int) -> NDArray[np.int64]:
-    out = np.empty(2 * a.shape[0], dtype=np.int64)
-    out[:n] = a[:n]
-    return out
-
-
-@njit(cache=True, nogil=True)
 def _heap_push(keys: NDArray[np.float64], items: NDArray[np.int64], n: int, key: float,
-               item: int) -> tuple[NDArray[np.float64], NDArray[np.int64], int]:
-    """Push onto a 4-ary min-heap held as two arrays (keys, items); grows by doubling."""
-    if n == keys.shape[0]:
-        k2 = np.empty(2 * n)
-        k2[:n] = keys[:n]
-        keys = k2
-        items = _grow_i(items, n)
+               item: int) -> int:
+    """Push onto a 4-ary min-heap held as two arrays (keys, items) with room for it.
+
+    Returns the new size.  The caller keeps the arrays large enough (growing them
+    between steps), so no array is returned: that keeps reference counting out
+    of the hot loop.
+    """
     i = n
     while i > 0:
         p = (i - 1) >> 2
@@ -99,7 +92,7 @@ def _heap_push(keys: NDArray[np.float64], items: NDArray[np.int64], n: int, key:
         i = p
     keys[i] = key
     items[i] = item
-    return keys, items, n + 1
+    return n + 1
 
 
 @njit(cache=True, nogil=True)
@@ -131,12 +124,14 @@ def _heap_pop(keys: NDArray[np.float64], items: NDArray[np.int64], n: int
 
 @njit(cache=True, nogil=True)
 def _grow_store(geo: NDArray[np.float64], wi: NDArray[np.int64], sig: NDArray[np.float64],
-                n: int) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.float64]]:
-    g2 = np.empty((2 * n, geo.shape[1]))
+                n: int, cap: int) -> tuple[NDArray[np.float64], NDArray[np.int64],
+                                           NDArray[np.float64]]:
+    """The window arrays with room for ``cap`` windows, the first ``n`` kept."""
+    g2 = np.empty((cap, geo.shape[1]))
     g2[:n] = geo[:n]
-    i2 = np.empty((2 * n, wi.shape[1]), dtype=np.int64)
+    i2 = np.empty((cap, wi.shape[1]), dtype=np.int64)
     i2[:n] = wi[:n]
-    s2 = np.empty(2 * n)
+    s2 = np.empty(cap)
     s2[:n] = sig[:n]
     return g2, i2, s2
 
@@ -270,7 +265,7 @@ def _emit_shadow(verts, faces, face_edges, edge_faces, corner_angles, vertex_ang
     """
     lo, hi = np.pi, vertex_angle[v] - np.pi
     if hi <= lo:
-        return n_win, n_heap, geo, wi, w_sigma, hkeys, hitems
+        return n_win, n_heap
     phi = alpha
     cur = g0
     for _ in range(256):
@@ -313,7 +308,7 @@ def _emit_shadow(verts, faces, face_edges, edge_faces, corner_angles, vertex_ang
                         v_in[vv, 0], v_in[vv, 1] = nxt, v
                         v_ang[vv] = 0.0
                         if pivot[vv]:
-                            hkeys, hitems, n_heap = _heap_push(
+                            n_heap = _heap_push(
                                 hkeys, hitems, n_heap, d + _to_goal(verts, vv, goal), -vv - 1)
             for q in range(t_ptr[nxt], t_ptr[nxt + 1]):
                 j = t_idx[q]
@@ -340,8 +335,6 @@ def _emit_shadow(verts, faces, face_edges, edge_faces, corner_angles, vertex_ang
                     ax_, ay_, bx_, by_ = yx, yy, xx, xy
                     lx, ly, rx, ry = p1x, p1y, p0x, p0y
                 if _cross(rx, ry, lx, ly) > 0.0:
-                    if n_win == geo.shape[0]:
-                        geo, wi, w_sigma = _grow_store(geo, wi, w_sigma, n_win)
                     geo[n_win, 0], geo[n_win, 1], geo[n_win, 2], geo[n_win, 3] = \
                         ax_, ay_, bx_, by_
                     geo[n_win, 4], geo[n_win, 5], geo[n_win, 6], geo[n_win, 7] = lx, ly, rx, ry
@@ -350,14 +343,14 @@ def _emit_shadow(verts, faces, face_edges, edge_faces, corner_angles, vertex_ang
                     w_sigma[n_win] = sigma
                     key = _window_key(verts, ia, ib, sigma, ax_, ay_, bx_, by_, lx, ly, rx, ry,
                                       goal)
-                    hkeys, hitems, n_heap = _heap_push(hkeys, hitems, n_heap, key, n_win)
+                    n_heap = _heap_push(hkeys, hitems, n_heap, key, n_win)
                     n_win += 1
         if phi1 >= hi:
             break
         phi = phi1
         cur = nxt
         x = y
-    return n_win, n_heap, geo, wi, w_sigma, hkeys, hitems
+    return n_win, n_heap
 
 
 @njit(cache=True, nogil=True)
@@ -439,7 +432,23 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
     ps = -1
     sigma = 0.0
     init = src_faces
+    # room for what one step can add: a fan of windows and twice as many vertex entries
+    fan = 0
+    for v in range(n_v):
+        fan = max(fan, vertex_faces_ptr[v + 1] - vertex_faces_ptr[v])
+    margin = 4 * fan + 16
     for step in range(2 ** 62):
+        if n_win + margin > geo.shape[0]:
+            geo, wi, w_sigma = _grow_store(geo, wi, w_sigma, n_win,
+                                           max(2 * geo.shape[0], n_win + margin))
+        if n_heap + margin > hkeys.shape[0]:
+            room = max(2 * hkeys.shape[0], n_heap + margin)
+            grown_keys = np.empty(room)
+            grown_keys[:n_heap] = hkeys[:n_heap]
+            hkeys = grown_keys
+            grown_items = np.empty(room, dtype=np.int64)
+            grown_items[:n_heap] = hitems[:n_heap]
+            hitems = grown_items
         if n_win > max_windows:
             t_dist[:] = np.nan  # gave up: the caller falls back to a bounded method
             break
@@ -476,7 +485,7 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                 sigma = v_dist[v]
                 init = vertex_faces[vertex_faces_ptr[v]:vertex_faces_ptr[v + 1]]
                 if not rim[v] and v_in[v, 0] >= 0:
-                    n_win, n_heap, geo, wi, w_sigma, hkeys, hitems = _emit_shadow(
+                    n_win, n_heap = _emit_shadow(
                         verts, faces, face_edges, edge_faces, corner_angles, vertex_angle, v,
                         sigma, v_in[v, 0], v_in[v, 1], v_ang[v], t_ptr, t_idx, t_bary,
                         t_dist, t_win, t_src, v_dist, v_win, v_src, v_in, v_ang, pivot, pos,
@@ -523,7 +532,7 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                         v_ang[v] = _angle2(pos[k3, 0] - pos[k, 0], pos[k3, 1] - pos[k, 1],
                                            -pos[k, 0], -pos[k, 1])
                         if pivot[v]:
-                            hkeys, hitems, n_heap = _heap_push(
+                            n_heap = _heap_push(
                                 hkeys, hitems, n_heap, d + _to_goal(verts, v, goal), -v - 1)
                 for q in range(t_ptr[f], t_ptr[f + 1]):
                     j = t_idx[q]
@@ -551,8 +560,6 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                     g = edge_faces[e, 0] if edge_faces[e, 0] != f else edge_faces[e, 1]
                     if g < 0:
                         continue
-                    if n_win == geo.shape[0]:
-                        geo, wi, w_sigma = _grow_store(geo, wi, w_sigma, n_win)
                     geo[n_win, 0], geo[n_win, 1], geo[n_win, 2], geo[n_win, 3] = xx, xy, yx, yy
                     geo[n_win, 4], geo[n_win, 5], geo[n_win, 6], geo[n_win, 7] = xx, xy, yx, yy
                     wi[n_win, 0], wi[n_win, 1], wi[n_win, 2] = ia, ib, e
@@ -560,7 +567,7 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                     w_sigma[n_win] = sigma
                     key = _window_key(verts, ia, ib, sigma, xx, xy, yx, yy, xx, xy, yx, yy,
                                       goal)
-                    hkeys, hitems, n_heap = _heap_push(hkeys, hitems, n_heap, key, n_win)
+                    n_heap = _heap_push(hkeys, hitems, n_heap, key, n_win)
                     n_win += 1
             continue
 
@@ -626,7 +633,7 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                 v_in[c, 0], v_in[c, 1] = g, a
                 v_ang[c] = _angle2(ax - cx, ay - cy, -cx, -cy)
                 if pivot[c]:
-                    hkeys, hitems, n_heap = _heap_push(
+                    n_heap = _heap_push(
                         hkeys, hitems, n_heap, d + _to_goal(verts, c, goal), -c - 1)
             # one angle, one split (Chen and Han): a window reaching c later than
             # the best path keeps only the child away from that path's arrival
@@ -686,13 +693,11 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
             if key > limit:
                 continue
 
-            if n_win == geo.shape[0]:
-                geo, wi, w_sigma = _grow_store(geo, wi, w_sigma, n_win)
             geo[n_win] = child[s]
             wi[n_win, 0], wi[n_win, 1], wi[n_win, 2] = ca, cb, e
             wi[n_win, 3], wi[n_win, 4], wi[n_win, 5] = g2, w, wi[w, 5]
             w_sigma[n_win] = sigma
-            hkeys, hitems, n_heap = _heap_push(hkeys, hitems, n_heap, key, n_win)
+            n_heap = _heap_push(hkeys, hitems, n_heap, key, n_win)
             n_win += 1
     return (t_dist, v_dist, t_win, t_src, v_win, v_src, wi[:n_win, 2].copy(),
             wi[:n_win, 4].copy(), wi[:n_win, 5].copy())
