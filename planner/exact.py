@@ -31,6 +31,11 @@ from numpy.typing import NDArray
 
 __all__ = ["exact_search"]
 
+_F1 = NDArray[np.float64]
+_F2 = NDArray[np.float64]
+_I1 = NDArray[np.int64]
+_I2 = NDArray[np.int64]
+
 _INF = np.inf
 _RAY_TOL = 1e-12  # relative slack of the inside-the-cone tests
 
@@ -252,16 +257,21 @@ def _arrival_side(faces: NDArray[np.int64], face_edges: NDArray[np.int64],
 
 
 @njit(cache=True, nogil=True)
-def _emit_shadow(verts, faces, face_edges, edge_faces, corner_angles, vertex_angle, v, sigma,
-                 g0, x, alpha, t_ptr, t_idx, t_bary, t_dist, t_win, t_src, v_dist, v_win, v_src,
-                 v_in, v_ang, pivot, pos, geo, wi, w_sigma, n_win, hkeys, hitems,
-                 n_heap, goal):
+def _emit_shadow(verts: _F2, faces: _I2, face_edges: _I2, edge_faces: _I2,
+                 corner_angles: _F2, vertex_angle: _F1, v: int, sigma: float, g0: int, x: int,
+                 alpha: float, t_ptr: _I1, t_idx: _I1, t_bary: _F2, t_dist: _F1, t_win: _I1,
+                 t_src: _I1, v_dist: _F1, v_win: _I1, v_src: _I1, v_in: _I2, v_ang: _F1,
+                 pivot: NDArray[np.bool_], pos: _F2, geo: _F2, wi: _I2, w_sigma: _F1,
+                 n_win: int, hkeys: _F1, hitems: _I1, n_heap: int, goal: _F1
+                 ) -> tuple[int, int]:
     """Windows from saddle ``v`` into its shadow only.
 
     A shortest path through a saddle leaves it at least π away from its
     arrival direction on both sides: the wedge from π to (total angle - π),
     measured round ``v`` from the arrival direction (which lies ``alpha`` from
-    the edge to ``x`` inside face ``g0``).
+    the edge to ``x`` inside face ``g0``).  Vertices met straight along the
+    wedge's edges and targets inside it are reached too; the arrays have room for
+    what is added.  Returns the new window and heap counts.
     """
     lo, hi = np.pi, vertex_angle[v] - np.pi
     if hi <= lo:
