@@ -214,6 +214,65 @@ def _window_key(verts: NDArray[np.float64], a: int, b: int, sigma: float, ax: fl
 
 
 @njit(cache=True, nogil=True)
+def _dominated(da: float, db: float, sigma: float, ax: float, ay: float, bx: float, by: float,
+               lx: float, ly: float, rx: float, ry: float) -> bool:
+    """An end vertex of the portal (distances ``da``, ``db``) reaches the whole interval
+    L..R more cheaply than the window (the filter of Xin and Wang).
+
+    Along the portal the distance from B falls exactly as fast as one moves towards
+    B and the window's distance at most that fast, so B winning at L, the end
+    farthest from it, means B wins everywhere; likewise A at R.
+    """
+    if db + np.sqrt((bx - lx) ** 2 + (by - ly) ** 2) < \
+            sigma + np.sqrt(lx * lx + ly * ly) * (1.0 - 1e-12):
+        return True
+    return da + np.sqrt((ax - rx) ** 2 + (ay - ry) ** 2) < \
+        sigma + np.sqrt(rx * rx + ry * ry) * (1.0 - 1e-12)
+
+
+@njit(cache=True, nogil=True)
+def _add_window(geo: _F2, wi: _I2, w_sigma: _F1, hkeys: _F1, hitems: _I1, n_win: int,
+                n_heap: int, a: int, b: int, e: int, into: int, parent: int, src: int,
+                sigma: float, ax: float, ay: float, bx: float, by: float, lx: float,
+                ly: float, rx: float, ry: float, key: float) -> tuple[int, int]:
+    """Store a window (the arrays have room) and queue it; returns the new counts."""
+    geo[n_win, 0], geo[n_win, 1], geo[n_win, 2], geo[n_win, 3] = ax, ay, bx, by
+    geo[n_win, 4], geo[n_win, 5], geo[n_win, 6], geo[n_win, 7] = lx, ly, rx, ry
+    wi[n_win, 0], wi[n_win, 1], wi[n_win, 2] = a, b, e
+    wi[n_win, 3], wi[n_win, 4], wi[n_win, 5] = into, parent, src
+    w_sigma[n_win] = sigma
+    return n_win + 1, _heap_push(hkeys, hitems, n_heap, key, n_win)
+
+
+@njit(cache=True, nogil=True)
+def _reach_vertex(verts: _F2, goal: _F1, pivot: NDArray[np.bool_], v_dist: _F1, v_win: _I1,
+                  v_src: _I1, v_in: _I2, v_ang: _F1, hkeys: _F1, hitems: _I1, n_heap: int,
+                  v: int, d: float, win: int, src: int, face: int, ref: int,
+                  ang: float) -> int:
+    """Record a shorter distance ``d`` to vertex ``v`` (the caller checked it is shorter).
+
+    It came by window ``win`` (-1: straight inside ``face``) from pseudo-source
+    ``src``, arriving ``ang`` from the edge to ``ref`` in ``face``; a pivot is
+    queued to become a pseudo-source.  Returns the new heap size.
+    """
+    v_dist[v] = d
+    v_win[v] = win
+    v_src[v] = src
+    v_in[v, 0], v_in[v, 1] = face, ref
+    v_ang[v] = ang
+    if pivot[v]:
+        n_heap = _heap_push(hkeys, hitems, n_heap, d + _to_goal(verts, v, goal), -v - 1)
+    return n_heap
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _face_point(t_bary: _F2, j: int, pos: _F2) -> tuple[float, float]:
+    """Target ``j`` in the plane, from its barycentric coordinates and the corners ``pos``."""
+    return (t_bary[j, 0] * pos[0, 0] + t_bary[j, 1] * pos[1, 0] + t_bary[j, 2] * pos[2, 0],
+            t_bary[j, 0] * pos[0, 1] + t_bary[j, 1] * pos[1, 1] + t_bary[j, 2] * pos[2, 1])
+
+
+@njit(cache=True, nogil=True)
 def _arrival_side(faces: NDArray[np.int64], face_edges: NDArray[np.int64],
                   edge_faces: NDArray[np.int64], corner_angles: NDArray[np.float64], c: int,
                   g: int, a: int, b: int, alpha_a: float, alpha_b: float, f1: int, x1: int,
@@ -312,20 +371,13 @@ def _emit_shadow(verts: _F2, faces: _I2, face_edges: _I2, edge_faces: _I2,
                 if lo <= ang <= hi:
                     d = sigma + np.sqrt(px * px + py * py)
                     if d < v_dist[vv]:
-                        v_dist[vv] = d
-                        v_win[vv] = -1
-                        v_src[vv] = v
-                        v_in[vv, 0], v_in[vv, 1] = nxt, v
-                        v_ang[vv] = 0.0
-                        if pivot[vv]:
-                            n_heap = _heap_push(
-                                hkeys, hitems, n_heap, d + _to_goal(verts, vv, goal), -vv - 1)
+                        n_heap = _reach_vertex(verts, goal, pivot, v_dist, v_win, v_src, v_in,
+                                               v_ang, hkeys, hitems, n_heap, vv, d, -1, v, nxt,
+                                               v, 0.0)
             for q in range(t_ptr[nxt], t_ptr[nxt + 1]):
                 j = t_idx[q]
-                qx = t_bary[j, 0] * pos[0, 0] + t_bary[j, 1] * pos[1, 0] + \
-                    t_bary[j, 2] * pos[2, 0] - ox
-                qy = t_bary[j, 0] * pos[0, 1] + t_bary[j, 1] * pos[1, 1] + \
-                    t_bary[j, 2] * pos[2, 1] - oy
+                qx, qy = _face_point(t_bary, j, pos)
+                qx, qy = qx - ox, qy - oy
                 if sgn * _cross(d0x, d0y, qx, qy) >= 0.0 and \
                         sgn * _cross(qx, qy, d1x, d1y) >= 0.0:
                     d = sigma + np.sqrt(qx * qx + qy * qy)
@@ -345,16 +397,11 @@ def _emit_shadow(verts: _F2, faces: _I2, face_edges: _I2, edge_faces: _I2,
                     ax_, ay_, bx_, by_ = yx, yy, xx, xy
                     lx, ly, rx, ry = p1x, p1y, p0x, p0y
                 if _cross(rx, ry, lx, ly) > 0.0:
-                    geo[n_win, 0], geo[n_win, 1], geo[n_win, 2], geo[n_win, 3] = \
-                        ax_, ay_, bx_, by_
-                    geo[n_win, 4], geo[n_win, 5], geo[n_win, 6], geo[n_win, 7] = lx, ly, rx, ry
-                    wi[n_win, 0], wi[n_win, 1], wi[n_win, 2] = ia, ib, e2
-                    wi[n_win, 3], wi[n_win, 4], wi[n_win, 5] = into, -1, v
-                    w_sigma[n_win] = sigma
                     key = _window_key(verts, ia, ib, sigma, ax_, ay_, bx_, by_, lx, ly, rx, ry,
                                       goal)
-                    n_heap = _heap_push(hkeys, hitems, n_heap, key, n_win)
-                    n_win += 1
+                    n_win, n_heap = _add_window(geo, wi, w_sigma, hkeys, hitems, n_win, n_heap,
+                                                ia, ib, e2, into, -1, v, sigma, ax_, ay_, bx_,
+                                                by_, lx, ly, rx, ry, key)
         if phi1 >= hi:
             break
         phi = phi1
@@ -534,22 +581,15 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                     v = faces[f, k]
                     d = sigma + np.sqrt(pos[k, 0] ** 2 + pos[k, 1] ** 2)
                     if d < v_dist[v]:
-                        v_dist[v] = d
-                        v_win[v] = -1
-                        v_src[v] = ps
                         k3 = at if at >= 0 else (k + 1) % 3
-                        v_in[v, 0], v_in[v, 1] = f, faces[f, k3]
-                        v_ang[v] = _angle2(pos[k3, 0] - pos[k, 0], pos[k3, 1] - pos[k, 1],
-                                           -pos[k, 0], -pos[k, 1])
-                        if pivot[v]:
-                            n_heap = _heap_push(
-                                hkeys, hitems, n_heap, d + _to_goal(verts, v, goal), -v - 1)
+                        ang = _angle2(pos[k3, 0] - pos[k, 0], pos[k3, 1] - pos[k, 1],
+                                      -pos[k, 0], -pos[k, 1])
+                        n_heap = _reach_vertex(verts, goal, pivot, v_dist, v_win, v_src, v_in,
+                                               v_ang, hkeys, hitems, n_heap, v, d, -1, ps, f,
+                                               faces[f, k3], ang)
                 for q in range(t_ptr[f], t_ptr[f + 1]):
                     j = t_idx[q]
-                    qx = t_bary[j, 0] * pos[0, 0] + t_bary[j, 1] * pos[1, 0] + \
-                        t_bary[j, 2] * pos[2, 0]
-                    qy = t_bary[j, 0] * pos[0, 1] + t_bary[j, 1] * pos[1, 1] + \
-                        t_bary[j, 2] * pos[2, 1]
+                    qx, qy = _face_point(t_bary, j, pos)
                     d = sigma + np.sqrt(qx * qx + qy * qy)
                     if d < t_dist[j]:
                         t_dist[j] = d
@@ -570,15 +610,11 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                     g = edge_faces[e, 0] if edge_faces[e, 0] != f else edge_faces[e, 1]
                     if g < 0:
                         continue
-                    geo[n_win, 0], geo[n_win, 1], geo[n_win, 2], geo[n_win, 3] = xx, xy, yx, yy
-                    geo[n_win, 4], geo[n_win, 5], geo[n_win, 6], geo[n_win, 7] = xx, xy, yx, yy
-                    wi[n_win, 0], wi[n_win, 1], wi[n_win, 2] = ia, ib, e
-                    wi[n_win, 3], wi[n_win, 4], wi[n_win, 5] = g, -1, ps
-                    w_sigma[n_win] = sigma
                     key = _window_key(verts, ia, ib, sigma, xx, xy, yx, yy, xx, xy, yx, yy,
                                       goal)
-                    n_heap = _heap_push(hkeys, hitems, n_heap, key, n_win)
-                    n_win += 1
+                    n_win, n_heap = _add_window(geo, wi, w_sigma, hkeys, hitems, n_win, n_heap,
+                                                ia, ib, e, g, -1, ps, sigma, xx, xy, yx, yy,
+                                                xx, xy, yx, yy, key)
             continue
 
         # ------------------------------------------------------ propagate
@@ -587,12 +623,8 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
         a, b = wi[w, 0], wi[w, 1]
         ax, ay, bx, by = geo[w, 0], geo[w, 1], geo[w, 2], geo[w, 3]
         lx, ly, rx, ry = geo[w, 4], geo[w, 5], geo[w, 6], geo[w, 7]
-        # filter: an end vertex that reaches the whole interval more cheaply
-        if v_dist[b] + np.sqrt((bx - lx) ** 2 + (by - ly) ** 2) < \
-                sigma + np.sqrt(lx * lx + ly * ly) * (1.0 - 1e-12):
-            continue
-        if v_dist[a] + np.sqrt((ax - rx) ** 2 + (ay - ry) ** 2) < \
-                sigma + np.sqrt(rx * rx + ry * ry) * (1.0 - 1e-12):
+        # filter again: the end vertices may have come nearer since it was queued
+        if _dominated(v_dist[a], v_dist[b], sigma, ax, ay, bx, by, lx, ly, rx, ry):
             continue
         g = wi[w, 3]
         c = faces[g, 0] + faces[g, 1] + faces[g, 2] - a - b
@@ -621,10 +653,7 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                     pos[kk, 0], pos[kk, 1] = cx, cy
             for q in range(t_ptr[g], t_ptr[g + 1]):
                 j = t_idx[q]
-                qx = t_bary[j, 0] * pos[0, 0] + t_bary[j, 1] * pos[1, 0] + \
-                    t_bary[j, 2] * pos[2, 0]
-                qy = t_bary[j, 0] * pos[0, 1] + t_bary[j, 1] * pos[1, 1] + \
-                    t_bary[j, 2] * pos[2, 1]
+                qx, qy = _face_point(t_bary, j, pos)
                 qq = _RAY_TOL * np.sqrt(qx * qx + qy * qy)
                 if _cross(rx, ry, qx, qy) >= -qq * np.sqrt(rx * rx + ry * ry) and \
                         _cross(qx, qy, lx, ly) >= -qq * np.sqrt(lx * lx + ly * ly):
@@ -637,14 +666,9 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
         if cr >= 0.0 and cl >= 0.0:
             d = sigma + np.sqrt(cx * cx + cy * cy)
             if d < v_dist[c]:
-                v_dist[c] = d
-                v_win[c] = w
-                v_src[c] = wi[w, 5]
-                v_in[c, 0], v_in[c, 1] = g, a
-                v_ang[c] = _angle2(ax - cx, ay - cy, -cx, -cy)
-                if pivot[c]:
-                    n_heap = _heap_push(
-                        hkeys, hitems, n_heap, d + _to_goal(verts, c, goal), -c - 1)
+                n_heap = _reach_vertex(verts, goal, pivot, v_dist, v_win, v_src, v_in, v_ang,
+                                       hkeys, hitems, n_heap, c, d, w, wi[w, 5], g, a,
+                                       _angle2(ax - cx, ay - cy, -cx, -cy))
             # one angle, one split (Chen and Han): a window reaching c later than
             # the best path keeps only the child away from that path's arrival
             drop = -1
@@ -692,22 +716,16 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
             g2 = edge_faces[e, 0] if edge_faces[e, 0] != g else edge_faces[e, 1]
             if g2 < 0:
                 continue  # the rim
-            if v_dist[cb] + np.sqrt((child[s, 2] - clx) ** 2 + (child[s, 3] - cly) ** 2) < \
-                    sigma + np.sqrt(clx * clx + cly * cly) * (1.0 - 1e-12):
-                continue
-            if v_dist[ca] + np.sqrt((child[s, 0] - crx) ** 2 + (child[s, 1] - cry) ** 2) < \
-                    sigma + np.sqrt(crx * crx + cry * cry) * (1.0 - 1e-12):
+            if _dominated(v_dist[ca], v_dist[cb], sigma, child[s, 0], child[s, 1], child[s, 2],
+                          child[s, 3], clx, cly, crx, cry):
                 continue
             key = _window_key(verts, ca, cb, sigma, child[s, 0], child[s, 1], child[s, 2],
                               child[s, 3], clx, cly, crx, cry, goal)
             if key > limit:
                 continue
 
-            geo[n_win] = child[s]
-            wi[n_win, 0], wi[n_win, 1], wi[n_win, 2] = ca, cb, e
-            wi[n_win, 3], wi[n_win, 4], wi[n_win, 5] = g2, w, wi[w, 5]
-            w_sigma[n_win] = sigma
-            n_heap = _heap_push(hkeys, hitems, n_heap, key, n_win)
-            n_win += 1
+            n_win, n_heap = _add_window(geo, wi, w_sigma, hkeys, hitems, n_win, n_heap, ca, cb,
+                                        e, g2, w, wi[w, 5], sigma, child[s, 0], child[s, 1],
+                                        child[s, 2], child[s, 3], clx, cly, crx, cry, key)
     return (t_dist, v_dist, t_win, t_src, v_win, v_src, wi[:n_win, 2].copy(),
             wi[:n_win, 4].copy(), wi[:n_win, 5].copy())
