@@ -265,6 +265,16 @@ def _reach_vertex(verts: _F2, goal: _F1, pivot: NDArray[np.bool_], v_dist: _F1, 
     return n_heap
 
 
+@njit(cache=True, nogil=True)
+def _set_child(child: _F2, child_ab: _I2, k: int, a: int, b: int, ax: float, ay: float,
+               bx: float, by: float, lx: float, ly: float, rx: float, ry: float) -> int:
+    """Write child window ``k``: portal a-b at A, B (A on the left), cone L..R on it."""
+    child[k, 0], child[k, 1], child[k, 2], child[k, 3] = ax, ay, bx, by
+    child[k, 4], child[k, 5], child[k, 6], child[k, 7] = lx, ly, rx, ry
+    child_ab[k, 0], child_ab[k, 1] = a, b
+    return k + 1
+
+
 @njit(cache=True, nogil=True, inline="always")
 def _face_point(t_bary: _F2, j: int, pos: _F2) -> tuple[float, float]:
     """Target ``j`` in the plane, from its barycentric coordinates and the corners ``pos``."""
@@ -677,36 +687,22 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                                      _angle2(ax - cx, ay - cy, -cx, -cy),
                                      _angle2(bx - cx, by - cy, -cx, -cy),
                                      v_in[c, 0], v_in[c, 1], v_ang[c])
-            if drop != 0:
+            if drop != 0:  # the left child, on edge (a, c): from the left ray to c
                 px, py = _ray_hit(lx, ly, ax, ay, cx, cy)
-                child[n_child, 0], child[n_child, 1] = ax, ay
-                child[n_child, 2], child[n_child, 3] = cx, cy
-                child[n_child, 4], child[n_child, 5], child[n_child, 6], child[n_child, 7] = \
-                    px, py, cx, cy
-                child_ab[n_child, 0], child_ab[n_child, 1] = a, c
-                n_child += 1
-            if drop != 1:
+                n_child = _set_child(child, child_ab, n_child, a, c, ax, ay, cx, cy,
+                                     px, py, cx, cy)
+            if drop != 1:  # the right child, on edge (c, b): from c to the right ray
                 px, py = _ray_hit(rx, ry, cx, cy, bx, by)
-                child[n_child, 0], child[n_child, 1] = cx, cy
-                child[n_child, 2], child[n_child, 3] = bx, by
-                child[n_child, 4], child[n_child, 5], child[n_child, 6], child[n_child, 7] = \
-                    cx, cy, px, py
-                child_ab[n_child, 0], child_ab[n_child, 1] = c, b
-                n_child += 1
-        elif cr < 0.0:
+                n_child = _set_child(child, child_ab, n_child, c, b, cx, cy, bx, by,
+                                     cx, cy, px, py)
+        elif cr < 0.0:  # c right of the cone: all of it crosses edge (a, c)
             px, py = _ray_hit(lx, ly, ax, ay, cx, cy)
             qx, qy = _ray_hit(rx, ry, ax, ay, cx, cy)
-            child[0, 0], child[0, 1], child[0, 2], child[0, 3] = ax, ay, cx, cy
-            child[0, 4], child[0, 5], child[0, 6], child[0, 7] = px, py, qx, qy
-            child_ab[0, 0], child_ab[0, 1] = a, c
-            n_child = 1
-        else:
+            n_child = _set_child(child, child_ab, 0, a, c, ax, ay, cx, cy, px, py, qx, qy)
+        else:  # c left of the cone: all of it crosses edge (c, b)
             px, py = _ray_hit(lx, ly, cx, cy, bx, by)
             qx, qy = _ray_hit(rx, ry, cx, cy, bx, by)
-            child[0, 0], child[0, 1], child[0, 2], child[0, 3] = cx, cy, bx, by
-            child[0, 4], child[0, 5], child[0, 6], child[0, 7] = px, py, qx, qy
-            child_ab[0, 0], child_ab[0, 1] = c, b
-            n_child = 1
+            n_child = _set_child(child, child_ab, 0, c, b, cx, cy, bx, by, px, py, qx, qy)
         for s in range(n_child):
             clx, cly, crx, cry = child[s, 4], child[s, 5], child[s, 6], child[s, 7]
             if _cross(crx, cry, clx, cly) <= 0.0:
