@@ -127,6 +127,26 @@ def _heap_pop(keys: NDArray[np.float64], items: NDArray[np.int64], n: int
     return key, item, n
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _across(edge_faces: NDArray[np.int64], e: int, f: int) -> int:
+    """The face on the other side of edge ``e`` from face ``f`` (-1 on the rim)."""
+    return edge_faces[e, 0] if edge_faces[e, 0] != f else edge_faces[e, 1]
+
+
+@njit(cache=True, nogil=True)
+def _fan_step(faces: NDArray[np.int64], face_edges: NDArray[np.int64],
+              edge_faces: NDArray[np.int64], cur: int, v: int, x: int) -> tuple[int, int]:
+    """One step round vertex ``v``: from face ``cur`` across its edge (v, x).
+
+    Returns the next face and its third vertex (the next edge is (v, y)); -1, -1 at
+    the rim.
+    """
+    nxt = _across(edge_faces, _edge_of(faces, face_edges, cur, v, x), cur)
+    if nxt < 0:
+        return -1, -1
+    return nxt, faces[nxt, 0] + faces[nxt, 1] + faces[nxt, 2] - v - x
+
+
 @njit(cache=True, nogil=True)
 def _grow_store(geo: NDArray[np.float64], wi: NDArray[np.int64], sig: NDArray[np.float64],
                 n: int, cap: int) -> tuple[NDArray[np.float64], NDArray[np.int64],
@@ -303,11 +323,9 @@ def _arrival_side(faces: NDArray[np.int64], face_edges: NDArray[np.int64],
         phi = alpha_a if side == 0 else alpha_b
         cur = g
         for _ in range(256):
-            e = _edge_of(faces, face_edges, cur, c, x)
-            nxt = edge_faces[e, 0] if edge_faces[e, 0] != cur else edge_faces[e, 1]
+            nxt, y = _fan_step(faces, face_edges, edge_faces, cur, c, x)
             if nxt < 0:
                 break
-            y = faces[nxt, 0] + faces[nxt, 1] + faces[nxt, 2] - c - x
             corner = 0.0
             for k in range(3):
                 if faces[nxt, k] == c:
@@ -348,11 +366,9 @@ def _emit_shadow(verts: _F2, faces: _I2, face_edges: _I2, edge_faces: _I2,
     phi = alpha
     cur = g0
     for _ in range(256):
-        e = _edge_of(faces, face_edges, cur, v, x)
-        nxt = edge_faces[e, 0] if edge_faces[e, 0] != cur else edge_faces[e, 1]
+        nxt, y = _fan_step(faces, face_edges, edge_faces, cur, v, x)
         if nxt < 0:
             break
-        y = faces[nxt, 0] + faces[nxt, 1] + faces[nxt, 2] - v - x
         kv, kx, ky = 0, 0, 0
         for k in range(3):
             if faces[nxt, k] == v:
@@ -396,7 +412,7 @@ def _emit_shadow(verts: _F2, faces: _I2, face_edges: _I2, edge_faces: _I2,
                         t_win[j] = -1
                         t_src[j] = v
             e2 = _edge_of(faces, face_edges, nxt, x, y)
-            into = edge_faces[e2, 0] if edge_faces[e2, 0] != nxt else edge_faces[e2, 1]
+            into = _across(edge_faces, e2, nxt)
             if into >= 0:
                 if _cross(yx, yy, xx, xy) > 0.0:
                     ia, ib = x, y
@@ -617,7 +633,7 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                         xx, xy, yx, yy = yx, yy, xx, xy
                         ia, ib = ib, ia
                     e = face_edges[f, k]
-                    g = edge_faces[e, 0] if edge_faces[e, 0] != f else edge_faces[e, 1]
+                    g = _across(edge_faces, e, f)
                     if g < 0:
                         continue
                     key = _window_key(verts, ia, ib, sigma, xx, xy, yx, yy, xx, xy, yx, yy,
@@ -709,7 +725,7 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                 continue  # an empty cone
             ca, cb = child_ab[s, 0], child_ab[s, 1]
             e = _edge_of(faces, face_edges, g, ca, cb)
-            g2 = edge_faces[e, 0] if edge_faces[e, 0] != g else edge_faces[e, 1]
+            g2 = _across(edge_faces, e, g)
             if g2 < 0:
                 continue  # the rim
             if _dominated(v_dist[ca], v_dist[cb], sigma, child[s, 0], child[s, 1], child[s, 2],
