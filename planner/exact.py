@@ -210,27 +210,45 @@ def _to_goal(verts: NDArray[np.float64], v: int, goal: NDArray[np.float64]) -> f
 def _window_key(verts: NDArray[np.float64], a: int, b: int, sigma: float, ax: float, ay: float,
                 bx: float, by: float, lx: float, ly: float, rx: float, ry: float,
                 goal: NDArray[np.float64]) -> float:
-    """Lower bound of any path through the window: nearest point, plus the goal bound."""
-    key = sigma + _seg_dist(lx, ly, rx, ry)
+    """Lower bound of any path through the window.
+
+    Without a goal: the distance to the window's nearest point.  With one: the
+    least of ``sigma + |O p| + |p goal|`` over the points ``p`` of the interval L..R,
+    the first term in the unfolded plane (pseudo-source at the origin O), the
+    second in 3-D.  Turning the goal about the edge's line into the plane, onto
+    the side away from O, makes both terms plane distances: the least sum is where
+    the straight line from O to the turned goal crosses the edge, moved to the
+    nearer end of the interval when it crosses outside (the sum is convex along
+    the edge).
+    """
     if np.isnan(goal[0]):
-        return key
-    ab = np.sqrt((bx - ax) ** 2 + (by - ay) ** 2)
-    tl = np.sqrt((lx - ax) ** 2 + (ly - ay) ** 2) / ab
-    tr = np.sqrt((rx - ax) ** 2 + (ry - ay) ** 2) / ab
-    # the interval in 3-D: p + s * d for s in [0, 1]; nearest point to the goal
+        return sigma + _seg_dist(lx, ly, rx, ry)
+    ux, uy = bx - ax, by - ay
+    ab2 = ux * ux + uy * uy
+    tl = ((lx - ax) * ux + (ly - ay) * uy) / ab2
+    tr = ((rx - ax) * ux + (ry - ay) * uy) / ab2
+    if tl > tr:
+        tl, tr = tr, tl
+    # the origin: fraction along the edge of its foot, and its distance to the line
+    c_o = -(ax * ux + ay * uy) / ab2
+    d_o = abs(ax * uy - ay * ux) / np.sqrt(ab2)
+    # the goal in 3-D, the same two numbers
     ex = verts[b, 0] - verts[a, 0]
     ey = verts[b, 1] - verts[a, 1]
     ez = verts[b, 2] - verts[a, 2]
-    px = verts[a, 0] + tl * ex - goal[0]
-    py = verts[a, 1] + tl * ey - goal[1]
-    pz = verts[a, 2] + tl * ez - goal[2]
-    dx, dy, dz = (tr - tl) * ex, (tr - tl) * ey, (tr - tl) * ez
-    dd = dx * dx + dy * dy + dz * dz
-    t = 0.0
-    if dd > 0.0:
-        t = min(max(-(px * dx + py * dy + pz * dz) / dd, 0.0), 1.0)
-    qx, qy, qz = px + t * dx, py + t * dy, pz + t * dz
-    return key + np.sqrt(qx * qx + qy * qy + qz * qz)
+    gx = goal[0] - verts[a, 0]
+    gy = goal[1] - verts[a, 1]
+    gz = goal[2] - verts[a, 2]
+    e2 = ex * ex + ey * ey + ez * ez
+    c_g = (gx * ex + gy * ey + gz * ez) / e2
+    d_g = np.sqrt(max(gx * gx + gy * gy + gz * gz - c_g * c_g * e2, 0.0))
+    t = c_o
+    if d_o + d_g > 0.0:
+        t = c_o + (c_g - c_o) * d_o / (d_o + d_g)
+    t = min(max(t, tl), tr)
+    px, py = ax + t * ux, ay + t * uy
+    qx, qy, qz = t * ex - gx, t * ey - gy, t * ez - gz
+    return sigma + np.sqrt(px * px + py * py) + np.sqrt(qx * qx + qy * qy + qz * qz)
 
 
 @njit(cache=True, nogil=True)
