@@ -85,6 +85,16 @@ _PORTFOLIO: dict[str, tuple[_Search, ...]] = {
 }
 _PORTFOLIO_MAX_TARGETS = 12
 
+# Makespan on larger problems: the first searches get _TIGHTEN_AFTER of the time,
+# then rounds of _TIGHTEN_ROUND of it each minimise total distance with every route
+# capped at _TIGHTEN_FIRST of the best makespan (see _tighten_makespan).  Tuned
+# with bench/planning.py --seeds 4 and further 5x50 seeds.
+_TIGHTEN_AFTER = 0.4
+_TIGHTEN_ROUND = 0.2
+_TIGHTEN_FIRST = 0.97
+_TIGHTEN_LAST = 0.999  # give up once the cap asks for less than this
+_TIGHTEN_MAX_ROUNDS = 16
+
 # Integer scaling for OR-Tools: every objective value the solver can meet (all
 # targets dropped, every leg at its longest) stays below _BUDGET, far from the
 # int64 limit 2**63, so sums, drop penalties and metaheuristic penalties never
@@ -413,8 +423,15 @@ def plan_fleet(
             searches = (_Search(first_solution or default.first_solution,
                                 metaheuristic or default.metaheuristic, warm_start=False),)
         budget = min(float(time_limit_s), _search_budget(len(targets)))
-        routes = _solve_portfolio(prob, objective, searches, deadline=t0 + budget,
+        tighten = (objective == "makespan" and first_solution is None and metaheuristic is None
+                   and len(targets) > _PORTFOLIO_MAX_TARGETS)
+        routes = _solve_portfolio(prob, objective, searches,
+                                  deadline=t0 + budget * (_TIGHTEN_AFTER if tighten else 1.0),
                                   solution_limit=solution_limit)
+        if tighten and routes is not None:
+            routes = _tighten_makespan(prob, routes, deadline=t0 + budget,
+                                       round_s=budget * _TIGHTEN_ROUND,
+                                       solution_limit=solution_limit)
         if routes is None:
             routes, used = _solve_greedy(prob, objective), "greedy"
     return _assemble(prob, robots, targets, routes, t0, used)
@@ -793,6 +810,39 @@ def _solve_portfolio(prob: _Problem, objective: str, searches: tuple[_Search, ..
     return best
 
 
+def _tighten_makespan(prob: _Problem, routes: list[list[int]], *, deadline: float,
+                      round_s: float, solution_limit: int | None) -> list[list[int]]:
+    """Shorten the longest route by solving for total distance under a duration cap.
+
+    The span objective is flat: most moves leave the longest route as it is, so
+    the local search has little to follow.  Minimising total distance while
+    every route must finish within a cap below the current makespan is a
+    problem OR-Tools' guided local search is good at, and any answer that
+    serves everything is a shorter makespan.  A cap that cannot be met is
+    relaxed halfway towards the current makespan.  Returns the best plan found
+    (``routes`` itself when nothing beat it).
+    """
+    best, best_key = routes, _plan_key(prob, routes, "makespan")
+    shrink = _TIGHTEN_FIRST
+    for _ in range(_TIGHTEN_MAX_ROUNDS):
+        now = time.perf_counter()
+        if deadline - now < _TIME_MARGIN_S + 0.02 or best_key[1] <= 0.0:
+            break
+        candidate = _solve_ortools(prob, "total_distance", deadline=min(deadline, now + round_s),
+                                   first_solution="PARALLEL_CHEAPEST_INSERTION",
+                                   metaheuristic="GUIDED_LOCAL_SEARCH",
+                                   solution_limit=solution_limit,
+                                   duration_cap=best_key[1] * shrink)
+        key = None if candidate is None else _plan_key(prob, candidate, "makespan")
+        if candidate is not None and key is not None and key < best_key:
+            best, best_key = candidate, key
+        else:
+            shrink = 0.5 * (1.0 + shrink)
+            if shrink > _TIGHTEN_LAST:
+                break
+    return best
+
+
 def _plan_key(prob: _Problem, routes: Sequence[Sequence[int]],
               objective: str) -> tuple[tuple[int, ...], float, float]:
     """Sort key of a plan, smaller is better.
@@ -817,8 +867,13 @@ def _plan_key(prob: _Problem, routes: Sequence[Sequence[int]],
 
 def _solve_ortools(prob: _Problem, objective: str, *, deadline: float, first_solution: str,
                    metaheuristic: str, solution_limit: int | None,
-                   warm_start: list[list[int]] | None = None) -> list[list[int]] | None:
-    """Routes from the OR-Tools routing library; None when it finds no solution."""
+                   warm_start: list[list[int]] | None = None,
+                   duration_cap: float | None = None) -> list[list[int]] | None:
+    """Routes from the OR-Tools routing library; None when it finds no solution.
+
+    ``duration_cap`` (``total_distance`` only) bounds every route's duration; the
+    targets become optional, so a cap too tight drops some rather than failing.
+    """
     n_r = prob.n_robots
     trip, alone = _single_trip(prob)
     capable = prob.reachable & np.array([mt != 0 for mt in prob.max_targets])[:, None]
@@ -882,28 +937,19 @@ def _solve_ortools(prob: _Problem, objective: str, *, deadline: float, first_sol
                 for md in prob.max_distance]
         model.AddDimensionWithVehicleCapacity(dist_cb, 0, caps, True, "distance")
     if objective == "makespan":
-        service = np.zeros(n_nodes)
-        service[:n] = prob.service[active]
-        finite_legs = np.where(inf_legs, 0.0, legs)
-        speeds = sorted(set(prob.speed.tolist()))
-        callbacks: dict[float, int] = {}
-        for s in speeds:
-            if len(speeds) * n_nodes**2 <= _MAX_MATRIX_ENTRIES:
-                timed = np.rint((finite_legs / s + service[:, None]) * scaling.time_scale)
-                callbacks[s] = model.RegisterTransitMatrix(timed.astype(np.int64).tolist())
-            else:  # many speeds on a big problem: one matrix each would not fit in memory
-                callbacks[s] = model.RegisterTransitCallback(
-                    _timed_leg(manager, finite_legs, service, s, scaling.time_scale))
         cap = n_arcs * (math.ceil(longest_time * scaling.time_scale) + 1)
-        model.AddDimensionWithVehicleTransits([callbacks[float(s)] for s in prob.speed], 0, cap,
-                                              True, "time")
-        model.GetDimensionOrDie("time").SetGlobalSpanCostCoefficient(scaling.span_coef)
+        _add_time_dimension(model, manager, prob, legs, inf_legs, active, scaling.time_scale,
+                            cap).SetGlobalSpanCostCoefficient(scaling.span_coef)
+    elif duration_cap is not None:
+        t_scale = _power_of_two_scale(_MAX_TIME_UNITS, longest_time)
+        _add_time_dimension(model, manager, prob, legs, inf_legs, active, t_scale,
+                            math.floor(duration_cap * t_scale))
 
     # Without bounds and infinite legs every target fits somewhere: keep them all
     # mandatory (no disjunction), which keeps the huge drop penalties out of the
     # objective the local search compares.
     optional = (inf_legs.any() or any(mt is not None for mt in prob.max_targets)
-                or any(md is not None for md in prob.max_distance))
+                or any(md is not None for md in prob.max_distance) or duration_cap is not None)
     for k, t in enumerate(active.tolist()):
         if optional:
             model.AddDisjunction([index_of[k]], scaling.penalty_unit * weights[t])
@@ -931,6 +977,29 @@ def _solve_ortools(prob: _Problem, objective: str, *, deadline: float, first_sol
             routes[r].append(int(active[manager.IndexToNode(index)]))
             index = solution.Value(model.NextVar(index))
     return routes
+
+
+
+def _add_time_dimension(model: Any, manager: Any, prob: _Problem, legs: NDArray[np.float64],
+                        inf_legs: NDArray[np.bool_], active: NDArray[np.int64],
+                        time_scale: float, cap: int) -> Any:
+    """The "time" dimension: leg / robot speed plus the service at the leg's start."""
+    n, n_nodes = int(active.size), legs.shape[0]
+    service = np.zeros(n_nodes)
+    service[:n] = prob.service[active]
+    finite_legs = np.where(inf_legs, 0.0, legs)
+    speeds = sorted(set(prob.speed.tolist()))
+    callbacks: dict[float, int] = {}
+    for s in speeds:
+        if len(speeds) * n_nodes**2 <= _MAX_MATRIX_ENTRIES:
+            timed = np.rint((finite_legs / s + service[:, None]) * time_scale)
+            callbacks[s] = model.RegisterTransitMatrix(timed.astype(np.int64).tolist())
+        else:  # many speeds on a big problem: one matrix each would not fit in memory
+            callbacks[s] = model.RegisterTransitCallback(
+                _timed_leg(manager, finite_legs, service, s, time_scale))
+    model.AddDimensionWithVehicleTransits([callbacks[float(s)] for s in prob.speed], 0, cap,
+                                          True, "time")
+    return model.GetDimensionOrDie("time")
 
 
 def _timed_leg(manager: Any, legs: NDArray[np.float64], service: NDArray[np.float64],

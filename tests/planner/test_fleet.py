@@ -192,11 +192,14 @@ def check_plan(plan: FleetPlan, inst: Instance) -> tuple[tuple[int, ...], float,
 # ------------------------------------------------------------ random instances
 
 
-def make_instance(seed: int, feature: str) -> Instance:
-    """A seeded instance with up to 3 robots and 7 targets exercising ``feature``."""
+def make_instance(seed: int, feature: str, size: tuple[int, int] | None = None) -> Instance:
+    """A seeded instance exercising ``feature``: up to 3 robots and 7 targets, or
+    ``size`` (robots, targets)."""
     rng = np.random.default_rng([seed, FEATURES.index(feature)])
     on = {feature} if feature != "all" else set(FEATURES)
     n_r, n_t = int(rng.integers(1, 4)), int(rng.integers(2, 8))
+    if size is not None:
+        n_r, n_t = size
     points = rng.uniform(0.0, 10.0, (n_r + n_t, 2))
     dist = np.linalg.norm(points[:, None] - points[None], axis=-1)
     dist *= 1.0 + 0.2 * rng.random(dist.shape)  # detours; asymmetric
@@ -414,6 +417,38 @@ def test_regression_many_speeds_use_callbacks(monkeypatch: pytest.MonkeyPatch) -
     plan = plan_fleet(SPEED_ROBOT_TO_TARGET, SPEED_TARGET_TO_TARGET, None, SPEED_ROBOTS,
                       SPEED_TARGETS, objective="makespan", time_limit_s=TIME_LIMIT_S)
     assert_allclose(plan.makespan, SPEED_MAKESPAN)
+
+
+@pytest.mark.parametrize("seed", RNG_SEEDS)
+@pytest.mark.parametrize("feature", ["plain", "speed", "service_time", "max_distance",
+                                     "priority", "all"])
+def test_makespan_on_larger_problems_keeps_every_rule(feature: str, seed: int) -> None:
+    # 30 targets: past the portfolio, so the makespan is tightened under duration caps.
+    inst = make_instance(seed, feature, size=(4, 30))
+    served, _, makespan = check_plan(_plan(inst, objective="makespan", time_limit_s=0.6), inst)
+    # the search starts from the greedy routes, so it never ends worse than them
+    greedy_served, _, greedy_makespan = check_plan(
+        _plan(inst, objective="makespan", method="greedy"), inst)
+    assert served >= greedy_served
+    if served == greedy_served:
+        assert makespan <= greedy_makespan * (1 + 1e-9)
+
+
+def test_tightening_never_loses_and_shortens_a_greedy_plan() -> None:
+    rng = np.random.default_rng(7)
+    points = rng.uniform(0.0, 100.0, (23, 2))
+    dist = np.linalg.norm(points[:, None] - points[None], axis=-1)
+    robots, targets = [Robot(f"r{r}") for r in range(3)], [Target(f"t{t}") for t in range(20)]
+    inst: Instance = (dist[:3, 3:], dist[3:, 3:], None, robots, targets)
+    prob = fleet._validate(*inst)
+    greedy = fleet._solve_greedy(prob, "makespan")
+    start = fleet._plan_key(prob, greedy, "makespan")
+    tightened = fleet._tighten_makespan(prob, greedy, deadline=fleet.time.perf_counter() + 1.0,
+                                        round_s=0.2, solution_limit=None)
+    key = fleet._plan_key(prob, tightened, "makespan")
+    assert key[0] == start[0]  # every target still served
+    assert key[1] < start[1]  # the greedy routes are far from balanced
+    assert sorted(t for route in tightened for t in route) == list(range(20))
 
 
 def test_solution_limit_is_reproducible() -> None:
