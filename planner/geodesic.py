@@ -1,7 +1,8 @@
 """Surface-optimal paths and distance matrices on a terrain (the extended Dijkstra).
 
 :class:`SurfaceSolver` keeps everything a query needs (point locator, mesh
-adjacency, Steiner graph, edge graph) so the service can cache one per map;
+adjacency, edge graph, and the Steiner graph once a fast matrix needs it) so the
+service can cache one per map;
 :func:`shortest_path` and :func:`distance_matrix` are one-shot wrappers.
 
 Method ``"extended"`` (the default) answers the exact shortest path *on the
@@ -145,7 +146,10 @@ class SurfaceSolver:
         if len(pfaces) == 0:
             pfaces = np.zeros((0, 3), dtype=np.int64)
         self.topology: MeshTopology = build_topology(verts, pfaces)
-        self._steiner: SearchGraph = steiner_graph(self.topology, self.steiner_points)
+        # the seeding graph serves only fast matrices and the window-cap fallback: built
+        # on first use (most of the memory per vertex)
+        self._steiner_graph: SearchGraph | None = None
+        self._steiner_lock = threading.Lock()
         self._edges: SearchGraph = edge_graph(self.topology)
         # passable pieces (joined through shared vertices too): a pair in two pieces is
         # unreachable without a search over the whole of its piece
@@ -161,11 +165,23 @@ class SurfaceSolver:
         self._local = threading.local()  # per-thread scratch for the kernels
 
     @property
+    def _steiner(self) -> SearchGraph:
+        """The Steiner seeding graph, built on first use (thread-safe)."""
+        graph = self._steiner_graph
+        if graph is None:
+            with self._steiner_lock:
+                if self._steiner_graph is None:
+                    self._steiner_graph = steiner_graph(self.topology, self.steiner_points)
+                graph = self._steiner_graph
+        return graph
+
+    @property
     def nbytes(self) -> int:
-        """Memory held by the precomputation, in bytes."""
+        """Memory held by the precomputation, in bytes (the Steiner graph once built)."""
         t = self.terrain
+        steiner = 0 if self._steiner_graph is None else self._steiner_graph.nbytes
         return int(t.vertices.nbytes + t.faces.nbytes + t.passable.nbytes +
-                   self._locator.nbytes + self.topology.nbytes + self._steiner.nbytes +
+                   self._locator.nbytes + self.topology.nbytes + steiner +
                    self._edges.nbytes + self._pass_faces.nbytes + self._to_pass.nbytes +
                    self._piece.nbytes)
 
