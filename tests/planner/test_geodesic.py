@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import networkx as nx
@@ -551,3 +552,24 @@ def test_window_cap_falls_back_to_seeded_paths(rough_queries: dict[str, Any]) ->
     assert path.distance >= exact[0, 1] * (1 - 1e-9)
     assert_allclose(polyline_length(path.points), path.distance, rtol=RTOL)
     assert_on_surface(terrain, path.points)
+
+
+def test_seeding_graph_is_built_on_first_fast_matrix(rough_queries: dict[str, Any]) -> None:
+    """Exact routes and matrices never build the Steiner graph; the first fast matrix
+    does, once, even when several threads ask at the same time, and the memory
+    report counts it from then on."""
+    terrain, xy = rough_queries["terrain"], rough_queries["xy"]
+    solver = SurfaceSolver(terrain, threads=2)
+    solver.route(xy[0], xy[1])
+    solver.matrix(xy[:4])
+    before = solver.nbytes
+    assert solver._steiner_graph is None
+    with ThreadPoolExecutor(max_workers=3) as pool:
+        fast = list(pool.map(lambda _: solver.matrix(xy[:4], effort="fast"), range(3)))
+    graph = solver._steiner_graph
+    assert graph is not None
+    assert solver.nbytes == before + graph.nbytes
+    for m in fast[1:]:
+        assert_allclose(m, fast[0], rtol=0, atol=0)
+    solver.matrix(xy[:4], effort="fast")
+    assert solver._steiner_graph is graph
