@@ -942,8 +942,9 @@ def _solve_ortools(prob: _Problem, objective: str, *, deadline: float, first_sol
                             cap).SetGlobalSpanCostCoefficient(scaling.span_coef)
     elif duration_cap is not None:
         t_scale = _power_of_two_scale(_MAX_TIME_UNITS, longest_time)
+        longest_route = n_arcs * (math.ceil(longest_time * t_scale) + 1)
         _add_time_dimension(model, manager, prob, legs, inf_legs, active, t_scale,
-                            math.floor(duration_cap * t_scale))
+                            min(math.floor(duration_cap * t_scale), longest_route))
 
     # Without bounds and infinite legs every target fits somewhere: keep them all
     # mandatory (no disjunction), which keeps the huge drop penalties out of the

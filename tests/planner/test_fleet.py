@@ -451,6 +451,18 @@ def test_tightening_never_loses_and_shortens_a_greedy_plan() -> None:
     assert sorted(t for route in tightened for t in route) == list(range(20))
 
 
+def test_regression_duration_cap_far_above_every_route() -> None:
+    # A cap beyond any route must not overflow OR-Tools' int64 capacity.
+    inst = make_instance(0, "all", size=(3, 15))
+    prob = fleet._validate(*inst)
+    routes = fleet._solve_ortools(prob, "total_distance", deadline=fleet.time.perf_counter() + 0.3,
+                                  first_solution="PATH_CHEAPEST_ARC",
+                                  metaheuristic="GUIDED_LOCAL_SEARCH", solution_limit=None,
+                                  duration_cap=1e300)
+    assert routes is not None
+    assert len({t for route in routes for t in route}) == sum(len(route) for route in routes)
+
+
 def test_solution_limit_is_reproducible() -> None:
     inst = make_instance(0, "all")
     runs = [_plan(inst, solution_limit=20, time_limit_s=30.0, metaheuristic="GREEDY_DESCENT")
