@@ -5,7 +5,9 @@ short smoke run).  It prints one table: for each instance size (robots x
 targets) and objective, the cost and wall time of
 
 - ``ours``: :func:`planner.fleet.plan_fleet` with its default search and
-  time limit (2 s);
+  time limit (2 s) and ``workers=2``, as the service runs a plan that is alone
+  on the machine: for total distance on more than 12 targets a second search
+  runs in a helper process for the same time (started before the table);
 - ``ortools-first``: OR-Tools' default first solution strategy, stopped at the
   first solution;
 - ``ortools-gls-5s``: OR-Tools' default first solution plus guided local
@@ -34,6 +36,7 @@ from numpy.typing import NDArray
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from planner import parallel
 from planner.fleet import FleetPlan, Robot, Target, plan_fleet
 
 SIZES = ((3, 20), (5, 50), (10, 100))
@@ -42,6 +45,7 @@ SEED = 20261213
 EXTENT = 100.0  # side of the square map
 VROOM_UNITS = 1_000_000  # integer units of the longest leg for VROOM
 ORTOOLS_UNITS = 1_000_000  # the same for the OR-Tools anchors
+WORKERS = 2  # processes of "ours" (the service's plan_workers)
 
 
 def terrain_instance(n_robots: int, n_targets: int,
@@ -80,6 +84,8 @@ def _planner(robot_to_target: NDArray[np.float64], target_to_target: NDArray[np.
     robots = [Robot(f"r{r}") for r in range(n_r)]
     targets = [Target(f"t{t}") for t in range(n_t)]
     t0 = time.perf_counter()
+    if options.get("method", "ortools") == "ortools":
+        options = {"workers": WORKERS, **options}
     plan = plan_fleet(robot_to_target, target_to_target, None, robots, targets,
                       objective=objective, **options)  # type: ignore[arg-type]
     elapsed = time.perf_counter() - t0
@@ -174,6 +180,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seeds", type=int, default=1, help="instances per size (default 1)")
     args = parser.parse_args(argv)
     anchor_s = 1.0 if args.quick else 5.0
+    parallel.warm(WORKERS - 1)
     sizes = SIZES[:1] if args.quick else SIZES
     columns = ("ours", "ortools-first", f"ortools-gls-{anchor_s:g}s", "vroom-l5", "greedy")
     header = f"{'RxT':>8} {'seed':>4} {'objective':>14} " + " ".join(
@@ -191,6 +198,8 @@ def main(argv: list[str] | None = None) -> None:
     print("gap: ours vs the best of the other columns (total_distance) or vs ortools-gls "
           "(makespan).")
     print("targets: gap <= +1 % (total_distance), <= +3 % (makespan), ours <= 2000 ms on 10x100.")
+    print(f"ours: {WORKERS} processes for total distance on more than 12 targets, 1 otherwise; "
+          "the anchors and VROOM run on 1 core.")
 
 
 def _row(robot_to_target: NDArray[np.float64], target_to_target: NDArray[np.float64],

@@ -34,6 +34,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from ortools.constraint_solver import pywrapcp, routing_enums_pb2
 
+from planner import parallel
 from planner.errors import InvalidProblem
 
 __all__ = [
@@ -84,6 +85,13 @@ _PORTFOLIO: dict[str, tuple[_Search, ...]] = {
     ),
 }
 _PORTFOLIO_MAX_TARGETS = 12
+
+# The search a helper process runs beside the default one (plan_fleet's workers):
+# the greedy routes improved by guided local search.  Different local optima from
+# the cheapest-arc start, so the better of the two is within 1 % of VROOM on the
+# 5x50 and 10x100 instances where either alone was up to 2.8 % behind.
+_HELPER_SEARCH = _Search("PARALLEL_CHEAPEST_INSERTION", "GUIDED_LOCAL_SEARCH", warm_start=True)
+_HELPER_MARGIN_S = 0.05  # the helper stops this long before the deadline, and may be late by it
 
 # Makespan on larger problems: the first searches get _TIGHTEN_AFTER of the time,
 # then rounds of _TIGHTEN_ROUND of it each minimise total distance with every route
@@ -259,6 +267,7 @@ def plan_fleet(
     first_solution: str | None = None,
     metaheuristic: str | None = None,
     solution_limit: int | None = None,
+    workers: int = 1,
 ) -> FleetPlan:
     """Allocate targets to robots and order every route.
 
@@ -302,6 +311,13 @@ def plan_fleet(
     solution_limit : int, optional
         Stop each OR-Tools search after this many solutions (``1``: the first
         solution only).
+    workers : int
+        Processes the default OR-Tools search may use, ``>= 1``.  With 2 or more,
+        a ``total_distance`` problem of more than 12 targets also runs the
+        greedy-start search in a helper process (:mod:`planner.parallel`) for the
+        same time and keeps the better plan: a second core for a second local
+        optimum.  The helper pool starts on first use, so the first such call
+        may finish without the helper's answer.
 
     Returns
     -------
@@ -401,6 +417,9 @@ def plan_fleet(
                                        or solution_limit < 1):
         raise InvalidProblem(f"solution_limit must be a positive integer, got {solution_limit!r}",
                              {"field": "solution_limit"})
+    if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
+        raise InvalidProblem(f"workers must be a positive integer, got {workers!r}",
+                             {"field": "workers"})
     if first_solution is not None:
         _enum(routing_enums_pb2.FirstSolutionStrategy.Value, first_solution, "first_solution")
     if metaheuristic is not None:
@@ -423,6 +442,12 @@ def plan_fleet(
             searches = (_Search(first_solution or default.first_solution,
                                 metaheuristic or default.metaheuristic, warm_start=False),)
         budget = min(float(time_limit_s), _search_budget(len(targets)))
+        helper = None
+        if (workers > 1 and objective == "total_distance" and first_solution is None
+                and metaheuristic is None and len(targets) > _PORTFOLIO_MAX_TARGETS):
+            until = time.time() + budget - (time.perf_counter() - t0) - _HELPER_MARGIN_S
+            helper = parallel.submit(_helper_search, prob, objective, _HELPER_SEARCH, until,
+                                     solution_limit, helpers=workers - 1)
         tighten = (objective == "makespan" and first_solution is None and metaheuristic is None
                    and len(targets) > _PORTFOLIO_MAX_TARGETS)
         routes = _solve_portfolio(prob, objective, searches,
@@ -432,9 +457,34 @@ def plan_fleet(
             routes = _tighten_makespan(prob, routes, deadline=t0 + budget,
                                        round_s=budget * _TIGHTEN_ROUND,
                                        solution_limit=solution_limit)
+        if helper is not None:
+            wait = None if solution_limit is not None else \
+                t0 + budget + _HELPER_MARGIN_S - time.perf_counter()
+            other = parallel.result(helper, wait)
+            if other is not None and (routes is None or _plan_key(prob, other, objective)
+                                      < _plan_key(prob, routes, objective)):
+                routes = other
         if routes is None:
             routes, used = _solve_greedy(prob, objective), "greedy"
     return _assemble(prob, robots, targets, routes, t0, used)
+
+
+def _helper_search(prob: _Problem, objective: str, search: _Search, until: float,
+                   solution_limit: int | None) -> list[list[int]] | None:
+    """One search in a helper process, ending at wall-clock time ``until``.
+
+    A helper that starts late (a cold pool, a busy one) searches for what is left
+    and gives up at once when nothing is.
+    """
+    seconds = until - time.time()
+    if seconds < 2 * _TIME_MARGIN_S:
+        return None
+    deadline = time.perf_counter() + seconds
+    warm = _solve_greedy(prob, objective) if search.warm_start else None
+    return _solve_ortools(prob, objective, deadline=deadline,
+                          first_solution=search.first_solution,
+                          metaheuristic=search.metaheuristic, solution_limit=solution_limit,
+                          warm_start=warm)
 
 
 def _search_budget(n_targets: int) -> float:

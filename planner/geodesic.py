@@ -26,7 +26,6 @@ follows Chen and Han (1990) with the filter of Xin and Wang (2009).
 
 from __future__ import annotations
 
-import os
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -43,6 +42,7 @@ from planner.errors import InObstacle, InvalidInput, OutsideMap, SolveTimeout, U
 from planner.exact import exact_search
 from planner.locate import FaceLocator
 from planner.mesh import TerrainMesh
+from planner.parallel import usable_cpus
 from planner.refine import improve_sides, refine, route_length
 from planner.steiner import SearchGraph, edge_graph, steiner_graph
 from planner.topology import MeshTopology, build_topology
@@ -609,11 +609,7 @@ def _point(p: ArrayLike, what: str) -> NDArray[np.float64]:
 
 
 def _default_threads() -> int:
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        cores = os.cpu_count() or 1
-    return max(1, min(cores, 4))
+    return max(1, min(usable_cpus(), 4))
 
 
 def _bary(tri: NDArray[np.float64], p: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 from planner.errors import InObstacle, OutsideMap, SolveTimeout
 from planner.fleet import FleetPlan, Robot, Target, plan_fleet
 from planner.geodesic import SurfaceSolver
+from planner.parallel import usable_cpus
 from schemas.common import LineString
 from schemas.plan import (
     Leg,
@@ -64,13 +65,16 @@ class _Points:
 
 
 def compute_plan(solvers: SolverCache, request: PlanRequest, *, started: float,
-                 geometry_timeout_s: float, pool: WorkerPool) -> PlanResponse:
+                 geometry_timeout_s: float, pool: WorkerPool,
+                 plan_workers: int = 1) -> PlanResponse:
     """Solve ``request``; ``started`` is the ``time.monotonic()`` of its arrival.
 
     The time limit runs from arrival, not counting the preparation of the map's solver
     when the cache had to build it, nor the start of the solver process (a cold cache
     is not the request's solving time).  The fleet solve runs in ``pool``'s process
-    pool: OR-Tools holds the GIL for its whole time limit.
+    pool: OR-Tools holds the GIL for its whole time limit.  It may use
+    ``plan_workers`` processes when this plan is the only computation in flight
+    and the cores allow (under load a second search would only slow the others).
     """
     before = time.monotonic()
     solver = solvers.get(request.map_id)
@@ -92,8 +96,11 @@ def compute_plan(solvers: SolverCache, request: PlanRequest, *, started: float,
                       priority=request.targets[i].priority,
                       skills=frozenset(request.targets[i].skills)) for i in pts.valid]
     t1 = time.perf_counter()
+    alone = pool.in_flight <= 1
+    workers = max(1, min(plan_workers, usable_cpus())) if alone else 1
     fleet = pool.in_process(plan_fleet, r2t, t2t, t2e, robots, targets,
-                            objective=request.objective, time_limit_s=remaining, seed=0)
+                            objective=request.objective, time_limit_s=remaining, seed=0,
+                            workers=workers)
     solve_ms = (time.perf_counter() - t1) * 1000.0
     t2 = time.perf_counter()
     routes = _routes(solver, request, pts, fleet, r2t, t2t, t2e,
@@ -227,3 +234,4 @@ def _unassigned(request: PlanRequest, pts: _Points, fleet: FleetPlan) -> list[Un
     for target_id, reason in fleet.unassigned:
         reasons[index[target_id]] = reason  # type: ignore[assignment]
     return [Unassigned(target=request.targets[i].id, reason=reasons[i]) for i in sorted(reasons)]
+

@@ -51,6 +51,12 @@ class Settings(BaseSettings):
         gt=0,
         description="Threads computing meshes, routes, matrices and plans.",
     )
+    plan_workers: int = Field(
+        default=2,
+        gt=0,
+        description="Processes one plan's search may use while it is the only computation "
+        "running: a second search from another start, the better plan kept (1: off).",
+    )
     queue_size: int = Field(
         default=32,
         ge=0,

@@ -24,6 +24,7 @@ from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, ParamSpec, TypeVar
 
+from planner.parallel import exit_with_parent
 from service.errors import Timeout
 
 __all__ = ["WorkerPool"]
@@ -124,7 +125,7 @@ class WorkerPool:
             if self._processes is None:
                 ctx = multiprocessing.get_context("spawn")
                 self._processes = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx,
-                                                      initializer=_exit_with_parent,
+                                                      initializer=exit_with_parent,
                                                       initargs=(os.getpid(),))
                 self._processes.submit(_import_fleet).result()
         return time.monotonic() - began
@@ -152,17 +153,6 @@ class WorkerPool:
             if self._processes is not None:
                 self._processes.shutdown(wait=False, cancel_futures=True)
                 self._processes = None
-
-
-def _exit_with_parent(parent: int) -> None:
-    """In a solver process: exit once the service is gone, even after a SIGKILL."""
-
-    def watch() -> None:
-        while os.getppid() == parent:
-            time.sleep(1.0)
-        os._exit(0)
-
-    threading.Thread(target=watch, name="surfplan-parent-watch", daemon=True).start()
 
 
 def _import_fleet() -> None:

@@ -463,6 +463,25 @@ def test_regression_duration_cap_far_above_every_route() -> None:
     assert len({t for route in routes for t in route}) == sum(len(route) for route in routes)
 
 
+@pytest.mark.parametrize(("feature", "helper_wins"), [("plain", True), ("all", False)])
+def test_second_search_in_a_helper_process(feature: str, helper_wins: bool) -> None:
+    # 30 targets, total distance: the helper runs the greedy-start search beside the
+    # default one.  With a solution limit both searches end on their own and the
+    # call waits for the helper, so the plan is reproducible and no worse than the
+    # default search alone (on the plain instance the helper's plan is shorter).
+    inst = make_instance(3, feature, size=(4, 30))
+    alone = check_plan(_plan(inst, solution_limit=40, time_limit_s=30.0), inst)
+    runs = [_plan(inst, solution_limit=40, time_limit_s=30.0, workers=2) for _ in range(2)]
+    assert runs[0].routes == runs[1].routes
+    both = check_plan(runs[0], inst)
+    assert both[0] >= alone[0]
+    if both[0] == alone[0]:
+        assert both[1] <= alone[1] * (1 + 1e-12)
+    if helper_wins:
+        assert both[1] < alone[1] * (1 - 1e-3)
+    check_plan(_plan(inst, time_limit_s=0.5, workers=2), inst)  # ended by the time limit
+
+
 def test_solution_limit_is_reproducible() -> None:
     inst = make_instance(0, "all")
     runs = [_plan(inst, solution_limit=20, time_limit_s=30.0, metaheuristic="GREEDY_DESCENT")
@@ -513,6 +532,7 @@ BAD_INPUTS = [
     ({"time_limit_s": 0.0}, "time_limit_s"),
     ({"first_solution": "NOT_A_STRATEGY"}, "first_solution"),
     ({"solution_limit": 0}, "solution_limit"),
+    ({"workers": 0}, "workers"),
 ]
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import os
 import socket
 import threading
@@ -251,12 +252,15 @@ def test_read_only_data_dir(tmp_path: Path) -> None:
 
 
 def test_solver_processes_exit_when_the_service_is_killed(server: Server) -> None:
-    """A SIGKILLed service leaves no solver process behind (they watch their parent)."""
+    """A SIGKILLed service leaves no solver process behind (they watch their parent),
+    nor the helper a solver process starts for a second search (14 targets: past the
+    portfolio, so a lone plan uses two processes where there are two cores)."""
     with server.client() as c:
         map_id = _upload(c, terrain("plan", seed=5))["map_id"]
+        around = [1.5, 2.5, 9.0, 10.0]  # clear of the rock in the middle
         plan = {"map_id": map_id, "robots": [{"id": "r1", "start": [1.0, 1.0]}],
-                "targets": [{"id": "t1", "location": [5.0, 6.0]},
-                            {"id": "t2", "location": [9.0, 3.0]}]}
+                "targets": [{"id": f"t{k}", "location": [x, y]} for k, (x, y)
+                            in enumerate(itertools.product(around, around)) if k < 14]}
         r = c.post("/v1/plan", json=plan)
         assert r.status_code == 200, r.text
     assert server.proc is not None

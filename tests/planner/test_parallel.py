@@ -1,0 +1,48 @@
+"""Tests of :mod:`planner.parallel`: helper processes that cost only their own answer."""
+
+from __future__ import annotations
+
+import os
+import time
+
+from planner import parallel
+
+
+def _pid() -> int:
+    return os.getpid()
+
+
+def _fail() -> None:
+    raise ValueError("a helper's search went wrong")
+
+
+def _slow(seconds: float) -> str:
+    time.sleep(seconds)
+    return "late"
+
+
+def test_a_helper_runs_in_another_process_and_is_reused() -> None:
+    parallel.warm(1)
+    first = parallel.submit(_pid, helpers=1)
+    assert first is not None
+    pid = parallel.result(first, None)
+    assert isinstance(pid, int) and pid != os.getpid()
+    again = parallel.submit(_pid, helpers=1)
+    assert again is not None
+    assert parallel.result(again, 30.0) == pid  # the pool is kept between calls
+
+
+def test_a_failing_helper_answers_none() -> None:
+    future = parallel.submit(_fail, helpers=1)
+    assert future is not None
+    assert parallel.result(future, 30.0) is None
+
+
+def test_a_late_helper_is_not_waited_for() -> None:
+    future = parallel.submit(_slow, 2.0, helpers=1)
+    assert future is not None
+    began = time.monotonic()
+    assert parallel.result(future, 0.05) is None
+    assert time.monotonic() - began < 1.5
+    assert parallel.result(future, None) == "late"  # it still finishes
+
