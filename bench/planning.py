@@ -183,7 +183,7 @@ def main(argv: list[str] | None = None) -> None:
     parallel.warm(WORKERS - 1)
     sizes = SIZES[:1] if args.quick else SIZES
     columns = ("ours", "ortools-first", f"ortools-gls-{anchor_s:g}s", "vroom-l5", "greedy")
-    header = f"{'RxT':>8} {'seed':>4} {'objective':>14} " + " ".join(
+    header = f"{'RxT':>8} {'seed':>5} {'objective':>14} " + " ".join(
         f"{c:>15} {'ms':>5}" for c in columns) + "     gap"
     print(header)
     print("-" * len(header))
@@ -221,7 +221,7 @@ def _row(robot_to_target: NDArray[np.float64], target_to_target: NDArray[np.floa
         best = anchor[0]
     gap = 100.0 * (ours[0] - best) / best
     n_r, n_t = robot_to_target.shape
-    print(f"{f'{n_r}x{n_t}':>8} {seed % 1000:>4} {objective:>14} " + " ".join(cells)
+    print(f"{f'{n_r}x{n_t}':>8} {seed % 10000:>5} {objective:>14} " + " ".join(cells)
           + f" {gap:+6.2f}%", flush=True)
 
 

@@ -86,11 +86,14 @@ _PORTFOLIO: dict[str, tuple[_Search, ...]] = {
 }
 _PORTFOLIO_MAX_TARGETS = 12
 
-# The search a helper process runs beside the default one (plan_fleet's workers):
-# the greedy routes improved by guided local search.  Different local optima from
-# the cheapest-arc start, so the better of the two is within 1 % of VROOM on the
-# 5x50 and 10x100 instances where either alone was up to 2.8 % behind.
-_HELPER_SEARCH = _Search("PARALLEL_CHEAPEST_INSERTION", "GUIDED_LOCAL_SEARCH", warm_start=True)
+# The search a helper process runs beside the default one (plan_fleet's workers): the
+# portfolio's member at this index.  Total distance: the greedy routes improved by
+# guided local search, whose local optima differ from the cheapest-arc start's (either
+# alone was up to 2.8 % behind VROOM on some 5x50 and 10x100 instances, the better of
+# the two within 0.9 %).  Makespan: the cheapest-arc start with tabu search, then the
+# same capped rounds (it finds balanced plans the greedy start misses on a few 3x20
+# and 5x50 instances).
+_HELPER_SEARCH = 2
 _HELPER_MARGIN_S = 0.05  # the helper stops this long before the deadline, and may be late by it
 
 # Makespan on larger problems: the first searches get _TIGHTEN_AFTER of the time,
@@ -354,9 +357,13 @@ def plan_fleet(
 
     The default OR-Tools search, tuned on bench/planning.py: for
     ``total_distance`` the cheapest-arc first solution improved by guided
-    local search; for ``makespan`` the greedy routes as first solution,
-    improved by tabu search.  With at most 12 targets three different searches
-    share the time limit and the best plan is kept.
+    local search (and, with ``workers`` > 1, the greedy routes improved by
+    guided local search in a helper process, the better plan kept); for
+    ``makespan`` the greedy routes as first solution, improved by tabu search,
+    for 40 % of the time, then rounds that minimise total distance with every
+    route capped below the best makespan so far (the span objective alone is
+    too flat for the local search to follow).  With at most 12 targets three
+    different searches share the time limit and the best plan is kept.
 
     OR-Tools works on integers.  Distances are scaled by a power of two so the
     longest finite leg has about 2**30 units (fewer when many targets or
@@ -442,21 +449,22 @@ def plan_fleet(
             searches = (_Search(first_solution or default.first_solution,
                                 metaheuristic or default.metaheuristic, warm_start=False),)
         budget = min(float(time_limit_s), _search_budget(len(targets)))
+        # past the portfolio: one search (and its makespan rounds), plus another one in
+        # a helper process when there are workers for it
+        large = (first_solution is None and metaheuristic is None
+                 and len(targets) > _PORTFOLIO_MAX_TARGETS)
         helper = None
-        if (workers > 1 and objective == "total_distance" and first_solution is None
-                and metaheuristic is None and len(targets) > _PORTFOLIO_MAX_TARGETS):
+        if workers > 1 and large:
             until = time.time() + budget - (time.perf_counter() - t0) - _HELPER_MARGIN_S
-            helper = parallel.submit(_helper_search, prob, objective, _HELPER_SEARCH, until,
+            helper = parallel.submit(_helper_search, prob, objective,
+                                     _PORTFOLIO[objective][_HELPER_SEARCH], until,
                                      solution_limit, helpers=workers - 1)
-        tighten = (objective == "makespan" and first_solution is None and metaheuristic is None
-                   and len(targets) > _PORTFOLIO_MAX_TARGETS)
-        routes = _solve_portfolio(prob, objective, searches,
-                                  deadline=t0 + budget * (_TIGHTEN_AFTER if tighten else 1.0),
-                                  solution_limit=solution_limit)
-        if tighten and routes is not None:
-            routes = _tighten_makespan(prob, routes, deadline=t0 + budget,
-                                       round_s=budget * _TIGHTEN_ROUND,
-                                       solution_limit=solution_limit)
+        if large and objective == "makespan":
+            routes = _solve_makespan(prob, searches[0], start=t0, budget=budget,
+                                     solution_limit=solution_limit)
+        else:
+            routes = _solve_portfolio(prob, objective, searches, deadline=t0 + budget,
+                                      solution_limit=solution_limit)
         if helper is not None:
             wait = None if solution_limit is not None else \
                 t0 + budget + _HELPER_MARGIN_S - time.perf_counter()
@@ -469,6 +477,18 @@ def plan_fleet(
     return _assemble(prob, robots, targets, routes, t0, used)
 
 
+def _solve_makespan(prob: _Problem, search: _Search, *, start: float, budget: float,
+                    solution_limit: int | None) -> list[list[int]] | None:
+    """``search`` for ``_TIGHTEN_AFTER`` of the budget, then :func:`_tighten_makespan`."""
+    routes = _solve_portfolio(prob, "makespan", (search,),
+                              deadline=start + budget * _TIGHTEN_AFTER,
+                              solution_limit=solution_limit)
+    if routes is None:
+        return None
+    return _tighten_makespan(prob, routes, deadline=start + budget,
+                             round_s=budget * _TIGHTEN_ROUND, solution_limit=solution_limit)
+
+
 def _helper_search(prob: _Problem, objective: str, search: _Search, until: float,
                    solution_limit: int | None) -> list[list[int]] | None:
     """One search in a helper process, ending at wall-clock time ``until``.
@@ -479,12 +499,12 @@ def _helper_search(prob: _Problem, objective: str, search: _Search, until: float
     seconds = until - time.time()
     if seconds < 2 * _TIME_MARGIN_S:
         return None
-    deadline = time.perf_counter() + seconds
-    warm = _solve_greedy(prob, objective) if search.warm_start else None
-    return _solve_ortools(prob, objective, deadline=deadline,
-                          first_solution=search.first_solution,
-                          metaheuristic=search.metaheuristic, solution_limit=solution_limit,
-                          warm_start=warm)
+    start = time.perf_counter()
+    if objective == "makespan":
+        return _solve_makespan(prob, search, start=start, budget=seconds,
+                               solution_limit=solution_limit)
+    return _solve_portfolio(prob, objective, (search,), deadline=start + seconds,
+                            solution_limit=solution_limit)
 
 
 def _search_budget(n_targets: int) -> float:
@@ -868,21 +888,26 @@ def _tighten_makespan(prob: _Problem, routes: list[list[int]], *, deadline: floa
     the local search has little to follow.  Minimising total distance while
     every route must finish within a cap below the current makespan is a
     problem OR-Tools' guided local search is good at, and any answer that
-    serves everything is a shorter makespan.  A cap that cannot be met is
-    relaxed halfway towards the current makespan.  Returns the best plan found
-    (``routes`` itself when nothing beat it).
+    serves everything is a shorter makespan.  Rounds alternate between a fresh
+    start and the best plan cut down to the cap (its routes shortened from the
+    end, the removed targets left for the search to place): different starts
+    reach different plans.  A cap that cannot be met is relaxed halfway towards
+    the current makespan.  Returns the best plan found (``routes`` itself when
+    nothing beat it).
     """
     best, best_key = routes, _plan_key(prob, routes, "makespan")
     shrink = _TIGHTEN_FIRST
-    for _ in range(_TIGHTEN_MAX_ROUNDS):
+    for k in range(_TIGHTEN_MAX_ROUNDS):
         now = time.perf_counter()
         if deadline - now < _TIME_MARGIN_S + 0.02 or best_key[1] <= 0.0:
             break
+        cap = best_key[1] * shrink
         candidate = _solve_ortools(prob, "total_distance", deadline=min(deadline, now + round_s),
                                    first_solution="PARALLEL_CHEAPEST_INSERTION",
                                    metaheuristic="GUIDED_LOCAL_SEARCH",
                                    solution_limit=solution_limit,
-                                   duration_cap=best_key[1] * shrink)
+                                   warm_start=_cut_to(prob, best, cap) if k % 2 else None,
+                                   duration_cap=cap)
         key = None if candidate is None else _plan_key(prob, candidate, "makespan")
         if candidate is not None and key is not None and key < best_key:
             best, best_key = candidate, key
@@ -891,6 +916,18 @@ def _tighten_makespan(prob: _Problem, routes: list[list[int]], *, deadline: floa
             if shrink > _TIGHTEN_LAST:
                 break
     return best
+
+
+def _cut_to(prob: _Problem, routes: list[list[int]], cap: float) -> list[list[int]]:
+    """``routes`` with targets taken off the end of each route until it lasts at most
+    ``cap`` (the removed ones left unserved): a start that meets a duration cap."""
+    out = []
+    for r, route in enumerate(routes):
+        kept = list(route)
+        while kept and _route_duration(prob, r, kept, _route_distance(prob, r, kept)) > cap:
+            kept.pop()
+        out.append(kept)
+    return out
 
 
 def _plan_key(prob: _Problem, routes: Sequence[Sequence[int]],

@@ -434,6 +434,20 @@ def test_makespan_on_larger_problems_keeps_every_rule(feature: str, seed: int) -
         assert makespan <= greedy_makespan * (1 + 1e-9)
 
 
+@pytest.mark.parametrize("seed", RNG_SEEDS)
+def test_makespan_with_a_helper_process_keeps_every_rule(seed: int) -> None:
+    # The helper runs the cheapest-arc search and its own capped rounds; the plan
+    # kept is the better one, and never worse than the greedy routes.
+    inst = make_instance(seed, "all", size=(4, 30))
+    served, _, makespan = check_plan(_plan(inst, objective="makespan", time_limit_s=0.6,
+                                           workers=2), inst)
+    greedy_served, _, greedy_makespan = check_plan(
+        _plan(inst, objective="makespan", method="greedy"), inst)
+    assert served >= greedy_served
+    if served == greedy_served:
+        assert makespan <= greedy_makespan * (1 + 1e-9)
+
+
 def test_tightening_never_loses_and_shortens_a_greedy_plan() -> None:
     rng = np.random.default_rng(7)
     points = rng.uniform(0.0, 100.0, (23, 2))
