@@ -316,11 +316,11 @@ def plan_fleet(
         solution only).
     workers : int
         Processes the default OR-Tools search may use, ``>= 1``.  With 2 or more,
-        a ``total_distance`` problem of more than 12 targets also runs the
-        greedy-start search in a helper process (:mod:`planner.parallel`) for the
-        same time and keeps the better plan: a second core for a second local
-        optimum.  The helper pool starts on first use, so the first such call
-        may finish without the helper's answer.
+        a problem of more than 12 targets also runs a search from another start
+        in a helper process (:mod:`planner.parallel`) for the same time and keeps
+        the better plan: a second core for a second local optimum.  The helper
+        pool starts on first use, so the first such call may finish without the
+        helper's answer.
 
     Returns
     -------
@@ -357,13 +357,14 @@ def plan_fleet(
 
     The default OR-Tools search, tuned on bench/planning.py: for
     ``total_distance`` the cheapest-arc first solution improved by guided
-    local search (and, with ``workers`` > 1, the greedy routes improved by
-    guided local search in a helper process, the better plan kept); for
-    ``makespan`` the greedy routes as first solution, improved by tabu search,
-    for 40 % of the time, then rounds that minimise total distance with every
-    route capped below the best makespan so far (the span objective alone is
-    too flat for the local search to follow).  With at most 12 targets three
-    different searches share the time limit and the best plan is kept.
+    local search; for ``makespan`` the greedy routes as first solution,
+    improved by tabu search, for 40 % of the time, then rounds that minimise
+    total distance with every route capped below the best makespan so far (the
+    span objective alone is too flat for the local search to follow).  With
+    ``workers`` > 1 a helper process runs, beside it, the greedy routes improved
+    by guided local search (``total_distance``) or the cheapest-arc start with
+    tabu search and the same rounds (``makespan``).  With at most 12 targets
+    three different searches share the time limit and the best plan is kept.
 
     OR-Tools works on integers.  Distances are scaled by a power of two so the
     longest finite leg has about 2**30 units (fewer when many targets or
