@@ -6,8 +6,9 @@ targets) and objective, the cost and wall time of
 
 - ``ours``: :func:`planner.fleet.plan_fleet` with its default search and
   time limit (2 s) and ``workers=2``, as the service runs a plan that is alone
-  on the machine: for total distance on more than 12 targets a second search
-  runs in a helper process for the same time (started before the table);
+  on the machine: on more than 12 targets a second search from another start
+  runs in a helper process for the same time (the pool is started before the
+  table);
 - ``ortools-first``: OR-Tools' default first solution strategy, stopped at the
   first solution;
 - ``ortools-gls-5s``: OR-Tools' default first solution plus guided local
@@ -198,7 +199,7 @@ def main(argv: list[str] | None = None) -> None:
     print("gap: ours vs the best of the other columns (total_distance) or vs ortools-gls "
           "(makespan).")
     print("targets: gap <= +1 % (total_distance), <= +3 % (makespan), ours <= 2000 ms on 10x100.")
-    print(f"ours: {WORKERS} processes for total distance on more than 12 targets, 1 otherwise; "
+    print(f"ours: {WORKERS} processes on more than 12 targets, 1 otherwise; "
           "the anchors and VROOM run on 1 core.")
 
 
