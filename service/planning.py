@@ -234,4 +234,3 @@ def _unassigned(request: PlanRequest, pts: _Points, fleet: FleetPlan) -> list[Un
     for target_id, reason in fleet.unassigned:
         reasons[index[target_id]] = reason  # type: ignore[assignment]
     return [Unassigned(target=request.targets[i].id, reason=reasons[i]) for i in sorted(reasons)]
-
