@@ -1025,14 +1025,12 @@ def _solve_ortools(prob: _Problem, objective: str, *, deadline: float, first_sol
                 for md in prob.max_distance]
         model.AddDimensionWithVehicleCapacity(dist_cb, 0, caps, True, "distance")
     if objective == "makespan":
-        cap = n_arcs * (math.ceil(longest_time * scaling.time_scale) + 1)
         _add_time_dimension(model, manager, prob, legs, inf_legs, active, scaling.time_scale,
-                            cap).SetGlobalSpanCostCoefficient(scaling.span_coef)
+                            longest_time).SetGlobalSpanCostCoefficient(scaling.span_coef)
     elif duration_cap is not None:
-        t_scale = _power_of_two_scale(_MAX_TIME_UNITS, longest_time)
-        longest_route = n_arcs * (math.ceil(longest_time * t_scale) + 1)
-        _add_time_dimension(model, manager, prob, legs, inf_legs, active, t_scale,
-                            min(math.floor(duration_cap * t_scale), longest_route))
+        _add_time_dimension(model, manager, prob, legs, inf_legs, active,
+                            _power_of_two_scale(_MAX_TIME_UNITS, longest_time), longest_time,
+                            cap=duration_cap)
 
     # Without bounds and infinite legs every target fits somewhere: keep them all
     # mandatory (no disjunction), which keeps the huge drop penalties out of the
@@ -1071,9 +1069,17 @@ def _solve_ortools(prob: _Problem, objective: str, *, deadline: float, first_sol
 
 def _add_time_dimension(model: Any, manager: Any, prob: _Problem, legs: NDArray[np.float64],
                         inf_legs: NDArray[np.bool_], active: NDArray[np.int64],
-                        time_scale: float, cap: int) -> Any:
-    """The "time" dimension: leg / robot speed plus the service at the leg's start."""
+                        time_scale: float, longest_time: float,
+                        cap: float | None = None) -> Any:
+    """The "time" dimension: leg / robot speed plus the service at the leg's start.
+
+    Every route may last as long as one made of its longest timed legs, or ``cap``
+    when that is shorter.
+    """
     n, n_nodes = int(active.size), legs.shape[0]
+    capacity = (n + prob.n_robots) * (math.ceil(longest_time * time_scale) + 1)
+    if cap is not None:
+        capacity = min(math.floor(cap * time_scale), capacity)
     service = np.zeros(n_nodes)
     service[:n] = prob.service[active]
     finite_legs = np.where(inf_legs, 0.0, legs)
@@ -1086,8 +1092,8 @@ def _add_time_dimension(model: Any, manager: Any, prob: _Problem, legs: NDArray[
         else:  # many speeds on a big problem: one matrix each would not fit in memory
             callbacks[s] = model.RegisterTransitCallback(
                 _timed_leg(manager, finite_legs, service, s, time_scale))
-    model.AddDimensionWithVehicleTransits([callbacks[float(s)] for s in prob.speed], 0, cap,
-                                          True, "time")
+    model.AddDimensionWithVehicleTransits([callbacks[float(s)] for s in prob.speed], 0,
+                                          capacity, True, "time")
     return model.GetDimensionOrDie("time")
 
 
