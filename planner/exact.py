@@ -465,7 +465,7 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                  limit: float, goal: NDArray[np.float64], max_windows: int
                  ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64],
                             NDArray[np.int64], NDArray[np.int64], NDArray[np.int64],
-                            NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+                            NDArray[np.int64], NDArray[np.int64]]:
     """Exact distances from one surface point to target points (and vertices).
 
     Parameters
@@ -489,8 +489,8 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
         from the pseudo-source inside one face)
     t_src, v_src : the pseudo-source each target / vertex was reached from (-1: the
         source point)
-    win_edge, win_parent, win_src : (W,) edge crossed by each window, the window
-        it came from (-1 at a pseudo-source) and its pseudo-source (-1: the source)
+    win_edge, win_parent : (W,) edge crossed by each window, and the window it came
+        from (-1 at a pseudo-source)
     """
     n_v = verts.shape[0]
     pivot = rim | (vertex_angle > 2.0 * np.pi + 1e-9)
@@ -758,4 +758,4 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                                         e, g2, w, wi[w, 5], sigma, child[s, 0], child[s, 1],
                                         child[s, 2], child[s, 3], clx, cly, crx, cry, key)
     return (t_dist, v_dist, t_win, t_src, v_win, v_src, wi[:n_win, 2].copy(),
-            wi[:n_win, 4].copy(), wi[:n_win, 5].copy())
+            wi[:n_win, 4].copy())

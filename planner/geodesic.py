@@ -421,7 +421,7 @@ class SurfaceSolver:
                            src_faces, a, src_vertex, np.array([fb], dtype=np.int64),
                            bary[None, :], np.array([tv], dtype=np.int64), np.inf, b,
                            self.max_windows)
-        t_dist, v_dist, t_win, t_src, v_win, v_src, w_edge, w_parent, _ = res
+        t_dist, v_dist, t_win, t_src, v_win, v_src, w_edge, w_parent = res
         if np.isnan(t_dist[0]):
             return self._seeded_pair(fa, a, fb, b)
         at_vertex = tv >= 0 and v_dist[tv] <= t_dist[0]
