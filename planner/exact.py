@@ -35,6 +35,7 @@ _F1 = NDArray[np.float64]
 _F2 = NDArray[np.float64]
 _I1 = NDArray[np.int64]
 _I2 = NDArray[np.int64]
+_I32 = NDArray[np.int32]
 
 _INF = np.inf
 _RAY_TOL = 1e-12  # relative slack of the inside-the-cone tests
@@ -58,13 +59,20 @@ def _seg_dist(px: float, py: float, qx: float, qy: float) -> float:
 
 
 @njit(cache=True, nogil=True)
-def _ray_hit(dx: float, dy: float, ax: float, ay: float, bx: float, by: float
-             ) -> tuple[float, float]:
-    """Where the ray from the origin along D meets segment AB (clamped to it)."""
+def _ray_hit(dx: float, dy: float, ax: float, ay: float, bx: float, by: float) -> float:
+    """Where the ray from the origin along D meets segment AB: the fraction of the way
+    from A to B (clamped to the segment)."""
     ca = _cross(dx, dy, ax, ay)
     cb = _cross(dx, dy, bx, by)
     den = ca - cb
-    t = 0.5 if den == 0.0 else min(max(ca / den, 0.0), 1.0)
+    return 0.5 if den == 0.0 else min(max(ca / den, 0.0), 1.0)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _along(ax: float, ay: float, bx: float, by: float, t: float) -> tuple[float, float]:
+    """The point a fraction ``t`` of the way from A to B (B itself at 1)."""
+    if t >= 1.0:
+        return bx, by
     return ax + t * (bx - ax), ay + t * (by - ay)
 
 
@@ -148,17 +156,14 @@ def _fan_step(faces: NDArray[np.int64], face_edges: NDArray[np.int64],
 
 
 @njit(cache=True, nogil=True)
-def _grow_store(geo: NDArray[np.float64], wi: NDArray[np.int64], sig: NDArray[np.float64],
-                n: int, cap: int) -> tuple[NDArray[np.float64], NDArray[np.int64],
-                                           NDArray[np.float64]]:
+def _grow_store(win: NDArray[np.float64], cold: NDArray[np.int32], n: int, cap: int
+                ) -> tuple[NDArray[np.float64], NDArray[np.int32]]:
     """The window arrays with room for ``cap`` windows, the first ``n`` kept."""
-    g2 = np.empty((cap, geo.shape[1]))
-    g2[:n] = geo[:n]
-    i2 = np.empty((cap, wi.shape[1]), dtype=np.int64)
-    i2[:n] = wi[:n]
-    s2 = np.empty(cap)
-    s2[:n] = sig[:n]
-    return g2, i2, s2
+    w2 = np.empty((cap, win.shape[1]))
+    w2[:n] = win[:n]
+    c2 = np.empty((cap, cold.shape[1]), dtype=np.int32)
+    c2[:n] = cold[:n]
+    return w2, c2
 
 
 @njit(cache=True, nogil=True)
@@ -208,12 +213,12 @@ def _to_goal(verts: NDArray[np.float64], v: int, goal: NDArray[np.float64]) -> f
 
 @njit(cache=True, nogil=True)
 def _window_key(verts: NDArray[np.float64], a: int, b: int, sigma: float, ax: float, ay: float,
-                bx: float, by: float, lx: float, ly: float, rx: float, ry: float,
-                goal: NDArray[np.float64]) -> float:
+                bx: float, by: float, tl: float, tr: float, goal: NDArray[np.float64]) -> float:
     """Lower bound of any path through the window.
 
     Without a goal: the distance to the window's nearest point.  With one: the
-    least of ``sigma + |O p| + |p goal|`` over the points ``p`` of the interval L..R,
+    least of ``sigma + |O p| + |p goal|`` over the points ``p`` of the interval L..R
+    (fractions ``tl``, ``tr`` of the way from A to B),
     the first term in the unfolded plane (pseudo-source at the origin O), the
     second in 3-D.  Turning the goal about the edge's line into the plane, onto
     the side away from O, makes both terms plane distances: the least sum is where
@@ -222,13 +227,11 @@ def _window_key(verts: NDArray[np.float64], a: int, b: int, sigma: float, ax: fl
     the edge).
     """
     if np.isnan(goal[0]):
+        lx, ly = _along(ax, ay, bx, by, tl)
+        rx, ry = _along(ax, ay, bx, by, tr)
         return sigma + _seg_dist(lx, ly, rx, ry)
     ux, uy = bx - ax, by - ay
     ab2 = ux * ux + uy * uy
-    tl = ((lx - ax) * ux + (ly - ay) * uy) / ab2
-    tr = ((rx - ax) * ux + (ry - ay) * uy) / ab2
-    if tl > tr:
-        tl, tr = tr, tl
     # the origin: fraction along the edge of its foot, and its distance to the line
     c_o = -(ax * ux + ay * uy) / ab2
     d_o = abs(ax * uy - ay * ux) / np.sqrt(ab2)
@@ -269,16 +272,21 @@ def _dominated(da: float, db: float, sigma: float, ax: float, ay: float, bx: flo
 
 
 @njit(cache=True, nogil=True)
-def _add_window(geo: _F2, wi: _I2, w_sigma: _F1, hkeys: _F1, hitems: _I1, n_win: int,
+def _add_window(win: _F2, wint: _I32, cold: _I32, hkeys: _F1, hitems: _I1, n_win: int,
                 n_heap: int, a: int, b: int, e: int, into: int, parent: int, src: int,
-                sigma: float, ax: float, ay: float, bx: float, by: float, lx: float,
-                ly: float, rx: float, ry: float, key: float) -> tuple[int, int]:
-    """Store a window (the arrays have room) and queue it; returns the new counts."""
-    geo[n_win, 0], geo[n_win, 1], geo[n_win, 2], geo[n_win, 3] = ax, ay, bx, by
-    geo[n_win, 4], geo[n_win, 5], geo[n_win, 6], geo[n_win, 7] = lx, ly, rx, ry
-    wi[n_win, 0], wi[n_win, 1], wi[n_win, 2] = a, b, e
-    wi[n_win, 3], wi[n_win, 4], wi[n_win, 5] = into, parent, src
-    w_sigma[n_win] = sigma
+                ax: float, ay: float, bx: float, by: float, tl: float, tr: float, key: float
+                ) -> tuple[int, int]:
+    """Store a window (the arrays have room) and queue it; returns the new counts.
+
+    What propagating it reads is one 64-byte row of ``win``: the portal A, B, the
+    fractions of its interval, and (as int32, through ``wint``) its portal vertices,
+    the face it enters and its pseudo-source; ``cold`` holds what only the path
+    needs (edge crossed, parent window).
+    """
+    win[n_win, 0], win[n_win, 1], win[n_win, 2], win[n_win, 3] = ax, ay, bx, by
+    win[n_win, 4], win[n_win, 5] = tl, tr
+    wint[n_win, 12], wint[n_win, 13], wint[n_win, 14], wint[n_win, 15] = a, b, into, src
+    cold[n_win, 0], cold[n_win, 1] = e, parent
     return n_win + 1, _heap_push(hkeys, hitems, n_heap, key, n_win)
 
 
@@ -304,12 +312,13 @@ def _reach_vertex(verts: _F2, goal: _F1, pivot: NDArray[np.bool_], v_dist: _F1, 
 
 
 @njit(cache=True, nogil=True)
-def _set_child(child: _F2, child_ab: _I2, k: int, a: int, b: int, ax: float, ay: float,
-               bx: float, by: float, lx: float, ly: float, rx: float, ry: float) -> int:
-    """Write child window ``k``: portal a-b at A, B (A on the left), cone L..R on it."""
+def _set_child(child: _F2, child_ab: _I2, k: int, a: int, b: int, e: int, ax: float,
+               ay: float, bx: float, by: float, tl: float, tr: float) -> int:
+    """Write child window ``k``: portal a-b (edge ``e``) at A, B (A on the left), its
+    interval from ``tl`` to ``tr`` of the way from A to B."""
     child[k, 0], child[k, 1], child[k, 2], child[k, 3] = ax, ay, bx, by
-    child[k, 4], child[k, 5], child[k, 6], child[k, 7] = lx, ly, rx, ry
-    child_ab[k, 0], child_ab[k, 1] = a, b
+    child[k, 4], child[k, 5] = tl, tr
+    child_ab[k, 0], child_ab[k, 1], child_ab[k, 2] = a, b, e
     return k + 1
 
 
@@ -366,7 +375,7 @@ def _emit_shadow(verts: _F2, faces: _I2, face_edges: _I2, edge_faces: _I2,
                  corner_angles: _F2, vertex_angle: _F1, v: int, sigma: float, g0: int, x: int,
                  alpha: float, t_ptr: _I1, t_idx: _I1, t_bary: _F2, t_dist: _F1, t_win: _I1,
                  t_src: _I1, v_dist: _F1, v_win: _I1, v_src: _I1, v_in: _I2, v_ang: _F1,
-                 pivot: NDArray[np.bool_], pos: _F2, geo: _F2, wi: _I2, w_sigma: _F1,
+                 pivot: NDArray[np.bool_], pos: _F2, win: _F2, wint: _I32, cold: _I32,
                  n_win: int, hkeys: _F1, hitems: _I1, n_heap: int, goal: _F1
                  ) -> tuple[int, int]:
     """Windows from saddle ``v`` into its shadow only.
@@ -408,8 +417,8 @@ def _emit_shadow(verts: _F2, faces: _I2, face_edges: _I2, edge_faces: _I2,
             t1 = sgn * (min(hi, phi1) - phi)
             d0x, d0y = ux * np.cos(t0) - uy * np.sin(t0), ux * np.sin(t0) + uy * np.cos(t0)
             d1x, d1y = ux * np.cos(t1) - uy * np.sin(t1), ux * np.sin(t1) + uy * np.cos(t1)
-            p0x, p0y = _ray_hit(d0x, d0y, xx, xy, yx, yy)
-            p1x, p1y = _ray_hit(d1x, d1y, xx, xy, yx, yy)
+            t0 = _ray_hit(d0x, d0y, xx, xy, yx, yy)  # from X towards Y
+            t1 = _ray_hit(d1x, d1y, xx, xy, yx, yy)
             # vertices straight along the wedge's edges, targets inside it
             for vv, ang, px, py in ((x, phi, xx, xy), (y, phi1, yx, yy)):
                 if lo <= ang <= hi:
@@ -435,17 +444,18 @@ def _emit_shadow(verts: _F2, faces: _I2, face_edges: _I2, edge_faces: _I2,
                 if _cross(yx, yy, xx, xy) > 0.0:
                     ia, ib = x, y
                     ax_, ay_, bx_, by_ = xx, xy, yx, yy
-                    lx, ly, rx, ry = p0x, p0y, p1x, p1y
+                    tl, tr = t0, t1
                 else:
                     ia, ib = y, x
                     ax_, ay_, bx_, by_ = yx, yy, xx, xy
-                    lx, ly, rx, ry = p1x, p1y, p0x, p0y
+                    tl, tr = 1.0 - t1, 1.0 - t0
+                lx, ly = _along(ax_, ay_, bx_, by_, tl)
+                rx, ry = _along(ax_, ay_, bx_, by_, tr)
                 if _cross(rx, ry, lx, ly) > 0.0:
-                    key = _window_key(verts, ia, ib, sigma, ax_, ay_, bx_, by_, lx, ly, rx, ry,
-                                      goal)
-                    n_win, n_heap = _add_window(geo, wi, w_sigma, hkeys, hitems, n_win, n_heap,
-                                                ia, ib, e2, into, -1, v, sigma, ax_, ay_, bx_,
-                                                by_, lx, ly, rx, ry, key)
+                    key = _window_key(verts, ia, ib, sigma, ax_, ay_, bx_, by_, tl, tr, goal)
+                    n_win, n_heap = _add_window(win, wint, cold, hkeys, hitems, n_win, n_heap,
+                                                ia, ib, e2, into, -1, v, ax_, ay_, bx_, by_,
+                                                tl, tr, key)
         if phi1 >= hi:
             break
         phi = phi1
@@ -479,7 +489,7 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
     limit : drop every window and vertex whose lower bound is beyond this
     goal : (3,) the one target's point, for an A* order (nan: plain Dijkstra order)
     max_windows : give up (every target distance nan) past this many windows, which
-        bounds the memory of one search (about 120 bytes a window)
+        bounds the memory of one search (about 90 bytes a window; below 2**31)
 
     Returns
     -------
@@ -514,10 +524,12 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
         fill[t_face[j]] += 1
 
     cap = 4096
-    geo = np.empty((cap, 8))  # A, B (portal, A on the left), L, R (the cone on AB)
-    # a, b (portal vertices), edge crossed, face entered, parent window, pseudo-source
-    wi = np.empty((cap, 6), dtype=np.int64)
-    w_sigma = np.empty(cap)  # distance of the pseudo-source
+    # per window: A, B (portal, A on the left), the interval's fractions of AB, and as
+    # int32 the portal vertices a, b, the face entered and the pseudo-source (see
+    # _add_window); its distance is the pseudo-source's, whose distance is final
+    win = np.empty((cap, 8))
+    wint = win.view(np.int32)
+    cold = np.empty((cap, 2), dtype=np.int32)  # edge crossed, parent window
     v_in = np.full((n_v, 2), -1, dtype=np.int64)  # arrival face, reference neighbour
     v_ang = np.zeros(n_v)  # arrival direction: angle from the reference neighbour
     n_win = 0
@@ -525,8 +537,8 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
     hitems = np.empty(cap, dtype=np.int64)
     n_heap = 0
     pos = np.empty((3, 2))
-    child = np.empty((2, 8))
-    child_ab = np.empty((2, 2), dtype=np.int64)
+    child = np.empty((2, 6))  # A, B, the interval's fractions
+    child_ab = np.empty((2, 3), dtype=np.int64)
 
     # pseudo-source queue entries: item >= 0 is a window, item < 0 is vertex -item - 1
     # the source itself is emitted first, as pseudo-source id -1
@@ -539,9 +551,9 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
         fan = max(fan, vertex_faces_ptr[v + 1] - vertex_faces_ptr[v])
     margin = 4 * fan + 16
     for step in range(2 ** 62):
-        if n_win + margin > geo.shape[0]:
-            geo, wi, w_sigma = _grow_store(geo, wi, w_sigma, n_win,
-                                           max(2 * geo.shape[0], n_win + margin))
+        if n_win + margin > win.shape[0]:
+            win, cold = _grow_store(win, cold, n_win, max(2 * win.shape[0], n_win + margin))
+            wint = win.view(np.int32)
         if n_heap + margin > hkeys.shape[0]:
             room = max(2 * hkeys.shape[0], n_heap + margin)
             grown_keys = np.empty(room)
@@ -590,7 +602,7 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                         verts, faces, face_edges, edge_faces, corner_angles, vertex_angle, v,
                         sigma, v_in[v, 0], v_in[v, 1], v_ang[v], t_ptr, t_idx, t_bary,
                         t_dist, t_win, t_src, v_dist, v_win, v_src, v_in, v_ang, pivot, pos,
-                        geo, wi, w_sigma, n_win, hkeys, hitems, n_heap, goal)
+                        win, wint, cold, n_win, hkeys, hitems, n_heap, goal)
                     continue
             else:
                 ps = -2  # a window: propagate it below
@@ -654,24 +666,30 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                     g = _across(edge_faces, e, f)
                     if g < 0:
                         continue
-                    key = _window_key(verts, ia, ib, sigma, xx, xy, yx, yy, xx, xy, yx, yy,
-                                      goal)
-                    n_win, n_heap = _add_window(geo, wi, w_sigma, hkeys, hitems, n_win, n_heap,
-                                                ia, ib, e, g, -1, ps, sigma, xx, xy, yx, yy,
-                                                xx, xy, yx, yy, key)
+                    key = _window_key(verts, ia, ib, sigma, xx, xy, yx, yy, 0.0, 1.0, goal)
+                    n_win, n_heap = _add_window(win, wint, cold, hkeys, hitems, n_win, n_heap,
+                                                ia, ib, e, g, -1, ps, xx, xy, yx, yy, 0.0, 1.0,
+                                                key)
             continue
 
         # ------------------------------------------------------ propagate
         w = item
-        sigma = w_sigma[w]
-        a, b = wi[w, 0], wi[w, 1]
-        ax, ay, bx, by = geo[w, 0], geo[w, 1], geo[w, 2], geo[w, 3]
-        lx, ly, rx, ry = geo[w, 4], geo[w, 5], geo[w, 6], geo[w, 7]
+        a, b, g, w_src = wint[w, 12], wint[w, 13], wint[w, 14], wint[w, 15]
+        sigma = 0.0 if w_src < 0 else v_dist[w_src]
+        ax, ay, bx, by = win[w, 0], win[w, 1], win[w, 2], win[w, 3]
+        lx, ly = _along(ax, ay, bx, by, win[w, 4])
+        rx, ry = _along(ax, ay, bx, by, win[w, 5])
         # filter again: the end vertices may have come nearer since it was queued
         if _dominated(v_dist[a], v_dist[b], sigma, ax, ay, bx, by, lx, ly, rx, ry):
             continue
-        g = wi[w, 3]
-        c = faces[g, 0] + faces[g, 1] + faces[g, 2] - a - b
+        f0, f1, f2 = faces[g, 0], faces[g, 1], faces[g, 2]
+        c = f0 + f1 + f2 - a - b
+        # the edges (a, c) and (c, b) of face g: face_edges[g, k] joins corners k, k + 1,
+        # so the edge opposite corner m is face_edges[g, (m + 1) % 3]
+        ka = (f1 == a) + 2 * (f2 == a)
+        kb = (f1 == b) + 2 * (f2 == b)
+        e_ac = face_edges[g, (kb + 1) % 3]
+        e_cb = face_edges[g, (ka + 1) % 3]
         la2 = _sq3(verts, c, a)
         lb2 = _sq3(verts, c, b)
         ex, ey = bx - ax, by - ay
@@ -705,13 +723,13 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                     if d < t_dist[j]:
                         t_dist[j] = d
                         t_win[j] = w
-                        t_src[j] = wi[w, 5]
+                        t_src[j] = w_src
         n_child = 0
         if cr >= 0.0 and cl >= 0.0:
             d = sigma + np.sqrt(cx * cx + cy * cy)
             if d < v_dist[c]:
                 n_heap = _reach_vertex(verts, goal, pivot, v_dist, v_win, v_src, v_in, v_ang,
-                                       hkeys, hitems, n_heap, c, d, w, wi[w, 5], g, a,
+                                       hkeys, hitems, n_heap, c, d, w, w_src, g, a,
                                        _angle2(ax - cx, ay - cy, -cx, -cy))
             # one angle, one split (Chen and Han): a window reaching c later than
             # the best path keeps only the child away from that path's arrival
@@ -722,40 +740,37 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                                      _angle2(bx - cx, by - cy, -cx, -cy),
                                      v_in[c, 0], v_in[c, 1], v_ang[c])
             if drop != 0:  # the left child, on edge (a, c): from the left ray to c
-                px, py = _ray_hit(lx, ly, ax, ay, cx, cy)
-                n_child = _set_child(child, child_ab, n_child, a, c, ax, ay, cx, cy,
-                                     px, py, cx, cy)
+                n_child = _set_child(child, child_ab, n_child, a, c, e_ac, ax, ay, cx, cy,
+                                     _ray_hit(lx, ly, ax, ay, cx, cy), 1.0)
             if drop != 1:  # the right child, on edge (c, b): from c to the right ray
-                px, py = _ray_hit(rx, ry, cx, cy, bx, by)
-                n_child = _set_child(child, child_ab, n_child, c, b, cx, cy, bx, by,
-                                     cx, cy, px, py)
+                n_child = _set_child(child, child_ab, n_child, c, b, e_cb, cx, cy, bx, by,
+                                     0.0, _ray_hit(rx, ry, cx, cy, bx, by))
         elif cr < 0.0:  # c right of the cone: all of it crosses edge (a, c)
-            px, py = _ray_hit(lx, ly, ax, ay, cx, cy)
-            qx, qy = _ray_hit(rx, ry, ax, ay, cx, cy)
-            n_child = _set_child(child, child_ab, 0, a, c, ax, ay, cx, cy, px, py, qx, qy)
+            n_child = _set_child(child, child_ab, 0, a, c, e_ac, ax, ay, cx, cy,
+                                 _ray_hit(lx, ly, ax, ay, cx, cy),
+                                 _ray_hit(rx, ry, ax, ay, cx, cy))
         else:  # c left of the cone: all of it crosses edge (c, b)
-            px, py = _ray_hit(lx, ly, cx, cy, bx, by)
-            qx, qy = _ray_hit(rx, ry, cx, cy, bx, by)
-            n_child = _set_child(child, child_ab, 0, c, b, cx, cy, bx, by, px, py, qx, qy)
+            n_child = _set_child(child, child_ab, 0, c, b, e_cb, cx, cy, bx, by,
+                                 _ray_hit(lx, ly, cx, cy, bx, by),
+                                 _ray_hit(rx, ry, cx, cy, bx, by))
         for s in range(n_child):
-            clx, cly, crx, cry = child[s, 4], child[s, 5], child[s, 6], child[s, 7]
+            c_ax, c_ay, c_bx, c_by = child[s, 0], child[s, 1], child[s, 2], child[s, 3]
+            ctl, ctr = child[s, 4], child[s, 5]
+            clx, cly = _along(c_ax, c_ay, c_bx, c_by, ctl)
+            crx, cry = _along(c_ax, c_ay, c_bx, c_by, ctr)
             if _cross(crx, cry, clx, cly) <= 0.0:
                 continue  # an empty cone
-            ca, cb = child_ab[s, 0], child_ab[s, 1]
-            e = _edge_of(faces, face_edges, g, ca, cb)
-            g2 = _across(edge_faces, e, g)
+            ca, cb, e = child_ab[s, 0], child_ab[s, 1], child_ab[s, 2]
+            g2 = edge_faces[e, 0] + edge_faces[e, 1] - g  # the other face (-1 on the rim)
             if g2 < 0:
                 continue  # the rim
-            if _dominated(v_dist[ca], v_dist[cb], sigma, child[s, 0], child[s, 1], child[s, 2],
-                          child[s, 3], clx, cly, crx, cry):
+            if _dominated(v_dist[ca], v_dist[cb], sigma, c_ax, c_ay, c_bx, c_by, clx, cly,
+                          crx, cry):
                 continue
-            key = _window_key(verts, ca, cb, sigma, child[s, 0], child[s, 1], child[s, 2],
-                              child[s, 3], clx, cly, crx, cry, goal)
+            key = _window_key(verts, ca, cb, sigma, c_ax, c_ay, c_bx, c_by, ctl, ctr, goal)
             if key > limit:
                 continue
-
-            n_win, n_heap = _add_window(geo, wi, w_sigma, hkeys, hitems, n_win, n_heap, ca, cb,
-                                        e, g2, w, wi[w, 5], sigma, child[s, 0], child[s, 1],
-                                        child[s, 2], child[s, 3], clx, cly, crx, cry, key)
-    return (t_dist, v_dist, t_win, t_src, v_win, v_src, wi[:n_win, 2].copy(),
-            wi[:n_win, 4].copy())
+            n_win, n_heap = _add_window(win, wint, cold, hkeys, hitems, n_win, n_heap, ca, cb,
+                                        e, g2, w, w_src, c_ax, c_ay, c_bx, c_by, ctl, ctr, key)
+    return (t_dist, v_dist, t_win, t_src, v_win, v_src, cold[:n_win, 0].astype(np.int64),
+            cold[:n_win, 1].astype(np.int64))

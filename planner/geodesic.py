@@ -106,7 +106,7 @@ class SurfaceSolver:
     threads : int, optional
         Threads a matrix spreads its pairs over (default: the usable cores, at most 4).
     max_windows : int
-        Windows one exact search may hold (about 120 bytes each); a pair that needs
+        Windows one exact search may hold (about 90 bytes each); a pair that needs
         more is answered from the seeds instead, so memory stays bounded on huge maps.
 
     The seed parameters serve ``effort="fast"`` matrices; routes and exact
