@@ -46,7 +46,7 @@ def _cross(ax: float, ay: float, bx: float, by: float) -> float:
     return ax * by - ay * bx
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _seg_dist(px: float, py: float, qx: float, qy: float) -> float:
     """Distance from the origin to segment PQ."""
     dx, dy = qx - px, qy - py
@@ -108,7 +108,7 @@ def _heap_push(keys: NDArray[np.float64], items: NDArray[np.int64], n: int, key:
     return n + 1
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _heap_pop(keys: NDArray[np.float64], items: NDArray[np.int64], n: int
               ) -> tuple[float, int, int]:
     """Take the smallest key of the heap (``n`` > 0)."""
@@ -211,7 +211,7 @@ def _to_goal(verts: NDArray[np.float64], v: int, goal: NDArray[np.float64]) -> f
     return np.sqrt(dx * dx + dy * dy + dz * dz)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _window_key(verts: NDArray[np.float64], a: int, b: int, sigma: float, ax: float, ay: float,
                 bx: float, by: float, tl: float, tr: float, goal: NDArray[np.float64]) -> float:
     """Lower bound of any path through the window.
