@@ -41,12 +41,12 @@ _INF = np.inf
 _RAY_TOL = 1e-12  # relative slack of the inside-the-cone tests
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, fastmath={"contract"}, nogil=True, inline="always")
 def _cross(ax: float, ay: float, bx: float, by: float) -> float:
     return ax * by - ay * bx
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, fastmath={"contract"}, nogil=True, inline="always")
 def _seg_dist(px: float, py: float, qx: float, qy: float) -> float:
     """Distance from the origin to segment PQ."""
     dx, dy = qx - px, qy - py
@@ -58,7 +58,7 @@ def _seg_dist(px: float, py: float, qx: float, qy: float) -> float:
     return np.sqrt(x * x + y * y)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, fastmath={"contract"}, nogil=True)
 def _ray_hit(dx: float, dy: float, ax: float, ay: float, bx: float, by: float) -> float:
     """Where the ray from the origin along D meets segment AB: the fraction of the way
     from A to B (clamped to the segment)."""
@@ -68,7 +68,7 @@ def _ray_hit(dx: float, dy: float, ax: float, ay: float, bx: float, by: float) -
     return 0.5 if den == 0.0 else min(max(ca / den, 0.0), 1.0)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, fastmath={"contract"}, nogil=True, inline="always")
 def _along(ax: float, ay: float, bx: float, by: float, t: float) -> tuple[float, float]:
     """The point a fraction ``t`` of the way from A to B (B itself at 1)."""
     if t >= 1.0:
@@ -76,7 +76,7 @@ def _along(ax: float, ay: float, bx: float, by: float, t: float) -> tuple[float,
     return ax + t * (bx - ax), ay + t * (by - ay)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, fastmath={"contract"}, nogil=True)
 def _edge_of(faces: NDArray[np.int64], face_edges: NDArray[np.int64], g: int, u: int,
              v: int) -> int:
     for k in range(3):
@@ -86,7 +86,7 @@ def _edge_of(faces: NDArray[np.int64], face_edges: NDArray[np.int64], g: int, u:
     return -1
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, fastmath={"contract"}, nogil=True)
 def _heap_push(keys: NDArray[np.float64], items: NDArray[np.int64], n: int, key: float,
                item: int) -> int:
     """Push onto a 4-ary min-heap held as two arrays (keys, items) with room for it.
@@ -108,7 +108,7 @@ def _heap_push(keys: NDArray[np.float64], items: NDArray[np.int64], n: int, key:
     return n + 1
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, fastmath={"contract"}, nogil=True, inline="always")
 def _heap_pop(keys: NDArray[np.float64], items: NDArray[np.int64], n: int
               ) -> tuple[float, int, int]:
     """Take the smallest key of the heap (``n`` > 0)."""
@@ -135,13 +135,13 @@ def _heap_pop(keys: NDArray[np.float64], items: NDArray[np.int64], n: int
     return key, item, n
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, fastmath={"contract"}, nogil=True, inline="always")
 def _across(edge_faces: NDArray[np.int64], e: int, f: int) -> int:
     """The face on the other side of edge ``e`` from face ``f`` (-1 on the rim)."""
     return edge_faces[e, 0] if edge_faces[e, 0] != f else edge_faces[e, 1]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, fastmath={"contract"}, nogil=True)
 def _fan_step(faces: NDArray[np.int64], face_edges: NDArray[np.int64],
               edge_faces: NDArray[np.int64], cur: int, v: int, x: int) -> tuple[int, int]:
     """One step round vertex ``v``: from face ``cur`` across its edge (v, x).
@@ -155,7 +155,7 @@ def _fan_step(faces: NDArray[np.int64], face_edges: NDArray[np.int64],
     return nxt, faces[nxt, 0] + faces[nxt, 1] + faces[nxt, 2] - v - x
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, fastmath={"contract"}, nogil=True)
 def _grow_store(win: NDArray[np.float64], cold: NDArray[np.int32], n: int, cap: int
                 ) -> tuple[NDArray[np.float64], NDArray[np.int32]]:
     """The window arrays with room for ``cap`` windows, the first ``n`` kept."""
@@ -166,7 +166,7 @@ def _grow_store(win: NDArray[np.float64], cold: NDArray[np.int32], n: int, cap: 
     return w2, c2
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, fastmath={"contract"}, nogil=True)
 def _angle2(ux: float, uy: float, wx: float, wy: float) -> float:
     """Angle between two plane vectors, 0 when either is zero."""
     nu = np.sqrt(ux * ux + uy * uy)
@@ -177,7 +177,7 @@ def _angle2(ux: float, uy: float, wx: float, wy: float) -> float:
     return np.arccos(min(max(c, -1.0), 1.0))
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, fastmath={"contract"}, nogil=True)
 def _face_frame(verts: NDArray[np.float64], faces: NDArray[np.int64], f: int,
                 pos: NDArray[np.float64]) -> None:
     """Lay face ``f`` in the plane: corner 0 at the origin, corner 1 on +x."""
@@ -191,7 +191,7 @@ def _face_frame(verts: NDArray[np.float64], faces: NDArray[np.int64], f: int,
     pos[2, 0], pos[2, 1] = x2, np.sqrt(max(l02 - x2 * x2, 0.0))
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, fastmath={"contract"}, nogil=True, inline="always")
 def _sq3(verts: NDArray[np.float64], i: int, j: int) -> float:
     """Squared 3-D length of mesh edge (i, j), without temporaries."""
     dx = verts[i, 0] - verts[j, 0]
@@ -200,7 +200,7 @@ def _sq3(verts: NDArray[np.float64], i: int, j: int) -> float:
     return dx * dx + dy * dy + dz * dz
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, fastmath={"contract"}, nogil=True)
 def _to_goal(verts: NDArray[np.float64], v: int, goal: NDArray[np.float64]) -> float:
     """Straight 3-D distance from vertex ``v`` to the goal: a lower bound of the rest."""
     if np.isnan(goal[0]):
@@ -211,7 +211,7 @@ def _to_goal(verts: NDArray[np.float64], v: int, goal: NDArray[np.float64]) -> f
     return np.sqrt(dx * dx + dy * dy + dz * dz)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, fastmath={"contract"}, nogil=True, inline="always")
 def _window_key(verts: NDArray[np.float64], a: int, b: int, sigma: float, ax: float, ay: float,
                 bx: float, by: float, tl: float, tr: float, goal: NDArray[np.float64]) -> float:
     """Lower bound of any path through the window.
@@ -254,7 +254,7 @@ def _window_key(verts: NDArray[np.float64], a: int, b: int, sigma: float, ax: fl
     return sigma + np.sqrt(px * px + py * py) + np.sqrt(qx * qx + qy * qy + qz * qz)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, fastmath={"contract"}, nogil=True)
 def _dominated(da: float, db: float, sigma: float, ax: float, ay: float, bx: float, by: float,
                lx: float, ly: float, rx: float, ry: float) -> bool:
     """An end vertex of the portal (distances ``da``, ``db``) reaches the whole interval
@@ -271,7 +271,7 @@ def _dominated(da: float, db: float, sigma: float, ax: float, ay: float, bx: flo
         sigma + np.sqrt(rx * rx + ry * ry) * (1.0 - 1e-12)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, fastmath={"contract"}, nogil=True)
 def _add_window(win: _F2, wint: _I32, cold: _I32, hkeys: _F1, hitems: _I1, n_win: int,
                 n_heap: int, a: int, b: int, e: int, into: int, parent: int, src: int,
                 ax: float, ay: float, bx: float, by: float, tl: float, tr: float, key: float
@@ -290,7 +290,7 @@ def _add_window(win: _F2, wint: _I32, cold: _I32, hkeys: _F1, hitems: _I1, n_win
     return n_win + 1, _heap_push(hkeys, hitems, n_heap, key, n_win)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, fastmath={"contract"}, nogil=True)
 def _reach_vertex(verts: _F2, goal: _F1, pivot: NDArray[np.bool_], v_dist: _F1, v_win: _I1,
                   v_src: _I1, v_in: _I2, v_ang: _F1, hkeys: _F1, hitems: _I1, n_heap: int,
                   v: int, d: float, win: int, src: int, face: int, ref: int,
@@ -311,7 +311,7 @@ def _reach_vertex(verts: _F2, goal: _F1, pivot: NDArray[np.bool_], v_dist: _F1, 
     return n_heap
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, fastmath={"contract"}, nogil=True)
 def _set_child(child: _F2, child_ab: _I2, k: int, a: int, b: int, e: int, ax: float,
                ay: float, bx: float, by: float, tl: float, tr: float) -> int:
     """Write child window ``k``: portal a-b (edge ``e``) at A, B (A on the left), its
@@ -322,14 +322,14 @@ def _set_child(child: _F2, child_ab: _I2, k: int, a: int, b: int, e: int, ax: fl
     return k + 1
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, fastmath={"contract"}, nogil=True, inline="always")
 def _face_point(t_bary: _F2, j: int, pos: _F2) -> tuple[float, float]:
     """Target ``j`` in the plane, from its barycentric coordinates and the corners ``pos``."""
     return (t_bary[j, 0] * pos[0, 0] + t_bary[j, 1] * pos[1, 0] + t_bary[j, 2] * pos[2, 0],
             t_bary[j, 0] * pos[0, 1] + t_bary[j, 1] * pos[1, 1] + t_bary[j, 2] * pos[2, 1])
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, fastmath={"contract"}, nogil=True)
 def _arrival_side(faces: NDArray[np.int64], face_edges: NDArray[np.int64],
                   edge_faces: NDArray[np.int64], corner_angles: NDArray[np.float64], c: int,
                   g: int, a: int, b: int, alpha_a: float, alpha_b: float, f1: int, x1: int,
@@ -370,7 +370,7 @@ def _arrival_side(faces: NDArray[np.int64], face_edges: NDArray[np.int64],
     return -1
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, fastmath={"contract"}, nogil=True)
 def _emit_shadow(verts: _F2, faces: _I2, face_edges: _I2, edge_faces: _I2,
                  corner_angles: _F2, vertex_angle: _F1, v: int, sigma: float, g0: int, x: int,
                  alpha: float, t_ptr: _I1, t_idx: _I1, t_bary: _F2, t_dist: _F1, t_win: _I1,
@@ -464,7 +464,7 @@ def _emit_shadow(verts: _F2, faces: _I2, face_edges: _I2, edge_faces: _I2,
     return n_win, n_heap
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, fastmath={"contract"}, nogil=True)
 def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                  face_edges: NDArray[np.int64], edge_faces: NDArray[np.int64],
                  vertex_faces_ptr: NDArray[np.int64], vertex_faces: NDArray[np.int64],
