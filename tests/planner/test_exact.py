@@ -31,10 +31,10 @@ def _search(solver: SurfaceSolver, face: int, point: np.ndarray, t_face: np.ndar
             t_bary: np.ndarray, t_vertex: np.ndarray, goal: np.ndarray,
             max_windows: int = 10**9) -> np.ndarray:
     t = solver.topology
-    src_faces, src_vertex = solver._holding(face, point)
+    source = solver._end(face, point)
     return exact_search(t.vertices, t.faces, t.face_edges, t.edge_faces, t.vertex_faces_ptr,
                         t.vertex_faces, t.vertex_angle, t.corner_angles, t.rim_vertex,
-                        src_faces, point, src_vertex, t_face, t_bary, t_vertex, np.inf, goal,
+                        source.faces, point, source.vertex, t_face, t_bary, t_vertex, np.inf, goal,
                         max_windows)[0]
 
 

@@ -573,3 +573,41 @@ def test_seeding_graph_is_built_on_first_fast_matrix(rough_queries: dict[str, An
         assert_allclose(m, fast[0], rtol=0, atol=0)
     solver.matrix(xy[:4], effort="fast")
     assert solver._steiner_graph is graph
+
+
+def test_matrix_searches_from_the_end_where_the_surface_leaves_the_chord(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Near a hill the chord between two points runs through the air: the exact search
+    of the pair starts there, which holds fewer windows than starting at the flat
+    end, and the distance does not depend on the end."""
+    n = 41
+    u = np.linspace(0.0, 40.0, n)
+    x, y = np.meshgrid(u, u)
+    rng = np.random.default_rng(5)
+    z = 4.0 * np.exp(-((x - 31.0) ** 2 + (y - 20.0) ** 2) / 18.0) + rng.normal(0.0, 0.01, x.shape)
+    solver = SurfaceSolver(terrain_from_heightmap(z, 1.0), threads=1)
+    flat, hilly = solver.locate([[4.0, 20.0], [36.0, 20.0]])
+    assert solver._search_from_second(np.array([flat]), np.array([hilly])).tolist() == [True]
+    assert solver._search_from_second(np.array([hilly]), np.array([flat])).tolist() == [False]
+    plane = SurfaceSolver(terrain_from_heightmap(np.zeros((5, 5)), 1.0))
+    ends = plane.locate([[0.5, 0.5], [3.5, 3.0]])
+    assert plane._search_from_second(ends[:1], ends[1:]).tolist() == [False]
+
+    import planner.geodesic as geodesic
+    real = geodesic.exact_search
+    windows: list[int] = []
+    starts: list[tuple[float, ...]] = []
+
+    def counted(*args: Any) -> Any:
+        out = real(*args)
+        windows.append(len(out[6]))
+        starts.append(tuple(np.round(args[10], 6)))
+        return out
+
+    monkeypatch.setattr(geodesic, "exact_search", counted)
+    chosen = solver.matrix([flat, hilly])[0, 1]
+    assert starts == [tuple(np.round(hilly, 6))]
+    other = solver._exact_pair(int(solver._snap([flat[:2]], "p").face[0]), flat,
+                               int(solver._snap([hilly[:2]], "p").face[0]), hilly, path=False)[0]
+    assert windows[1] > windows[0]
+    assert_allclose(chosen, other, rtol=1e-12)
