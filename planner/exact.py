@@ -39,6 +39,7 @@ _I32 = NDArray[np.int32]
 
 _INF = np.inf
 _RAY_TOL = 1e-12  # relative slack of the inside-the-cone tests
+_FEW_TARGETS = 8  # up to this many targets, no table over the faces is built
 
 
 @njit(cache=True, fastmath={"contract"}, nogil=True, inline="always")
@@ -133,6 +134,29 @@ def _heap_pop(keys: NDArray[np.float64], items: NDArray[np.int64], n: int
         keys[i] = lk
         items[i] = li
     return key, item, n
+
+
+@njit(cache=True, fastmath={"contract"}, nogil=True, inline="always")
+def _is_pivot(rim: NDArray[np.bool_], vertex_angle: NDArray[np.float64], v: int) -> bool:
+    """Shortest paths may bend at ``v``: a rim vertex or a saddle (total angle above 2π)."""
+    return rim[v] or vertex_angle[v] > 2.0 * np.pi + 1e-9
+
+
+@njit(cache=True, fastmath={"contract"}, nogil=True, inline="always")
+def _targets_in(t_ptr: NDArray[np.int64], t_face_sorted: NDArray[np.int64], g: int
+                ) -> tuple[int, int]:
+    """Where the targets in face ``g`` lie in the targets sorted by face: from the
+    table over the faces when there is one, else by a scan of the few targets."""
+    if t_ptr.shape[0] > 0:
+        return t_ptr[g], t_ptr[g + 1]
+    n_t = t_face_sorted.shape[0]
+    lo = 0
+    while lo < n_t and t_face_sorted[lo] < g:
+        lo += 1
+    hi = lo
+    while hi < n_t and t_face_sorted[hi] == g:
+        hi += 1
+    return lo, hi
 
 
 @njit(cache=True, fastmath={"contract"}, nogil=True, inline="always")
@@ -291,8 +315,9 @@ def _add_window(win: _F2, wint: _I32, cold: _I32, hkeys: _F1, hitems: _I1, n_win
 
 
 @njit(cache=True, fastmath={"contract"}, nogil=True)
-def _reach_vertex(verts: _F2, goal: _F1, pivot: NDArray[np.bool_], v_dist: _F1, v_win: _I1,
-                  v_src: _I1, v_in: _I2, v_ang: _F1, hkeys: _F1, hitems: _I1, n_heap: int,
+def _reach_vertex(verts: _F2, goal: _F1, rim: NDArray[np.bool_], vertex_angle: _F1,
+                  v_dist: _F1, v_win: _I1, v_src: _I1, v_in: _I2, v_ang: _F1, hkeys: _F1,
+                  hitems: _I1, n_heap: int,
                   v: int, d: float, win: int, src: int, face: int, ref: int,
                   ang: float) -> int:
     """Record a shorter distance ``d`` to vertex ``v`` (the caller checked it is shorter).
@@ -306,7 +331,7 @@ def _reach_vertex(verts: _F2, goal: _F1, pivot: NDArray[np.bool_], v_dist: _F1, 
     v_src[v] = src
     v_in[v, 0], v_in[v, 1] = face, ref
     v_ang[v] = ang
-    if pivot[v]:
+    if _is_pivot(rim, vertex_angle, v):
         n_heap = _heap_push(hkeys, hitems, n_heap, d + _to_goal(verts, v, goal), -v - 1)
     return n_heap
 
@@ -373,10 +398,10 @@ def _arrival_side(faces: NDArray[np.int64], face_edges: NDArray[np.int64],
 @njit(cache=True, fastmath={"contract"}, nogil=True)
 def _emit_shadow(verts: _F2, faces: _I2, face_edges: _I2, edge_faces: _I2,
                  corner_angles: _F2, vertex_angle: _F1, v: int, sigma: float, g0: int, x: int,
-                 alpha: float, t_ptr: _I1, t_idx: _I1, t_bary: _F2, t_dist: _F1, t_win: _I1,
-                 t_src: _I1, v_dist: _F1, v_win: _I1, v_src: _I1, v_in: _I2, v_ang: _F1,
-                 pivot: NDArray[np.bool_], pos: _F2, win: _F2, wint: _I32, cold: _I32,
-                 n_win: int, hkeys: _F1, hitems: _I1, n_heap: int, goal: _F1
+                 alpha: float, t_ptr: _I1, t_idx: _I1, t_sorted: _I1, t_bary: _F2,
+                 t_dist: _F1, t_win: _I1, t_src: _I1, v_dist: _F1, v_win: _I1, v_src: _I1,
+                 v_in: _I2, v_ang: _F1, rim: NDArray[np.bool_], pos: _F2, win: _F2,
+                 wint: _I32, cold: _I32, n_win: int, hkeys: _F1, hitems: _I1, n_heap: int, goal: _F1
                  ) -> tuple[int, int]:
     """Windows from saddle ``v`` into its shadow only.
 
@@ -424,10 +449,11 @@ def _emit_shadow(verts: _F2, faces: _I2, face_edges: _I2, edge_faces: _I2,
                 if lo <= ang <= hi:
                     d = sigma + np.sqrt(px * px + py * py)
                     if d < v_dist[vv]:
-                        n_heap = _reach_vertex(verts, goal, pivot, v_dist, v_win, v_src, v_in,
-                                               v_ang, hkeys, hitems, n_heap, vv, d, -1, v, nxt,
-                                               v, 0.0)
-            for q in range(t_ptr[nxt], t_ptr[nxt + 1]):
+                        n_heap = _reach_vertex(verts, goal, rim, vertex_angle, v_dist, v_win,
+                                               v_src, v_in, v_ang, hkeys, hitems, n_heap, vv,
+                                               d, -1, v, nxt, v, 0.0)
+            lo_t, hi_t = _targets_in(t_ptr, t_sorted, nxt)
+            for q in range(lo_t, hi_t):
                 j = t_idx[q]
                 qx, qy = _face_point(t_bary, j, pos)
                 qx, qy = qx - ox, qy - oy
@@ -503,7 +529,6 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
         from (-1 at a pseudo-source)
     """
     n_v = verts.shape[0]
-    pivot = rim | (vertex_angle > 2.0 * np.pi + 1e-9)
     n_t = t_face.shape[0]
     v_dist = np.full(n_v, _INF)
     v_win = np.full(n_v, -1, dtype=np.int64)
@@ -511,17 +536,15 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
     t_dist = np.full(n_t, _INF)
     t_win = np.full(n_t, -1, dtype=np.int64)
     t_src = np.full(n_t, -1, dtype=np.int64)
-    # targets by face (CSR)
-    t_ptr = np.zeros(faces.shape[0] + 1, dtype=np.int64)
-    for j in range(n_t):
-        t_ptr[t_face[j] + 1] += 1
-    for f in range(faces.shape[0]):
-        t_ptr[f + 1] += t_ptr[f]
-    t_idx = np.empty(n_t, dtype=np.int64)
-    fill = t_ptr[:-1].copy()
-    for j in range(n_t):
-        t_idx[fill[t_face[j]]] = j
-        fill[t_face[j]] += 1
+    # targets sorted by face, and for many targets a table of where each face's start
+    t_idx = np.argsort(t_face, kind="mergesort")
+    t_sorted = t_face[t_idx]
+    t_ptr = np.zeros(0 if n_t <= _FEW_TARGETS else faces.shape[0] + 1, dtype=np.int64)
+    if n_t > _FEW_TARGETS:
+        for j in range(n_t):
+            t_ptr[t_face[j] + 1] += 1
+        for f in range(faces.shape[0]):
+            t_ptr[f + 1] += t_ptr[f]
 
     cap = 4096
     # per window: A, B (portal, A on the left), the interval's fractions of AB, and as
@@ -600,8 +623,8 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                 if not rim[v] and v_in[v, 0] >= 0:
                     n_win, n_heap = _emit_shadow(
                         verts, faces, face_edges, edge_faces, corner_angles, vertex_angle, v,
-                        sigma, v_in[v, 0], v_in[v, 1], v_ang[v], t_ptr, t_idx, t_bary,
-                        t_dist, t_win, t_src, v_dist, v_win, v_src, v_in, v_ang, pivot, pos,
+                        sigma, v_in[v, 0], v_in[v, 1], v_ang[v], t_ptr, t_idx, t_sorted, t_bary,
+                        t_dist, t_win, t_src, v_dist, v_win, v_src, v_in, v_ang, rim, pos,
                         win, wint, cold, n_win, hkeys, hitems, n_heap, goal)
                     continue
             else:
@@ -640,10 +663,11 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                         k3 = at if at >= 0 else (k + 1) % 3
                         ang = _angle2(pos[k3, 0] - pos[k, 0], pos[k3, 1] - pos[k, 1],
                                       -pos[k, 0], -pos[k, 1])
-                        n_heap = _reach_vertex(verts, goal, pivot, v_dist, v_win, v_src, v_in,
-                                               v_ang, hkeys, hitems, n_heap, v, d, -1, ps, f,
-                                               faces[f, k3], ang)
-                for q in range(t_ptr[f], t_ptr[f + 1]):
+                        n_heap = _reach_vertex(verts, goal, rim, vertex_angle, v_dist, v_win,
+                                               v_src, v_in, v_ang, hkeys, hitems, n_heap, v, d,
+                                               -1, ps, f, faces[f, k3], ang)
+                lo_t, hi_t = _targets_in(t_ptr, t_sorted, f)
+                for q in range(lo_t, hi_t):
                     j = t_idx[q]
                     qx, qy = _face_point(t_bary, j, pos)
                     d = sigma + np.sqrt(qx * qx + qy * qy)
@@ -704,7 +728,8 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
         cc = np.sqrt(cx * cx + cy * cy)
         cr = _cross(rx, ry, cx, cy) + _RAY_TOL * np.sqrt(rx * rx + ry * ry) * cc
         cl = _cross(cx, cy, lx, ly) + _RAY_TOL * np.sqrt(lx * lx + ly * ly) * cc
-        if t_ptr[g + 1] > t_ptr[g]:
+        lo_t, hi_t = _targets_in(t_ptr, t_sorted, g)
+        if hi_t > lo_t:
             for kk in range(3):
                 v = faces[g, kk]
                 if v == a:
@@ -713,7 +738,7 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                     pos[kk, 0], pos[kk, 1] = bx, by
                 else:
                     pos[kk, 0], pos[kk, 1] = cx, cy
-            for q in range(t_ptr[g], t_ptr[g + 1]):
+            for q in range(lo_t, hi_t):
                 j = t_idx[q]
                 qx, qy = _face_point(t_bary, j, pos)
                 qq = _RAY_TOL * np.sqrt(qx * qx + qy * qy)
@@ -728,8 +753,8 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
         if cr >= 0.0 and cl >= 0.0:
             d = sigma + np.sqrt(cx * cx + cy * cy)
             if d < v_dist[c]:
-                n_heap = _reach_vertex(verts, goal, pivot, v_dist, v_win, v_src, v_in, v_ang,
-                                       hkeys, hitems, n_heap, c, d, w, w_src, g, a,
+                n_heap = _reach_vertex(verts, goal, rim, vertex_angle, v_dist, v_win, v_src,
+                                       v_in, v_ang, hkeys, hitems, n_heap, c, d, w, w_src, g, a,
                                        _angle2(ax - cx, ay - cy, -cx, -cy))
             # one angle, one split (Chen and Han): a window reaching c later than
             # the best path keeps only the child away from that path's arrival

@@ -9,6 +9,7 @@ cleanly (nan) rather than return a wrong number.
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from numpy.testing import assert_allclose
 
 from planner.exact import exact_search
@@ -38,13 +39,16 @@ def _search(solver: SurfaceSolver, face: int, point: np.ndarray, t_face: np.ndar
                         max_windows)[0]
 
 
+@pytest.mark.parametrize("count", [10, 5])  # past _FEW_TARGETS a table over the faces
 def test_one_search_for_many_targets_equals_a_star_per_pair(
-        rough: tuple[TerrainMesh, SurfaceSolver]) -> None:
+        rough: tuple[TerrainMesh, SurfaceSolver], count: int) -> None:
     _, solver = rough
     rng = np.random.default_rng(31)
     cand = rng.uniform(0.0, 8.0, (40, 2))
-    xy = cand[np.array(solver.classify(cand)[1]) == "ok"][:10]
+    xy = cand[np.array(solver.classify(cand)[1]) == "ok"][:count]
+    xy = np.vstack([xy, xy[1] + 1e-4])  # two targets in one face
     faces, xyz, bary, none = _targets(solver, xy)
+    assert faces[-1] == faces[1]
     want = solver.matrix(xy)  # one A* search per pair
     for i in range(len(xy)):
         row = _search(solver, int(faces[i]), xyz[i], faces, bary, none, NO_GOAL)
