@@ -280,9 +280,11 @@ class SurfaceSolver:
             return SurfacePath(distance=0.0, points=ends.xyz.copy(), method=method)
         if method == "dijkstra":
             return self._dijkstra_route(ends)
-        flip = _canonical_flip(ends.xyz[0], ends.xyz[1])
-        if flip:
+        if self._search_from_second(ends.xyz[:1], ends.xyz[1:])[0]:
             ends = _Snapped(ends.face[::-1].copy(), ends.xyz[::-1].copy())
+            flip = True
+        else:
+            flip = False
         dist, channel = self._exact_pair(int(ends.face[0]), ends.xyz[0], int(ends.face[1]),
                                          ends.xyz[1], path=True)
         if not np.isfinite(dist) or channel is None:
@@ -417,7 +419,9 @@ class SurfaceSolver:
         is compared with the surface's under it, and the gaps are weighted towards
         each end.  On the benchmark's terrains this picks the cheaper end of most
         pairs (within 2-4 % of the better end chosen in hindsight, 1.2-1.35x fewer
-        windows than a fixed order); the answer is the same either way.
+        windows than a fixed order); the answer is the same either way.  A near tie
+        (flat ground) is broken by the ends' coordinates, so a pair given the other
+        way round is searched the same way.
         """
         f = np.linspace(0.0, 1.0, _CHORD_SAMPLES + 2)[1:-1]
         out = np.zeros(len(a), dtype=bool)
@@ -427,7 +431,10 @@ class SurfaceSolver:
             chord = pa[:, None, :] + f[None, :, None] * (pb - pa)[:, None, :]
             surface = self._locator.locate(chord[..., :2].reshape(-1, 2)).xyz[:, 2]
             gap = np.nan_to_num(np.abs(surface.reshape(len(pa), -1) - chord[..., 2]))
-            out[c:c + step] = gap @ f > gap @ (1.0 - f)
+            lean = gap @ f - gap @ (1.0 - f)
+            out[c:c + step] = lean > 0.0
+            for k in np.flatnonzero(np.abs(lean) <= 1e-9 * self._scale):
+                out[c + k] = _canonical_flip(pa[k], pb[k])
         return out
 
     def _end(self, face: int, p: NDArray[np.float64]) -> _End:

@@ -580,6 +580,7 @@ def test_matrix_searches_from_the_end_where_the_surface_leaves_the_chord(
     """Near a hill the chord between two points runs through the air: the exact search
     of the pair starts there, which holds fewer windows than starting at the flat
     end, and the distance does not depend on the end."""
+    import planner.geodesic as geodesic
     n = 41
     u = np.linspace(0.0, 40.0, n)
     x, y = np.meshgrid(u, u)
@@ -591,9 +592,12 @@ def test_matrix_searches_from_the_end_where_the_surface_leaves_the_chord(
     assert solver._search_from_second(np.array([hilly]), np.array([flat])).tolist() == [False]
     plane = SurfaceSolver(terrain_from_heightmap(np.zeros((5, 5)), 1.0))
     ends = plane.locate([[0.5, 0.5], [3.5, 3.0]])
-    assert plane._search_from_second(ends[:1], ends[1:]).tolist() == [False]
+    for first, second in ((ends[:1], ends[1:]), (ends[1:], ends[:1])):  # a tie: by coordinates
+        assert plane._search_from_second(first, second).tolist() == [
+            geodesic._canonical_flip(first[0], second[0])]
+    there, back = solver.route(flat, hilly), solver.route(hilly, flat)
+    assert_allclose(back.points, there.points[::-1], rtol=0, atol=0)
 
-    import planner.geodesic as geodesic
     real = geodesic.exact_search
     windows: list[int] = []
     starts: list[tuple[float, ...]] = []
