@@ -280,11 +280,11 @@ class SurfaceSolver:
             return SurfacePath(distance=0.0, points=ends.xyz.copy(), method=method)
         if method == "dijkstra":
             return self._dijkstra_route(ends)
-        if self._search_from_second(ends.xyz[:1], ends.xyz[1:])[0]:
+        # a fixed order of the ends (choosing the cheaper end, as a matrix does, costs
+        # more than it saves on one route)
+        flip = _canonical_flip(ends.xyz[0], ends.xyz[1])
+        if flip:
             ends = _Snapped(ends.face[::-1].copy(), ends.xyz[::-1].copy())
-            flip = True
-        else:
-            flip = False
         dist, channel = self._exact_pair(int(ends.face[0]), ends.xyz[0], int(ends.face[1]),
                                          ends.xyz[1], path=True)
         if not np.isfinite(dist) or channel is None:
