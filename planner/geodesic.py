@@ -143,7 +143,7 @@ class SurfaceSolver:
                  max_flips: int = 24, threads: int | None = None,
                  max_windows: int = 2_000_000) -> None:
         self.terrain = terrain
-        self.max_windows = int(max_windows)
+        self.max_windows = min(int(max_windows), 2**31 - 2)  # the search's int32 indices
         self.threads = int(threads) if threads is not None else _default_threads()
         self.n_improve = int(n_improve)
         self.max_flips = int(max_flips)
@@ -419,7 +419,8 @@ class SurfaceSolver:
         is compared with the surface's under it, and the gaps are weighted towards
         each end.  On the benchmark's terrains this picks the cheaper end of most
         pairs (within 2-4 % of the better end chosen in hindsight, 1.2-1.35x fewer
-        windows than a fixed order); the answer is the same either way.  A near tie
+        windows than a fixed order, measured with 9 to 39 samples); the answer is the
+        same either way.  A near tie
         (flat ground) is broken by the ends' coordinates, so a pair given the other
         way round is searched the same way.
         """
