@@ -161,8 +161,12 @@ def _targets_in(t_ptr: NDArray[np.int64], t_face_sorted: NDArray[np.int64], g: i
 
 @njit(cache=True, fastmath={"contract"}, nogil=True, inline="always")
 def _across(edge_faces: NDArray[np.int64], e: int, f: int) -> int:
-    """The face on the other side of edge ``e`` from face ``f`` (-1 on the rim)."""
-    return edge_faces[e, 0] if edge_faces[e, 0] != f else edge_faces[e, 1]
+    """The face on the other side of edge ``e`` from face ``f`` (-1 on the rim).
+
+    ``f`` is one of the edge's two entries, so the other is their sum less ``f``
+    (no branch in the hot loop).
+    """
+    return edge_faces[e, 0] + edge_faces[e, 1] - f
 
 
 @njit(cache=True, fastmath={"contract"}, nogil=True)
@@ -536,7 +540,8 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
     t_dist = np.full(n_t, _INF)
     t_win = np.full(n_t, -1, dtype=np.int64)
     t_src = np.full(n_t, -1, dtype=np.int64)
-    # targets sorted by face, and for many targets a table of where each face's start
+    # targets sorted by face, and for many targets a table of where each face's targets
+    # start in that order
     t_idx = np.argsort(t_face, kind="mergesort")
     t_sorted = t_face[t_idx]
     t_ptr = np.zeros(0 if n_t <= _FEW_TARGETS else faces.shape[0] + 1, dtype=np.int64)
@@ -786,7 +791,7 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
             if _cross(crx, cry, clx, cly) <= 0.0:
                 continue  # an empty cone
             ca, cb, e = child_ab[s, 0], child_ab[s, 1], child_ab[s, 2]
-            g2 = edge_faces[e, 0] + edge_faces[e, 1] - g  # the other face (-1 on the rim)
+            g2 = _across(edge_faces, e, g)
             if g2 < 0:
                 continue  # the rim
             if _dominated(v_dist[ca], v_dist[cb], sigma, c_ax, c_ay, c_bx, c_by, clx, cly,

@@ -420,9 +420,8 @@ class SurfaceSolver:
         each end.  On the benchmark's terrains this picks the cheaper end of most
         pairs (within 2-4 % of the better end chosen in hindsight, 1.2-1.35x fewer
         windows than a fixed order, measured with 9 to 39 samples); the answer is the
-        same either way.  A near tie
-        (flat ground) is broken by the ends' coordinates, so a pair given the other
-        way round is searched the same way.
+        same either way.  A near tie (flat ground) is broken by the ends'
+        coordinates, so a pair given the other way round is searched the same way.
         """
         f = np.linspace(0.0, 1.0, _CHORD_SAMPLES + 2)[1:-1]
         out = np.zeros(len(a), dtype=bool)
