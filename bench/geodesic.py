@@ -173,7 +173,7 @@ def bench_size(n: int, args: argparse.Namespace) -> SizeResult:
     import pygeodesic.geodesic as pygeo
 
     from planner.geodesic import SurfaceSolver
-    from planner.mesh import terrain_from_heightmap
+    from planner.terrain import terrain_from_heightmap
 
     load_start = load1()
     spacing = WIDTH / (n - 1)
@@ -620,7 +620,7 @@ def environment() -> str:
 def warm_up() -> None:
     """Compile the numba kernels: routes and small matrices on a tiny terrain."""
     from planner.geodesic import SurfaceSolver
-    from planner.mesh import terrain_from_heightmap
+    from planner.terrain import terrain_from_heightmap
 
     with Stopwatch() as t:
         s = SurfaceSolver(terrain_from_heightmap(peaks_heights(9, 0), 1.0))

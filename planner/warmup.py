@@ -21,7 +21,7 @@ def warmup() -> float:
         Time it took (near zero once the on-disk cache is warm).
     """
     from planner.geodesic import SurfaceSolver
-    from planner.mesh import terrain_from_heightmap
+    from planner.terrain import terrain_from_heightmap
 
     began = time.perf_counter()
     z = [[0.0, 0.3, 0.1, 0.0], [0.2, 1.0, 0.8, 0.1], [0.1, 0.9, 1.2, 0.3], [0.0, 0.2, 0.4, 0.0]]

@@ -15,7 +15,12 @@ from fastapi.exceptions import RequestValidationError
 from numpy.typing import NDArray
 from pydantic import ValidationError
 
-from planner.mesh import TerrainMesh, terrain_from_heightmap, terrain_from_mesh, terrain_from_points
+from planner.terrain import (
+    TerrainMesh,
+    terrain_from_heightmap,
+    terrain_from_mesh,
+    terrain_from_points,
+)
 from schemas.maps import Bounds, MapCreate, MapMeta
 from service.errors import TooBig
 from service.settings import Settings
@@ -78,7 +83,7 @@ def content_id(request: MapCreate) -> str:
 
 
 def build_terrain(request: MapCreate) -> TerrainMesh:
-    """Mesh the upload with :mod:`planner.mesh` (raises InvalidMesh/InvalidInput)."""
+    """Mesh the upload with :mod:`planner.terrain` (raises InvalidMesh/InvalidInput)."""
     obstacles = [_xy(o.polygon) for o in request.obstacles]
     if request.heightmap is not None:
         hm = request.heightmap

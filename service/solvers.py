@@ -12,7 +12,7 @@ from collections import OrderedDict
 
 from planner.errors import PlannerError
 from planner.geodesic import SurfaceSolver
-from planner.mesh import TerrainMesh
+from planner.terrain import TerrainMesh
 from service.errors import ServiceError
 from service.metrics import Metrics
 from service.store import MapStore

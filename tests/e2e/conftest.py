@@ -49,7 +49,7 @@ def _compiled_kernels() -> None:
     """Compile the planner's numba kernels into numba's on-disk cache before any server
     starts, so the servers load them instead of each compiling them again."""
     from planner.geodesic import SurfaceSolver
-    from planner.mesh import terrain_from_heightmap
+    from planner.terrain import terrain_from_heightmap
 
     solver = SurfaceSolver(terrain_from_heightmap([[0.0, 1.0, 0.0]] * 3, 1.0))
     solver.matrix([[0.0, 0.0], [2.0, 2.0]], method="extended")

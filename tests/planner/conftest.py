@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from planner.geodesic import SurfaceSolver
-from planner.mesh import TerrainMesh, terrain_from_heightmap, terrain_from_points
+from planner.terrain import TerrainMesh, terrain_from_heightmap, terrain_from_points
 
 # A 17x17 grid on [0, 8]^2 (spacing 0.5) and 250 scattered samples on the same square.
 ROUGH_SIZE = 17

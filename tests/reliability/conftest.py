@@ -18,7 +18,7 @@ from server_process import Server
 def _compiled_kernels() -> None:
     """Fill numba's on-disk cache once so server processes do not each compile."""
     from planner.geodesic import SurfaceSolver
-    from planner.mesh import terrain_from_heightmap
+    from planner.terrain import terrain_from_heightmap
 
     solver = SurfaceSolver(terrain_from_heightmap([[0.0, 1.0, 0.0]] * 3, 1.0))
     solver.matrix([[0.0, 0.0], [2.0, 2.0]], method="extended")

@@ -1,6 +1,6 @@
 """Adjacency of a triangle mesh: edges, edge-face incidence, corner angles.
 
-All arrays follow the conventions of :mod:`planner.mesh`.  Face edge ``k`` of
+All arrays follow the conventions of :mod:`planner.terrain.mesh`.  Face edge ``k`` of
 face ``f`` joins ``faces[f, k]`` and ``faces[f, (k + 1) % 3]``.
 """
 

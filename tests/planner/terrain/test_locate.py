@@ -12,8 +12,13 @@ from numpy.testing import assert_allclose
 
 from planner.errors import InObstacle, OutsideMap
 from planner.geodesic import SurfaceSolver
-from planner.locate import FaceLocator
-from planner.mesh import TerrainMesh, terrain_from_heightmap, terrain_from_mesh, terrain_from_points
+from planner.terrain import (
+    FaceLocator,
+    TerrainMesh,
+    terrain_from_heightmap,
+    terrain_from_mesh,
+    terrain_from_points,
+)
 
 # The tilted plane z = A x + B y + C on [X0, X0 + 10 DX] x [Y0, Y0 + 8 DY].
 A, B, C = 0.3, -0.45, 2.0

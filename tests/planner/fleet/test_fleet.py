@@ -9,15 +9,20 @@ from __future__ import annotations
 
 import itertools
 import math
+import time
 from collections.abc import Callable, Sequence
 
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-import planner.fleet as fleet
+import planner.fleet.ortools_model as ortools_model
 from planner.errors import InvalidProblem
 from planner.fleet import REASONS, FleetPlan, Robot, Target, plan_fleet
+from planner.fleet.greedy import _solve_greedy
+from planner.fleet.ortools_model import _solve_ortools
+from planner.fleet.problem import _plan_key, _validate
+from planner.fleet.search import _tighten_makespan
 
 # Time for each OR-Tools call on the tiny random cases; they converge in a
 # fraction of it.
@@ -413,7 +418,7 @@ def test_many_priority_levels_fit_int64() -> None:
 
 def test_regression_many_speeds_use_callbacks(monkeypatch: pytest.MonkeyPatch) -> None:
     # Too many distinct speeds for one time matrix each: Python transit callbacks.
-    monkeypatch.setattr(fleet, "_MAX_MATRIX_ENTRIES", 0)
+    monkeypatch.setattr(ortools_model, "_MAX_MATRIX_ENTRIES", 0)
     plan = plan_fleet(SPEED_ROBOT_TO_TARGET, SPEED_TARGET_TO_TARGET, None, SPEED_ROBOTS,
                       SPEED_TARGETS, objective="makespan", time_limit_s=TIME_LIMIT_S)
     assert_allclose(plan.makespan, SPEED_MAKESPAN)
@@ -454,12 +459,12 @@ def test_tightening_never_loses_and_shortens_a_greedy_plan() -> None:
     dist = np.linalg.norm(points[:, None] - points[None], axis=-1)
     robots, targets = [Robot(f"r{r}") for r in range(3)], [Target(f"t{t}") for t in range(20)]
     inst: Instance = (dist[:3, 3:], dist[3:, 3:], None, robots, targets)
-    prob = fleet._validate(*inst)
-    greedy = fleet._solve_greedy(prob, "makespan")
-    start = fleet._plan_key(prob, greedy, "makespan")
-    tightened = fleet._tighten_makespan(prob, greedy, deadline=fleet.time.perf_counter() + 1.0,
+    prob = _validate(*inst)
+    greedy = _solve_greedy(prob, "makespan")
+    start = _plan_key(prob, greedy, "makespan")
+    tightened = _tighten_makespan(prob, greedy, deadline=time.perf_counter() + 1.0,
                                         round_s=0.2, solution_limit=None)
-    key = fleet._plan_key(prob, tightened, "makespan")
+    key = _plan_key(prob, tightened, "makespan")
     assert key[0] == start[0]  # every target still served
     assert key[1] < start[1]  # the greedy routes are far from balanced
     assert sorted(t for route in tightened for t in route) == list(range(20))
@@ -468,8 +473,8 @@ def test_tightening_never_loses_and_shortens_a_greedy_plan() -> None:
 def test_regression_duration_cap_far_above_every_route() -> None:
     # A cap beyond any route must not overflow OR-Tools' int64 capacity.
     inst = make_instance(0, "all", size=(3, 15))
-    prob = fleet._validate(*inst)
-    routes = fleet._solve_ortools(prob, "total_distance", deadline=fleet.time.perf_counter() + 0.3,
+    prob = _validate(*inst)
+    routes = _solve_ortools(prob, "total_distance", deadline=time.perf_counter() + 0.3,
                                   first_solution="PATH_CHEAPEST_ARC",
                                   metaheuristic="GUIDED_LOCAL_SEARCH", solution_limit=None,
                                   duration_cap=1e300)

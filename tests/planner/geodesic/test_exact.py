@@ -1,6 +1,6 @@
 """The exact window search on its own: orders and modes must agree exactly.
 
-``SurfaceSolver`` runs one A* search per pair; :func:`planner.exact.exact_search`
+``SurfaceSolver`` runs one A* search per pair; :func:`planner.geodesic.exact_search`
 can also answer one source against many targets in plain Dijkstra order.  Both
 are exact, so they must give the same distances; a window cap must give up
 cleanly (nan) rather than return a wrong number.
@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from planner.exact import exact_search
-from planner.geodesic import SurfaceSolver, _bary
-from planner.mesh import TerrainMesh
+from planner.geodesic import SurfaceSolver, exact_search
+from planner.geodesic.solver import _bary
+from planner.terrain import TerrainMesh
 
 NO_GOAL = np.full(3, np.nan)
 

@@ -6,12 +6,12 @@ service can cache one per map;
 :func:`shortest_path` and :func:`distance_matrix` are one-shot wrappers.
 
 Method ``"extended"`` (the default) answers the exact shortest path *on the
-surface*: a window search (:mod:`planner.exact`) unfolds cones of straight rays
+surface*: a window search (:mod:`planner.geodesic.exact`) unfolds cones of straight rays
 face by face from the source, bends only at saddle and rim vertices, and runs
 in A* order towards the target, so it touches little more than the ellipse
 round the answer; the chain of faces it found is then funnelled into the 3-D
 polyline.  ``effort="fast"`` matrices instead refine the two Steiner-graph
-seeds of each pair (:mod:`planner.channel`): a true surface path, usually the
+seeds of each pair (:mod:`planner.geodesic.channel`): a true surface path, usually the
 geodesic, never shorter.  Method ``"dijkstra"`` is the traditional baseline of
 the paper (Algorithm 1): Dijkstra over mesh edges with 3-D Euclidean lengths.
 
@@ -37,16 +37,19 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 
-from planner.channel import channel_from_nodes
 from planner.errors import InObstacle, InvalidInput, OutsideMap, SolveTimeout, Unreachable
-from planner.exact import exact_search
-from planner.locate import FaceLocator
-from planner.mesh import TerrainMesh
+from planner.geodesic.channel import channel_from_nodes
+from planner.geodesic.exact import exact_search
+from planner.geodesic.refine import improve_sides, refine, route_length
+from planner.geodesic.steiner import SearchGraph, edge_graph, steiner_graph
 from planner.parallel import usable_cpus
-from planner.refine import improve_sides, refine, route_length
-from planner.steiner import SearchGraph, edge_graph, steiner_graph
-from planner.topology import MeshTopology, build_topology
-from planner.validation import check_query_points
+from planner.terrain import (
+    FaceLocator,
+    MeshTopology,
+    TerrainMesh,
+    build_topology,
+    check_query_points,
+)
 
 __all__ = ["METHODS", "SurfacePath", "SurfaceSolver", "distance_matrix", "shortest_path"]
 
@@ -124,11 +127,11 @@ class SurfaceSolver:
         more is answered from the seeds instead, so memory stays bounded on huge maps.
 
     The seed parameters serve ``effort="fast"`` matrices; routes and exact
-    matrices use the exact window search of :mod:`planner.exact`.
+    matrices use the exact window search of :mod:`planner.geodesic.exact`.
 
     Examples
     --------
-    >>> from planner.mesh import terrain_from_heightmap
+    >>> from planner.terrain.mesh import terrain_from_heightmap
     >>> roof = [[0.0, 1.0, 0.0]] * 3          # a ridge along y, slopes of 45 degrees
     >>> solver = SurfaceSolver(terrain_from_heightmap(roof, 1.0))
     >>> path = solver.route([0, 0], [2, 1])

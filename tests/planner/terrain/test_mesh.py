@@ -1,4 +1,4 @@
-"""Meshing, the validation gate and obstacle cutting (planner.mesh, planner.validation)."""
+"""Meshing, the validation gate and obstacle cutting (planner.terrain, planner.terrain)."""
 
 from __future__ import annotations
 
@@ -12,15 +12,15 @@ import shapely
 from numpy.testing import assert_allclose, assert_array_equal
 
 from planner.errors import InvalidInput, InvalidMesh, PlannerError
-from planner.locate import FaceLocator
-from planner.mesh import (
+from planner.terrain import (
+    FaceLocator,
     TerrainMesh,
+    check_mesh,
     face_slopes_deg,
     terrain_from_heightmap,
     terrain_from_mesh,
     terrain_from_points,
 )
-from planner.validation import check_mesh
 
 # ----------------------------------------------------------------- constants
 

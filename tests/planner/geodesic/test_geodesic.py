@@ -16,7 +16,12 @@ from numpy.testing import assert_allclose
 
 from planner.errors import InvalidInput, Unreachable
 from planner.geodesic import METHODS, SurfacePath, SurfaceSolver, distance_matrix, shortest_path
-from planner.mesh import TerrainMesh, terrain_from_heightmap, terrain_from_mesh, terrain_from_points
+from planner.terrain import (
+    TerrainMesh,
+    terrain_from_heightmap,
+    terrain_from_mesh,
+    terrain_from_points,
+)
 
 RTOL = 1e-9
 
@@ -580,7 +585,7 @@ def test_matrix_searches_from_the_end_where_the_surface_leaves_the_chord(
     """Near a hill the chord between two points runs through the air: the exact search
     of the pair starts there, which holds fewer windows than starting at the flat
     end, and the distance does not depend on the end."""
-    import planner.geodesic as geodesic
+    import planner.geodesic.solver as geodesic
     n = 41
     u = np.linspace(0.0, 40.0, n)
     x, y = np.meshgrid(u, u)

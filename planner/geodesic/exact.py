@@ -510,7 +510,7 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
 
     Parameters
     ----------
-    vertex_angle, corner_angles, rim : from :class:`planner.topology.MeshTopology`;
+    vertex_angle, corner_angles, rim : from :class:`planner.terrain.topology.MeshTopology`;
         saddles (total angle above 2π) and rim vertices become pseudo-sources
     src_faces : the faces holding the source (one, the two of its edge, or its
         vertex's fan); src_point : (3,) the source; src_vertex : its vertex or -1

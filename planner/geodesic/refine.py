@@ -1,6 +1,6 @@
 """Compiled refinement of a channel: funnel, local correction and side flips.
 
-These numba kernels do, for one channel, what :mod:`planner.channel` explains:
+These numba kernels do, for one channel, what :mod:`planner.geodesic.channel` explains:
 take the straight route in the unfolded channel, reroute round bends that are
 not at saddle or rim vertices, and try the other side of every vertex on the
 channel's boundary.  They loop over one channel (a few hundred faces), never
@@ -16,7 +16,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from planner.funnel import funnel, unfold
+from planner.geodesic.funnel import funnel, unfold
 
 __all__ = ["improve_sides", "refine", "route_length"]
 

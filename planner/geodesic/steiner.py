@@ -5,7 +5,7 @@ every edge as nodes; inside each face every two boundary nodes that are not on
 the same edge are joined by a straight segment, and consecutive nodes along
 an edge are joined too.  Its shortest paths are within a few per cent of the
 surface geodesic and cross the right chain of faces, which seeds the exact
-refinement (:mod:`planner.funnel`).
+refinement (:mod:`planner.geodesic.funnel`).
 
 Node numbering: vertex ``v`` is node ``v``; point ``j`` (0-based, from
 ``edges[e, 0]`` towards ``edges[e, 1]``) of edge ``e`` is node ``N + e*k + j``.
@@ -24,7 +24,7 @@ from numpy.typing import NDArray
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from planner.topology import MeshTopology
+from planner.terrain import MeshTopology
 
 __all__ = ["SearchGraph", "edge_graph", "steiner_graph"]
 

@@ -1,7 +1,7 @@
 """Accuracy of method="extended" against the exact MMP geodesic (pygeodesic) on seeded
 random terrains (GEODESIC.md: the exact answer on the mesh is the reference).
 
-Run ``pytest -s tests/planner/test_oracle.py`` to see the measured figures; they are
+Run ``pytest -s tests/planner/geodesic/test_oracle.py`` to see the measured figures; they are
 also recorded as junit properties (``record_property``).
 """
 
@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from planner.geodesic import SurfaceSolver
-from planner.mesh import TerrainMesh, terrain_from_heightmap, terrain_from_points
+from planner.terrain import TerrainMesh, terrain_from_heightmap, terrain_from_points
 
 geodesic = pytest.importorskip("pygeodesic.geodesic")
 

@@ -26,7 +26,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import Delaunay, cKDTree
 
 from planner.errors import InvalidInput, InvalidMesh
-from planner.validation import check_grid, check_mesh, check_points, check_polygons
+from planner.terrain.validation import check_grid, check_mesh, check_points, check_polygons
 
 __all__ = [
     "TerrainMesh",

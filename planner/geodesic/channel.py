@@ -1,9 +1,9 @@
 """Channels: the chain of faces a seed path crosses.
 
-A Steiner-graph path (:mod:`planner.steiner`) is a list of graph nodes, each
+A Steiner-graph path (:mod:`planner.geodesic.steiner`) is a list of graph nodes, each
 on a vertex or an edge; the faces it runs through, with fans filled in where it
 passes a vertex, make a *channel*: consecutive faces share an edge.  The
-compiled kernels in :mod:`planner.refine` then unfold, funnel and correct the
+compiled kernels in :mod:`planner.geodesic.refine` then unfold, funnel and correct the
 channel.  The kernel here loops over one path, never over the mesh.
 """
 
@@ -13,8 +13,8 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from planner.refine import _corner, _fan, _remove_loops, _shared_edge
-from planner.topology import MeshTopology
+from planner.geodesic.refine import _corner, _fan, _remove_loops, _shared_edge
+from planner.terrain import MeshTopology
 
 __all__ = ["channel_from_nodes"]
 

@@ -1,0 +1,23 @@
+"""Fleet planning: allocate targets to robots and sequence every route.
+
+:func:`plan_fleet` (:mod:`planner.fleet.plan`) is the one entry point.  The package is
+a ladder: the problem and its validation at the bottom (``problem``), the engine
+model (``ortools_model``), the baseline and the oracle (``greedy``, ``oracle``), the
+reasons of unassigned targets (``reasons``), the default searches (``search``), and
+``plan`` on top.  The planner knows nothing about meshes or HTTP: it turns distance
+arrays into routes.
+"""
+
+from planner.fleet.plan import METHODS, plan_fleet
+from planner.fleet.problem import OBJECTIVES, REASONS, FleetPlan, Robot, RoutePlan, Target
+
+__all__ = [
+    "METHODS",
+    "OBJECTIVES",
+    "REASONS",
+    "FleetPlan",
+    "Robot",
+    "RoutePlan",
+    "Target",
+    "plan_fleet",
+]

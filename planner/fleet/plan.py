@@ -1,0 +1,256 @@
+"""The one entry point of the fleet planner: :func:`plan_fleet`."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+
+from numpy.typing import ArrayLike
+from ortools.constraint_solver import routing_enums_pb2
+
+from planner import parallel
+from planner.errors import InvalidProblem
+from planner.fleet.greedy import _solve_greedy
+from planner.fleet.oracle import _check_brute_force_size, _solve_brute_force
+from planner.fleet.ortools_model import _enum
+from planner.fleet.problem import OBJECTIVES, FleetPlan, Robot, Target, _plan_key, _validate
+from planner.fleet.reasons import _assemble
+from planner.fleet.search import (
+    _HELPER_MARGIN_S,
+    _HELPER_SEARCH,
+    _PORTFOLIO,
+    _PORTFOLIO_MAX_TARGETS,
+    _helper_search,
+    _Search,
+    _search_budget,
+    _solve_makespan,
+    _solve_portfolio,
+)
+
+__all__ = ["METHODS", "plan_fleet"]
+
+
+METHODS = ("ortools", "greedy", "brute_force")
+
+
+def plan_fleet(
+    robot_to_target: ArrayLike,
+    target_to_target: ArrayLike,
+    target_to_end: ArrayLike | None,
+    robots: Sequence[Robot],
+    targets: Sequence[Target],
+    *,
+    objective: str = "total_distance",
+    time_limit_s: float = 2.0,
+    seed: int = 0,
+    method: str = "ortools",
+    first_solution: str | None = None,
+    metaheuristic: str | None = None,
+    solution_limit: int | None = None,
+    workers: int = 1,
+) -> FleetPlan:
+    """Allocate targets to robots and order every route.
+
+    Parameters
+    ----------
+    robot_to_target : (R, T) array_like of float
+        Distance from the start of each robot to each target; ``np.inf`` where
+        no path exists.
+    target_to_target : (T, T) array_like of float
+        Distance between targets (diagonal ignored); ``np.inf`` where no path
+        exists.  May be asymmetric.
+    target_to_end : (T, R) array_like of float or None
+        Distance from each target to each robot's end point, read only in the
+        columns of robots with ``has_end``; None when no robot has an end.
+    robots : sequence of Robot
+        At least one, unique ids.
+    targets : sequence of Target
+        Unique ids; may be empty.
+    objective : {"total_distance", "makespan"}
+        Minimise the sum of route distances, or the longest route duration
+        (ties broken by the smaller total distance).
+    time_limit_s : float
+        Wall-time budget of the call, ``> 0``.  OR-Tools searches until it is
+        spent or until ``0.25 + 0.02 * len(targets)`` seconds have passed,
+        whichever comes first (small problems converge long before); the other
+        methods ignore it.
+    seed : int
+        Accepted for the pluggable interface.  Every engine here is
+        deterministic given the same amount of search (OR-Tools' routing
+        search has no random seed; greedy and brute force break ties by
+        index), so the seed changes nothing yet.
+    method : {"ortools", "greedy", "brute_force"}
+        OR-Tools routing (the default), a nearest-target greedy baseline, or
+        exact enumeration (at most 9 targets; the test oracle).
+    first_solution : str, optional
+        OR-Tools ``FirstSolutionStrategy`` name, e.g. ``"SAVINGS"``.  Giving
+        this or ``metaheuristic`` runs that one search for the whole time
+        limit instead of the tuned default (see Notes).
+    metaheuristic : str, optional
+        OR-Tools ``LocalSearchMetaheuristic`` name, e.g. ``"TABU_SEARCH"``.
+    solution_limit : int, optional
+        Stop each OR-Tools search after this many solutions (``1``: the first
+        solution only).
+    workers : int
+        Processes the default OR-Tools search may use, ``>= 1``.  With 2 or more,
+        a problem of more than 12 targets also runs a search from another start
+        in a helper process (:mod:`planner.parallel`) for the same time and keeps
+        the better plan: a second core for a second local optimum.  The helper
+        pool starts on first use, so the first such call may finish without the
+        helper's answer.
+
+    Returns
+    -------
+    FleetPlan
+        One route per robot in input order, the unassigned targets with their
+        reason, totals and timing.
+
+    Raises
+    ------
+    InvalidProblem
+        No robot, duplicate ids, a bad speed, bound or service time, arrays of
+        the wrong shape, NaN or negative distances, an unknown objective or
+        method, or too many targets for ``brute_force``.
+
+    Notes
+    -----
+    Every target ends up in exactly one route or in ``unassigned``.  Served
+    targets are maximised lexicographically by priority: a target is never
+    dropped to make room for any number of lower priority ones, and among
+    plans serving the same targets the objective decides.
+
+    Reasons, decided in this order:
+
+    - ``skills``: no robot holds all of the target's skills;
+    - ``unreachable``: no skilled robot has a finite route through it
+      (start -> ... -> target -> ... -> end, over finite legs), or no finite
+      insertion into the final routes exists;
+    - otherwise the target was dropped from the final routes.  If inserting it
+      at its cheapest place in some skilled robot's route would break neither
+      ``max_targets`` nor ``max_distance``, the reason is ``time_limit`` (the
+      engine did not find the place; never the case for an optimal plan).
+      Else the robot with the cheapest finite insertion decides: ``max_targets``
+      if its route is full, ``max_distance`` otherwise.
+
+    The default OR-Tools search, tuned on bench/planning.py: for
+    ``total_distance`` the cheapest-arc first solution improved by guided
+    local search; for ``makespan`` the greedy routes as first solution,
+    improved by tabu search, for 40 % of the time, then rounds that minimise
+    total distance with every route capped below the best makespan so far (the
+    span objective alone is too flat for the local search to follow).  With
+    ``workers`` > 1 a helper process runs, beside it, the greedy routes improved
+    by guided local search (``total_distance``) or the cheapest-arc start with
+    tabu search and the same rounds (``makespan``).  With at most 12 targets
+    three different searches share the time limit and the best plan is kept.
+
+    OR-Tools works on integers.  Distances are scaled by a power of two so the
+    longest finite leg has about 2**30 units (fewer when many targets or
+    priority levels must fit the int64 budget) and rounded *up*, so a route the
+    solver accepts never exceeds ``max_distance`` in floats; a route within a
+    few units of its bound may be rejected.  Dropping a target costs more than
+    any set of routes, times its priority weight (when the lexicographic
+    weights do not fit in int64, the weights fall back to the rank of the
+    priority level, then to 1).  The makespan model keeps each robot's time
+    (distance / speed + service time) in a time dimension whose global span is
+    minimised, with the total distance as a strictly smaller secondary term.
+    Reported distances and durations are recomputed from the float arrays.
+
+    Reproducibility: validation, greedy, brute force and the reasons of a
+    given set of routes are deterministic.  An OR-Tools search ended by the
+    time limit is not: how far it gets depends on the machine and its load,
+    so two runs may return different (equally valid) plans.  A search ended by
+    ``solution_limit``, or by a ``"GREEDY_DESCENT"`` local optimum, before the
+    time limit is reproducible.
+
+    The routing model follows the OR-Tools vehicle routing library (Perron and
+    Furnon, Google OR-Tools): one start depot per robot, a free dummy end node
+    per open route, disjunctions for optional visits, guided local search
+    (Voudouris and Tsang, 1999) and tabu search (Glover, 1989).
+
+    Examples
+    --------
+    Two robots at opposite ends of a line, three targets between them:
+
+    >>> import numpy as np
+    >>> robots = [Robot("west"), Robot("east")]
+    >>> targets = [Target("a"), Target("b"), Target("c")]
+    >>> position = np.array([1.0, 2.0, 9.0])
+    >>> robot_to_target = np.abs(np.array([[0.0], [10.0]]) - position)
+    >>> target_to_target = np.abs(position[:, None] - position)
+    >>> plan = plan_fleet(robot_to_target, target_to_target, None, robots, targets,
+    ...                   time_limit_s=0.5)
+    >>> [route.targets for route in plan.routes]
+    [['a', 'b'], ['c']]
+    >>> plan.total_distance
+    3.0
+    >>> plan_fleet(robot_to_target, target_to_target, None, robots, targets,
+    ...            method="brute_force").total_distance
+    3.0
+    """
+    t0 = time.perf_counter()
+    if objective not in OBJECTIVES:
+        raise InvalidProblem(f"objective must be one of {list(OBJECTIVES)}, got {objective!r}",
+                             {"field": "objective"})
+    if method not in METHODS:
+        raise InvalidProblem(f"method must be one of {list(METHODS)}, got {method!r}",
+                             {"field": "method"})
+    if not (isinstance(time_limit_s, int | float) and math.isfinite(time_limit_s)
+            and time_limit_s > 0):
+        raise InvalidProblem(f"time_limit_s must be a positive number, got {time_limit_s!r}",
+                             {"field": "time_limit_s"})
+    if solution_limit is not None and (not isinstance(solution_limit, int)
+                                       or solution_limit < 1):
+        raise InvalidProblem(f"solution_limit must be a positive integer, got {solution_limit!r}",
+                             {"field": "solution_limit"})
+    if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
+        raise InvalidProblem(f"workers must be a positive integer, got {workers!r}",
+                             {"field": "workers"})
+    if first_solution is not None:
+        _enum(routing_enums_pb2.FirstSolutionStrategy.Value, first_solution, "first_solution")
+    if metaheuristic is not None:
+        _enum(routing_enums_pb2.LocalSearchMetaheuristic.Value, metaheuristic, "metaheuristic")
+    prob = _validate(robot_to_target, target_to_target, target_to_end, robots, targets)
+    if method == "brute_force":
+        _check_brute_force_size(prob)
+
+    used = method
+    routes: list[list[int]] | None
+    if method == "greedy":
+        routes = _solve_greedy(prob, objective)
+    elif method == "brute_force":
+        routes = _solve_brute_force(prob, objective)
+    else:
+        if first_solution is None and metaheuristic is None:
+            searches = _PORTFOLIO[objective]
+        else:
+            default = _PORTFOLIO[objective][0]
+            searches = (_Search(first_solution or default.first_solution,
+                                metaheuristic or default.metaheuristic, warm_start=False),)
+        budget = min(float(time_limit_s), _search_budget(len(targets)))
+        # past the portfolio: one search (and its makespan rounds), plus another one in
+        # a helper process when there are workers for it
+        large = (first_solution is None and metaheuristic is None
+                 and len(targets) > _PORTFOLIO_MAX_TARGETS)
+        helper = None
+        if workers > 1 and large:
+            until = time.time() + budget - (time.perf_counter() - t0) - _HELPER_MARGIN_S
+            helper = parallel.submit(_helper_search, prob, objective,
+                                     _PORTFOLIO[objective][_HELPER_SEARCH], until,
+                                     solution_limit, helpers=workers - 1)
+        if large and objective == "makespan":
+            routes = _solve_makespan(prob, searches[0], start=t0, budget=budget,
+                                     solution_limit=solution_limit)
+        else:
+            routes = _solve_portfolio(prob, objective, searches, deadline=t0 + budget,
+                                      solution_limit=solution_limit)
+        if helper is not None:
+            wait = None if solution_limit is not None else \
+                t0 + budget + _HELPER_MARGIN_S - time.perf_counter()
+            other = parallel.result(helper, wait)
+            if other is not None and (routes is None or _plan_key(prob, other, objective)
+                                      < _plan_key(prob, routes, objective)):
+                routes = other
+        if routes is None:
+            routes, used = _solve_greedy(prob, objective), "greedy"
+    return _assemble(prob, robots, targets, routes, t0, used)

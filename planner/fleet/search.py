@@ -1,0 +1,195 @@
+"""The default searches: the OR-Tools portfolio, makespan tightening and the helper search."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+from planner.fleet.greedy import _solve_greedy
+from planner.fleet.ortools_model import _solve_ortools
+from planner.fleet.problem import (
+    _TIME_MARGIN_S,
+    _plan_key,
+    _Problem,
+    _route_distance,
+    _route_duration,
+)
+
+__all__ = []
+
+
+@dataclass(frozen=True)
+class _Search:
+    """One OR-Tools search: how the first solution is found and improved."""
+
+    first_solution: str  # FirstSolutionStrategy name
+    metaheuristic: str  # LocalSearchMetaheuristic name
+    warm_start: bool  # start from the greedy routes instead of the first solution strategy
+
+
+# Default OR-Tools searches per objective, tuned with bench/planning.py on seeded
+# terrain-like instances up to 10 robots x 100 targets and on the random small
+# cases of tests/planner/fleet/test_fleet.py.  Large problems run the first search
+# for the whole time limit; problems of at most _PORTFOLIO_MAX_TARGETS targets
+# split the time between all of them (each converges in a fraction of it, and
+# different starts escape different local optima) and keep the best plan.
+# For makespan the span landscape is flat and a cheapest-arc start (one long
+# route) takes the local search too long to spread out: the greedy routes are a
+# balanced start, and tabu search moves along plateaus where guided local
+# search stalls.
+_PORTFOLIO: dict[str, tuple[_Search, ...]] = {
+    "total_distance": (
+        _Search("PATH_CHEAPEST_ARC", "GUIDED_LOCAL_SEARCH", warm_start=False),
+        _Search("PARALLEL_CHEAPEST_INSERTION", "TABU_SEARCH", warm_start=False),
+        _Search("PARALLEL_CHEAPEST_INSERTION", "GUIDED_LOCAL_SEARCH", warm_start=True),
+    ),
+    "makespan": (
+        _Search("PARALLEL_CHEAPEST_INSERTION", "TABU_SEARCH", warm_start=True),
+        _Search("PARALLEL_CHEAPEST_INSERTION", "GUIDED_LOCAL_SEARCH", warm_start=False),
+        _Search("PATH_CHEAPEST_ARC", "TABU_SEARCH", warm_start=False),
+    ),
+}
+
+
+_PORTFOLIO_MAX_TARGETS = 12
+
+
+# The search a helper process runs beside the default one (plan_fleet's workers): the
+# portfolio's member at this index.  Total distance: the greedy routes improved by
+# guided local search, whose local optima differ from the cheapest-arc start's (either
+# alone was up to 2.8 % behind VROOM on some 5x50 and 10x100 instances, the better of
+# the two within 0.9 %).  Makespan: the cheapest-arc start with tabu search, then the
+# same capped rounds (it finds balanced plans the greedy start misses on a few 3x20
+# and 5x50 instances).
+_HELPER_SEARCH = 2
+
+
+_HELPER_MARGIN_S = 0.05  # the helper stops this long before the deadline, and may be late by it
+
+
+# Makespan on larger problems: the first searches get _TIGHTEN_AFTER of the time,
+# then rounds of _TIGHTEN_ROUND of it each minimise total distance with every route
+# capped at _TIGHTEN_FIRST of the best makespan (see _tighten_makespan).  Tuned
+# with bench/planning.py --seeds 4 and further 5x50 seeds.
+_TIGHTEN_AFTER = 0.4
+
+
+_TIGHTEN_ROUND = 0.2
+
+
+_TIGHTEN_FIRST = 0.97
+
+
+_TIGHTEN_LAST = 0.999  # give up once the cap asks for less than this
+
+
+_TIGHTEN_MAX_ROUNDS = 16
+
+
+def _solve_makespan(prob: _Problem, search: _Search, *, start: float, budget: float,
+                    solution_limit: int | None) -> list[list[int]] | None:
+    """``search`` for ``_TIGHTEN_AFTER`` of the budget, then :func:`_tighten_makespan`."""
+    routes = _solve_portfolio(prob, "makespan", (search,),
+                              deadline=start + budget * _TIGHTEN_AFTER,
+                              solution_limit=solution_limit)
+    if routes is None:
+        return None
+    return _tighten_makespan(prob, routes, deadline=start + budget,
+                             round_s=budget * _TIGHTEN_ROUND, solution_limit=solution_limit)
+
+
+def _helper_search(prob: _Problem, objective: str, search: _Search, until: float,
+                   solution_limit: int | None) -> list[list[int]] | None:
+    """One search in a helper process, ending at wall-clock time ``until``.
+
+    A helper that starts late (a cold pool, a busy one) searches for what is left
+    and gives up at once when nothing is.
+    """
+    seconds = until - time.time()
+    if seconds < 2 * _TIME_MARGIN_S:
+        return None
+    start = time.perf_counter()
+    if objective == "makespan":
+        return _solve_makespan(prob, search, start=start, budget=seconds,
+                               solution_limit=solution_limit)
+    return _solve_portfolio(prob, objective, (search,), deadline=start + seconds,
+                            solution_limit=solution_limit)
+
+
+def _search_budget(n_targets: int) -> float:
+    """Seconds of search a problem of this size is given at most.
+
+    ``time_limit_s`` is an upper bound, not a target: small problems converge in a
+    fraction of a second, and a fleet asking for 3 targets should not wait 2 s.
+    """
+    return 0.25 + 0.02 * n_targets
+
+
+def _solve_portfolio(prob: _Problem, objective: str, searches: tuple[_Search, ...], *,
+                     deadline: float, solution_limit: int | None) -> list[list[int]] | None:
+    """Run the searches one after the other and keep the best plan (None if none found)."""
+    if prob.n_targets > _PORTFOLIO_MAX_TARGETS:
+        searches = searches[:1]
+    best: list[list[int]] | None = None
+    for k, search in enumerate(searches):
+        now = time.perf_counter()
+        share = now + (deadline - now) / (len(searches) - k)
+        warm = _solve_greedy(prob, objective) if search.warm_start else None
+        routes = _solve_ortools(prob, objective, deadline=share,
+                                first_solution=search.first_solution,
+                                metaheuristic=search.metaheuristic,
+                                solution_limit=solution_limit, warm_start=warm)
+        if routes is not None and (best is None or _plan_key(prob, routes, objective)
+                                   < _plan_key(prob, best, objective)):
+            best = routes
+    return best
+
+
+def _tighten_makespan(prob: _Problem, routes: list[list[int]], *, deadline: float,
+                      round_s: float, solution_limit: int | None) -> list[list[int]]:
+    """Shorten the longest route by solving for total distance under a duration cap.
+
+    The span objective is flat: most moves leave the longest route as it is, so
+    the local search has little to follow.  Minimising total distance while
+    every route must finish within a cap below the current makespan is a
+    problem OR-Tools' guided local search is good at, and any answer that
+    serves everything is a shorter makespan.  Rounds alternate between a fresh
+    start and the best plan cut down to the cap (its routes shortened from the
+    end, the removed targets left for the search to place): different starts
+    reach different plans.  A cap that cannot be met is relaxed halfway towards
+    the current makespan.  Returns the best plan found (``routes`` itself when
+    nothing beat it).
+    """
+    best, best_key = routes, _plan_key(prob, routes, "makespan")
+    shrink = _TIGHTEN_FIRST
+    for k in range(_TIGHTEN_MAX_ROUNDS):
+        now = time.perf_counter()
+        if deadline - now < _TIME_MARGIN_S + 0.02 or best_key[1] <= 0.0:
+            break
+        cap = best_key[1] * shrink
+        candidate = _solve_ortools(prob, "total_distance", deadline=min(deadline, now + round_s),
+                                   first_solution="PARALLEL_CHEAPEST_INSERTION",
+                                   metaheuristic="GUIDED_LOCAL_SEARCH",
+                                   solution_limit=solution_limit,
+                                   warm_start=_cut_to(prob, best, cap) if k % 2 else None,
+                                   duration_cap=cap)
+        key = None if candidate is None else _plan_key(prob, candidate, "makespan")
+        if candidate is not None and key is not None and key < best_key:
+            best, best_key = candidate, key
+        else:
+            shrink = 0.5 * (1.0 + shrink)
+            if shrink > _TIGHTEN_LAST:
+                break
+    return best
+
+
+def _cut_to(prob: _Problem, routes: list[list[int]], cap: float) -> list[list[int]]:
+    """``routes`` with targets taken off the end of each route until it lasts at most
+    ``cap`` (the removed ones left unserved): a start that meets a duration cap."""
+    out = []
+    for r, route in enumerate(routes):
+        kept = list(route)
+        while kept and _route_duration(prob, r, kept, _route_distance(prob, r, kept)) > cap:
+            kept.pop()
+        out.append(kept)
+    return out

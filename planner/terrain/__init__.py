@@ -1,0 +1,42 @@
+"""Terrain meshes: meshing, the validation gate, point location and mesh topology.
+
+Conventions (written once, in :mod:`planner.terrain.mesh`): vertices are ``(N, 3)
+float64``, faces ``(M, 3)`` integer indices, ``np.inf`` is unreachable and ``-1`` is
+"none".
+"""
+
+from planner.terrain.locate import FaceLocator, Located
+from planner.terrain.mesh import (
+    TerrainMesh,
+    face_slopes_deg,
+    grid_faces,
+    terrain_from_heightmap,
+    terrain_from_mesh,
+    terrain_from_points,
+)
+from planner.terrain.topology import MeshTopology, build_topology
+from planner.terrain.validation import (
+    check_grid,
+    check_mesh,
+    check_points,
+    check_polygons,
+    check_query_points,
+)
+
+__all__ = [
+    "FaceLocator",
+    "Located",
+    "MeshTopology",
+    "TerrainMesh",
+    "build_topology",
+    "check_grid",
+    "check_mesh",
+    "check_points",
+    "check_polygons",
+    "check_query_points",
+    "face_slopes_deg",
+    "grid_faces",
+    "terrain_from_heightmap",
+    "terrain_from_mesh",
+    "terrain_from_points",
+]
