@@ -11,6 +11,7 @@ from __future__ import annotations
 from typing import Any
 
 __all__ = [
+    "Cancelled",
     "InObstacle",
     "InvalidInput",
     "InvalidMesh",
@@ -79,5 +80,15 @@ class Unreachable(PlannerError):
 
 class SolveTimeout(PlannerError):
     """A computation did not finish within its time bound."""
+
+    code = "Timeout"
+
+
+class Cancelled(PlannerError):
+    """A computation was cancelled by its caller before it finished.
+
+    Its contract code is ``Timeout`` (a cancelled request did not finish in its bound);
+    a job tells it from a timeout by its class.
+    """
 
     code = "Timeout"

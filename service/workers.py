@@ -4,8 +4,10 @@ Meshing, solver preparation, routes, matrices and plans run here so the event lo
 keeps answering (``/healthz`` stays fast).  At most ``workers + queue_size``
 computations are admitted; beyond that a request is refused at once with
 503 ``Timeout`` and ``Retry-After``.  A computation that does not finish within its
-time bound answers 503 ``Timeout``; a queued one is cancelled, a running one keeps
-its thread until it returns (Python threads cannot be interrupted).
+time bound answers 503 ``Timeout``; a queued one is cancelled, a running one is told
+to stop through its :class:`planner.cancel.CancelToken` (the exact-search kernels read
+its flag; it is set at the bound, or when the client goes away) and frees its thread
+within a fraction of a second.
 
 Some libraries hold the GIL for a whole call (OR-Tools' routing solve does, for its
 full time limit); :meth:`WorkerPool.in_process` runs such a call in a separate
@@ -17,6 +19,7 @@ from __future__ import annotations
 import asyncio
 import multiprocessing
 import os
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -24,6 +27,8 @@ from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, ParamSpec, TypeVar
 
+from planner import cancel
+from planner.cancel import CancelToken
 from planner.parallel import exit_with_parent
 from service.errors import Timeout
 
@@ -87,16 +92,24 @@ class WorkerPool:
                 {"reason": "overloaded", "in_flight": busy},
                 headers={"Retry-After": str(self.retry_after_s)},
             )
+        # the computation runs inside a cancel scope: its kernels stop at the time bound
+        # (or when the caller gives up) instead of running on unseen
+        token = CancelToken(time.monotonic() + timeout_s)
         try:
-            future: Future[T] = self._executor.submit(fn, *args, **kwargs)
+            future: Future[T] = self._executor.submit(_in_scope, token, fn, *args, **kwargs)
         except BaseException:
+            token.close()
             self._release(None)
             raise
         future.add_done_callback(self._release)
+        future.add_done_callback(lambda _: token.close())
         try:
             return await asyncio.wait_for(asyncio.wrap_future(future), timeout_s)
-        except TimeoutError:
+        except (TimeoutError, asyncio.CancelledError):
+            token.cancel()
             future.cancel()
+            if not isinstance(sys.exc_info()[1], TimeoutError):
+                raise
             if self._on_timeout is not None:
                 self._on_timeout()
             raise Timeout(
@@ -153,6 +166,12 @@ class WorkerPool:
             if self._processes is not None:
                 self._processes.shutdown(wait=False, cancel_futures=True)
                 self._processes = None
+
+
+def _in_scope(token: CancelToken, fn: Callable[..., T], /, *args: Any, **kwargs: Any) -> T:
+    """Run ``fn`` with ``token`` as the :func:`planner.cancel.current` token."""
+    with cancel.scope(token):
+        return fn(*args, **kwargs)
 
 
 def _import_fleet() -> None:

@@ -40,6 +40,7 @@ _I32 = NDArray[np.int32]
 _INF = np.inf
 _RAY_TOL = 1e-12  # relative slack of the inside-the-cone tests
 _FEW_TARGETS = 8  # up to this many targets, no table over the faces is built
+_STOP_EVERY = 1024  # steps between two looks at the stop flag (a power of two; ~0.1 ms)
 
 
 @njit(cache=True, fastmath={"contract"}, nogil=True, inline="always")
@@ -502,7 +503,8 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                  rim: NDArray[np.bool_], src_faces: NDArray[np.int64],
                  src_point: NDArray[np.float64], src_vertex: int, t_face: NDArray[np.int64],
                  t_bary: NDArray[np.float64], t_vertex: NDArray[np.int64],
-                 limit: float, goal: NDArray[np.float64], max_windows: int
+                 limit: float, goal: NDArray[np.float64], max_windows: int,
+                 stop: NDArray[np.int8]
                  ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64],
                             NDArray[np.int64], NDArray[np.int64], NDArray[np.int64],
                             NDArray[np.int64], NDArray[np.int64]]:
@@ -520,6 +522,9 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
     goal : (3,) the one target's point, for an A* order (nan: plain Dijkstra order)
     max_windows : give up (every target distance nan) past this many windows, which
         bounds the memory of one search (about 90 bytes a window; below 2**31)
+    stop : (1,) int8, a :class:`planner.cancel.CancelToken`'s flag: read every
+        ``_STOP_EVERY`` steps; once it is non-zero the search gives up like past
+        ``max_windows`` (every target distance nan) and the caller asks the token why
 
     Returns
     -------
@@ -590,8 +595,8 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
             grown_items = np.empty(room, dtype=np.int64)
             grown_items[:n_heap] = hitems[:n_heap]
             hitems = grown_items
-        if n_win > max_windows:
-            t_dist[:] = np.nan  # gave up: the caller falls back to a bounded method
+        if n_win > max_windows or ((step & _STOP_EVERY - 1) == 0 and stop[0] != 0):
+            t_dist[:] = np.nan  # gave up: the caller falls back or stops
             break
         # ---------------------------------------------------------- emit
         if step == 0:

@@ -27,7 +27,6 @@ follows Chen and Han (1990) with the filter of Xin and Wang (2009).
 from __future__ import annotations
 
 import threading
-import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -37,7 +36,9 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 
-from planner.errors import InObstacle, InvalidInput, OutsideMap, SolveTimeout, Unreachable
+from planner import cancel
+from planner.cancel import CancelToken
+from planner.errors import InObstacle, InvalidInput, OutsideMap, Unreachable
 from planner.geodesic.channel import channel_from_nodes
 from planner.geodesic.exact import exact_search
 from planner.geodesic.refine import improve_sides, refine, route_length
@@ -365,6 +366,17 @@ class SurfaceSolver:
             pairs = [(key, (b, a) if sw else (a, b))
                      for (key, _), a, b, sw in zip(pairs, first.tolist(), second.tolist(), swap,
                                                    strict=True)]
+        token = cancel.current().child(deadline)
+        try:
+            return self._fill(out, pairs, cells, pts, effort, token)
+        finally:
+            token.close()
+
+    def _fill(self, out: NDArray[np.float64],
+              pairs: list[tuple[tuple[tuple[int, ...], tuple[int, ...]], tuple[int, int]]],
+              cells: dict[tuple[tuple[int, ...], tuple[int, ...]], list[tuple[int, int]]],
+              pts: _Snapped, effort: str, token: CancelToken) -> NDArray[np.float64]:
+        """Solve each distinct pair and write it into every cell of ``out`` it answers."""
         if effort == "fast":
             dist, pred = self._steiner.search(pts.face, pts.xyz)
             assert pred is not None
@@ -378,14 +390,13 @@ class SurfaceSolver:
             def solve(qa: int, qb: int) -> float:
                 return self._exact_pair(int(pts.face[qa]), pts.xyz[qa], int(pts.face[qb]),
                                         pts.xyz[qb], path=False,
-                                        ends=(prepared[qa], prepared[qb]))[0]
+                                        ends=(prepared[qa], prepared[qb]), token=token)[0]
 
         def run(chunk: list[tuple[tuple[tuple[int, ...], tuple[int, ...]], tuple[int, int]]]
                 ) -> list[float]:
             values = []
             for _, (qa, qb) in chunk:
-                if deadline is not None and time.monotonic() > deadline:
-                    raise SolveTimeout("the distance matrix did not finish within its time bound")
+                token.check()
                 values.append(solve(qa, qb))
             return values
 
@@ -467,12 +478,16 @@ class SurfaceSolver:
         return (np.inf, None) if route is None else (route.length, route.channel)
 
     def _exact_pair(self, fa: int, a: NDArray[np.float64], fb: int, b: NDArray[np.float64], *,
-                    path: bool, ends: tuple[_End, _End] | None = None
+                    path: bool, ends: tuple[_End, _End] | None = None,
+                    token: CancelToken | None = None
                     ) -> tuple[float, NDArray[np.int64] | None]:
         """Exact distance from ``a`` (in face ``fa``) to ``b`` and, if asked, its channel.
 
-        ``ends``: the two points' :meth:`_end`, when the caller has them already.
+        ``ends``: the two points' :meth:`_end`, when the caller has them already;
+        ``token``: the computation's cancel token (default :func:`planner.cancel.current`),
+        whose flag the search reads; a set token raises instead of an answer.
         """
+        token = token if token is not None else cancel.current()
         t = self.topology
         if self._piece[t.faces[fa, 0]] != self._piece[t.faces[fb, 0]]:
             return np.inf, None
@@ -481,9 +496,10 @@ class SurfaceSolver:
         res = exact_search(t.vertices, t.faces, t.face_edges, t.edge_faces, t.vertex_faces_ptr,
                            t.vertex_faces, t.vertex_angle, t.corner_angles, t.rim_vertex,
                            first.faces, a, src_vertex, second.face, second.bary,
-                           second.vertices, np.inf, b, self.max_windows)
+                           second.vertices, np.inf, b, self.max_windows, token.flag)
         t_dist, v_dist, t_win, t_src, v_win, v_src, w_edge, w_parent = res
         if np.isnan(t_dist[0]):
+            token.check()
             return self._seeded_pair(fa, a, fb, b)
         at_vertex = tv >= 0 and v_dist[tv] <= t_dist[0]
         dist = float(v_dist[tv] if at_vertex else t_dist[0])

@@ -63,8 +63,11 @@ def build_topology(vertices: NDArray[np.float64], faces: NDArray[np.int64]) -> M
     m = len(faces)
     n = len(vertices)
     half = np.stack([faces, np.roll(faces, -1, axis=1)], axis=2).reshape(-1, 2)  # (3M, 2)
-    key = np.sort(half, axis=1)
-    edges, inverse = np.unique(key, axis=0, return_inverse=True)
+    lo, hi = half.min(axis=1), half.max(axis=1)
+    # one integer per edge (lexicographic in (lo, hi)): a 1-D unique, far cheaper than
+    # np.unique over rows
+    codes, inverse = np.unique(lo * np.int64(n) + hi, return_inverse=True)
+    edges = np.stack([codes // n, codes % n], axis=1)
     inverse = inverse.reshape(-1)
     face_edges = inverse.reshape(m, 3).astype(np.int64)
     owner = np.repeat(np.arange(m, dtype=np.int64), 3)

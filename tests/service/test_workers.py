@@ -7,6 +7,7 @@ import time
 from collections.abc import Iterator
 
 import anyio
+import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
@@ -102,3 +103,25 @@ def test_regression_pool_reopens_when_the_lifespan_runs_again(make_app, body) ->
         r = c.post(f"/v1/maps/{mid}/route", json={"from": [0.5, 0.5], "to": [2.5, 2.0]})
         assert r.status_code == 200, r.text
         assert r.json()["distance"] > 0
+
+
+def _rough(size: int, seed: int) -> list[list[float]]:
+    rng = np.random.default_rng(seed)
+    return np.round(rng.uniform(0.0, 3.0, (size, size)), 1).tolist()
+
+
+def test_timed_out_matrix_stops_and_frees_its_worker(make_app, error) -> None:
+    """The exact search reads its cancel flag: a matrix past its bound stops at once, so the
+    only worker is free for the next request (a matrix left running would hold it for
+    seconds, and the short route behind it would time out too)."""
+    with TestClient(make_app(workers=1, queue_size=2, compute_timeout_s=0.6)) as c:
+        body = {"name": "rough", "heightmap": {"z": _rough(97, 3), "spacing": 1.0}}
+        mid = c.post("/v1/maps", json=body).json()["map_id"]
+        route = {"from": [2, 2], "to": [6, 5]}
+        assert c.post(f"/v1/maps/{mid}/route", json=route).status_code == 200  # prepared
+        points = np.random.default_rng(5).uniform(1.0, 95.0, (60, 2)).tolist()
+        r = c.post(f"/v1/maps/{mid}/matrix", json={"sources": points})
+        assert error(r, 503, "Timeout")["detail"]["reason"] == "time_bound"
+        follow = c.post(f"/v1/maps/{mid}/route", json=route)
+        assert follow.status_code == 200, follow.text
+        assert c.app.state.pool.in_flight == 0  # type: ignore[attr-defined]

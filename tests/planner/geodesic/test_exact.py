@@ -36,7 +36,7 @@ def _search(solver: SurfaceSolver, face: int, point: np.ndarray, t_face: np.ndar
     return exact_search(t.vertices, t.faces, t.face_edges, t.edge_faces, t.vertex_faces_ptr,
                         t.vertex_faces, t.vertex_angle, t.corner_angles, t.rim_vertex,
                         source.faces, point, source.vertex, t_face, t_bary, t_vertex, np.inf, goal,
-                        max_windows)[0]
+                        max_windows, np.zeros(1, dtype=np.int8))[0]
 
 
 @pytest.mark.parametrize("count", [10, 5])  # past _FEW_TARGETS a table over the faces
