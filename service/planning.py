@@ -1,8 +1,15 @@
-"""``/plan``: snap robots and targets, one distance matrix, the fleet solver, leg geometry.
+"""``/plan``: snap robots and targets, one bounded distance matrix, the fleet solver, exact legs.
 
-Runs in a worker thread.  ``time_limit_ms`` bounds the matrix plus the solve: the
-solver gets what the matrix left; the geometry of the legs afterwards is bounded by
-``compute_timeout_s``.
+Runs in a worker thread.  ``time_limit_ms`` bounds the whole answer: the matrix gets
+part of it (its exact searches stop early when they must), the fleet solver what is
+left less a reserve for the legs, and every leg of the answer is then made exact
+(with its geometry when asked).
+
+The fleet solver ranks on certified upper bounds of the surface distances
+(:meth:`planner.geodesic.SurfaceSolver.bounded_matrix`): exact for each point's nearest
+others, the traditional Dijkstra or chains of known pairs beyond.  A plan that keeps
+``max_distance`` on upper bounds keeps it on the exact lengths, and every distance the
+answer reports is exact.
 """
 
 from __future__ import annotations
@@ -39,6 +46,13 @@ __all__ = ["check_plan_size", "compute_plan"]
 
 _CLASSIFY_REASON: dict[str, UnassignedReason] = {"outside_map": "outside_map",
                                                  "in_obstacle": "in_obstacle"}
+# Shares of the time limit: the matrix's exact searches stop after _EXACT_SHARE of it,
+# the fleet solver leaves _LEG_RESERVE of it to the exact legs, which may run
+# _LEG_SLACK past the limit (the contract allows 10 %).
+_EXACT_SHARE = 0.3
+_LEG_RESERVE = 0.15
+_LEG_SLACK = 0.05
+_NEIGHBOURS = 8  # each point's nearest others searched exactly for the ranking
 
 
 def check_plan_size(request: PlanRequest, settings: Settings) -> None:
@@ -65,8 +79,7 @@ class _Points:
 
 
 def compute_plan(solvers: SolverCache, request: PlanRequest, *, started: float,
-                 geometry_timeout_s: float, pool: WorkerPool,
-                 plan_workers: int = 1) -> PlanResponse:
+                 pool: WorkerPool, plan_workers: int = 1) -> PlanResponse:
     """Solve ``request``; ``started`` is the ``time.monotonic()`` of its arrival.
 
     The time limit runs from arrival, not counting the preparation of the map's solver
@@ -79,12 +92,13 @@ def compute_plan(solvers: SolverCache, request: PlanRequest, *, started: float,
     before = time.monotonic()
     solver = solvers.get(request.map_id)
     pool.warm_processes()
-    deadline = started + (time.monotonic() - before) + request.time_limit_ms / 1000.0
+    limit_s = request.time_limit_ms / 1000.0
+    deadline = started + (time.monotonic() - before) + limit_s
     t0 = time.perf_counter()
     pts = _snap(solver, request)
-    r2t, t2t, t2e = _distances(solver, request, pts, deadline)
+    r2t, t2t, t2e, exact = _distances(solver, request, pts, deadline)
     matrix_ms = (time.perf_counter() - t0) * 1000.0
-    remaining = deadline - time.monotonic()
+    remaining = deadline - time.monotonic() - _LEG_RESERVE * limit_s
     if remaining <= 0:
         raise Timeout(f"the distance matrix alone took {matrix_ms:.0f} ms of the "
                       f"{request.time_limit_ms} ms time limit",
@@ -103,8 +117,8 @@ def compute_plan(solvers: SolverCache, request: PlanRequest, *, started: float,
                             workers=workers)
     solve_ms = (time.perf_counter() - t1) * 1000.0
     t2 = time.perf_counter()
-    routes = _routes(solver, request, pts, fleet, r2t, t2t, t2e,
-                     deadline=time.monotonic() + geometry_timeout_s)
+    routes = _routes(solver, request, pts, fleet, r2t, t2t, t2e, exact,
+                     deadline=max(deadline, time.monotonic()) + _LEG_SLACK * limit_s)
     geometry_ms = (time.perf_counter() - t2) * 1000.0
     return PlanResponse(
         map_id=request.map_id, objective=request.objective, method=request.method,
@@ -160,68 +174,105 @@ def _locate_robots(solver: SurfaceSolver, request: PlanRequest, which: str,
 
 
 def _distances(solver: SurfaceSolver, request: PlanRequest, pts: _Points, deadline: float
-               ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None]:
-    """One matrix from starts + targets to targets + ends, sliced for the fleet solver."""
+               ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None,
+                          NDArray[np.bool_]]:
+    """Upper bounds from starts + targets to targets + ends, sliced for the fleet solver.
+
+    Also answers which entries of the points' matrix (starts, targets, ends) are exact.
+    """
     n_r, n_t = len(request.robots), len(pts.valid)
     end_robots = [i for i, e in enumerate(pts.ends) if e is not None]
-    end_points = [pts.ends[i] for i in end_robots]
-    sources = np.vstack([pts.starts, pts.targets]).reshape(-1, 3)
-    destinations = np.vstack([pts.targets, *[e.reshape(1, 3) for e in end_points if e is not None]]
-                             ).reshape(-1, 3)
-    if len(destinations):
-        try:
-            # allocation needs ranking-quality distances: the fast effort (true surface
-            # paths, usually exact); legs with geometry are then routed exactly
-            dist = solver.matrix(sources, destinations, method=request.method,
-                                 deadline=deadline, effort="fast")
-        except SolveTimeout:
-            raise Timeout(f"the distance matrix did not finish within the "
-                          f"{request.time_limit_ms} ms time limit",
-                          {"reason": "time_limit", "phase": "matrix"}) from None
-        full = np.asarray(dist, dtype=np.float64).reshape(len(sources), len(destinations))
-    else:
-        full = np.zeros((len(sources), 0))
-    r2t = full[:n_r, :n_t]
-    t2t = full[n_r:, :n_t]
+    end_points = [e.reshape(1, 3) for e in pts.ends if e is not None]
+    points = np.vstack([pts.starts, pts.targets, *end_points]).reshape(-1, 3)
+    try:
+        if request.method == "dijkstra":
+            full = solver.matrix(points, method="dijkstra", deadline=deadline)
+            exact = np.ones(full.shape, dtype=bool)
+        else:
+            now = time.monotonic()
+            bounded = solver.bounded_matrix(
+                points, neighbours=_NEIGHBOURS, deadline=deadline,
+                exact_until=now + _EXACT_SHARE * max(deadline - now, 0.0))
+            full, exact = bounded.upper, bounded.exact
+    except SolveTimeout:
+        raise Timeout(f"the distance matrix did not finish within the "
+                      f"{request.time_limit_ms} ms time limit",
+                      {"reason": "time_limit", "phase": "matrix"}) from None
+    r2t = full[:n_r, n_r:n_r + n_t]
+    t2t = full[n_r:n_r + n_t, n_r:n_r + n_t]
     if not end_robots:
-        return r2t, t2t, None
+        return r2t, t2t, None, exact
     t2e = np.zeros((n_t, n_r))
     for k, i in enumerate(end_robots):
-        t2e[:, i] = full[n_r:, n_t + k]
-    return r2t, t2t, t2e
+        t2e[:, i] = full[n_r:n_r + n_t, n_r + n_t + k]
+    return r2t, t2t, t2e, exact
 
 
 def _routes(solver: SurfaceSolver, request: PlanRequest, pts: _Points, fleet: FleetPlan,
             r2t: NDArray[np.float64], t2t: NDArray[np.float64],
-            t2e: NDArray[np.float64] | None, *, deadline: float) -> list[RoutePlan]:
-    out: list[RoutePlan] = []
+            t2e: NDArray[np.float64] | None, exact: NDArray[np.bool_], *,
+            deadline: float) -> list[RoutePlan]:
+    """Every route's legs with exact distances (and geometry when asked).
+
+    ``exact`` is :func:`_distances`' mask over the points (starts, targets, ends): a
+    leg ranked on an upper bound is searched exactly here; with geometry every leg is
+    routed, which answers its exact length too.
+    """
+    n_r, n_t = len(request.robots), len(pts.valid)
+    end_node = {i: n_r + n_t + k for k, i in enumerate(
+        [i for i, e in enumerate(pts.ends) if e is not None])}
+    plans: list[tuple[list[str], list[NDArray[np.float64]], list[int], list[float]]] = []
     for r, plan in enumerate(fleet.routes):
         robot = request.robots[r]
         order = list(plan.target_indices)
-        legs: list[Leg] = []
+        names: list[str] = []
+        points: list[NDArray[np.float64]] = []
+        nodes: list[int] = []
+        dists: list[float] = []
         if order:
             names = [robot.id, *plan.targets]
             points = [pts.starts[r], *[pts.targets[t] for t in order]]
+            nodes = [r, *[n_r + t for t in order]]
             dists = [float(r2t[r, order[0]]),
                      *[float(t2t[a, b]) for a, b in itertools.pairwise(order)]]
             end = pts.ends[r]
             if end is not None and t2e is not None:
                 names.append(f"{robot.id}:end")
                 points.append(end)
+                nodes.append(end_node[r])
                 dists.append(float(t2e[order[-1], r]))
-            for k in range(len(names) - 1):
-                geometry = None
-                if request.geometry:
-                    if time.monotonic() > deadline:
-                        raise Timeout("building the route geometry took too long",
-                                      {"reason": "time_bound", "phase": "geometry"})
-                    path = solver.route(points[k], points[k + 1], method=request.method)
-                    geometry = LineString(coordinates=xyz_list(path.points))
-                    dists[k] = min(dists[k], float(path.distance))
-                legs.append(Leg(from_=names[k], to=names[k + 1], distance=dists[k],
-                                geometry=geometry))
+        plans.append((names, points, nodes, dists))
+    geometry: dict[tuple[int, int], LineString] = {}
+    if request.geometry:
+        for r, (_, points, _, dists) in enumerate(plans):
+            for k in range(len(points) - 1):
+                if time.monotonic() > deadline:
+                    raise Timeout("building the route geometry took too long",
+                                  {"reason": "time_limit", "phase": "geometry"})
+                path = solver.route(points[k], points[k + 1], method=request.method)
+                geometry[r, k] = LineString(coordinates=xyz_list(path.points))
+                dists[k] = float(path.distance)
+    elif request.method != "dijkstra":
+        todo = [(r, k) for r, (_, _, nodes, _) in enumerate(plans)
+                for k in range(len(nodes) - 1) if not exact[nodes[k], nodes[k + 1]]]
+        if todo:
+            a = np.array([plans[r][1][k] for r, k in todo])
+            b = np.array([plans[r][1][k + 1] for r, k in todo])
+            try:
+                values = solver.pair_distances(a, b, deadline=deadline)
+            except SolveTimeout:
+                raise Timeout("making the legs exact took too long",
+                              {"reason": "time_limit", "phase": "legs"}) from None
+            for (r, k), value in zip(todo, values.tolist(), strict=True):
+                plans[r][3][k] = value
+    out: list[RoutePlan] = []
+    for r, plan in enumerate(fleet.routes):
+        robot = request.robots[r]
+        names, _, _, dists = plans[r]
+        legs = [Leg(from_=names[k], to=names[k + 1], distance=dists[k],
+                    geometry=geometry.get((r, k))) for k in range(len(names) - 1)]
         distance = float(sum(leg.distance for leg in legs)) if legs else float(plan.distance)
-        service = sum(request.targets[pts.valid[t]].service_time for t in order)
+        service = sum(request.targets[pts.valid[t]].service_time for t in plan.target_indices)
         duration = distance / robot.speed + service if legs else float(plan.duration)
         out.append(RoutePlan(robot=robot.id, targets=list(plan.targets),
                              distance=distance, duration=duration, legs=legs))

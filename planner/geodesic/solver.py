@@ -27,8 +27,10 @@ follows Chen and Han (1990) with the filter of Xin and Wang (2009).
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 import shapely
@@ -38,7 +40,20 @@ from scipy.sparse.csgraph import connected_components
 
 from planner import cancel
 from planner.cancel import CancelToken
-from planner.errors import InObstacle, InvalidInput, OutsideMap, Unreachable
+from planner.errors import (
+    Cancelled,
+    InObstacle,
+    InvalidInput,
+    OutsideMap,
+    SolveTimeout,
+    Unreachable,
+)
+from planner.geodesic.bounds import (
+    close_upper_bounds,
+    ellipse_area,
+    neighbour_pairs,
+    one_to_many_rows,
+)
 from planner.geodesic.channel import channel_from_nodes
 from planner.geodesic.exact import exact_search
 from planner.geodesic.refine import improve_sides, refine, route_length
@@ -52,10 +67,17 @@ from planner.terrain import (
     check_query_points,
 )
 
-__all__ = ["METHODS", "SurfacePath", "SurfaceSolver", "distance_matrix", "shortest_path"]
+__all__ = ["METHODS", "BoundedMatrix", "SurfacePath", "SurfaceSolver", "distance_matrix",
+           "shortest_path"]
 
 METHODS = ("extended", "dijkstra")
 _CHORD_SAMPLES = 15  # points along a pair's chord that choose the end to search from
+_EDGE_REACH = 1.5  # an edge search's bound, in chords to its point's farthest neighbour
+_EDGE_BATCH = 16  # points per csgraph call of the edge searches
+_WINDOWS_PER_VERTEX = 30.0  # first guess of a search's window density, before any search
+
+_Task = TypeVar("_Task")
+_Result = TypeVar("_Result")
 
 
 @dataclass(frozen=True)
@@ -74,6 +96,22 @@ class SurfacePath:
     distance: float
     points: NDArray[np.float64]
     method: str
+
+
+@dataclass(frozen=True)
+class BoundedMatrix:
+    """Certified upper bounds of pairwise surface distances (:meth:`SurfaceSolver.bounded_matrix`).
+
+    Attributes
+    ----------
+    upper : (P, P) float64
+        Never below the surface distance; ``np.inf`` only where no path exists.
+    exact : (P, P) bool
+        Where ``upper`` is the exact surface distance.
+    """
+
+    upper: NDArray[np.float64]
+    exact: NDArray[np.bool_]
 
 
 @dataclass(frozen=True)
@@ -180,6 +218,12 @@ class SurfaceSolver:
         if self._blocked is not None:
             shapely.prepare(self._blocked)
         self._scale = float(np.ptp(verts, axis=0).max()) or 1.0
+        t = self.topology
+        self._edge_length = float(np.linalg.norm(
+            t.vertices[t.edges[:, 0]] - t.vertices[t.edges[:, 1]], axis=1).mean()) \
+            if len(t.edges) else 0.0
+        box = np.ptp(verts[:, :2], axis=0)
+        self._density = _WINDOWS_PER_VERTEX * len(verts) / max(float(box[0] * box[1]), 1e-300)
         self._local = threading.local()  # per-thread scratch for the kernels
 
     @property
@@ -309,16 +353,25 @@ class SurfaceSolver:
         destinations : (D, 2|3), default ``sources``
         method : ``"extended"`` or ``"dijkstra"``
         deadline : float, optional
-            ``time.monotonic()`` value after which :class:`SolveTimeout` is raised.
+            ``time.monotonic()`` value after which :class:`SolveTimeout` is raised (the
+            searches stop then too: see :mod:`planner.cancel`).
         effort : ``"exact"`` or ``"fast"``
             ``"fast"`` refines only the two Steiner seeds of each pair (no via
             seeds, no side flips): a true surface path length, never shorter than
-            the geodesic and usually equal to it, several times cheaper; good
-            for ranking targets in a plan, whose legs are then routed exactly.
+            the geodesic and usually equal to it, several times cheaper.
 
         Returns
         -------
         dist : (S, D) float64, np.inf where no passable path exists
+
+        Notes
+        -----
+        An exact matrix answers each distinct pair once.  A source with many
+        destinations is answered by one propagation in distance order that stops when
+        its last destination is final, the others by one A* search per pair; a cost
+        model (:func:`planner.geodesic.bounds.one_to_many_rows`, with the window
+        density measured by this solver's earlier searches) picks which.  Every task
+        (a row or a pair) is independent and they run on ``threads`` threads.
         """
         _check_method(method)
         if effort not in ("exact", "fast"):
@@ -335,92 +388,315 @@ class SurfaceSolver:
                           1e-12 * self._scale, axis=2)
             out[same | (out < 1e-200)] = 0.0
             return out
-        if destinations is None:
-            pts, offset = src, 0
-        else:
-            pts = _Snapped(np.concatenate([src.face, dst.face]),
-                           np.concatenate([src.xyz, dst.xyz]))
-            offset = s
-        # each distinct pair once, its ends in canonical order (the matrix is symmetric)
-        keys = [tuple(p) for p in np.round(pts.xyz / self._scale * 1e12).astype(np.int64)]
-        cells: dict[tuple[tuple[int, ...], tuple[int, ...]], list[tuple[int, int]]] = {}
-        ends: dict[tuple[tuple[int, ...], tuple[int, ...]], tuple[int, int]] = {}
-        out = np.full((s, d), np.inf)
-        for i in range(s):
-            for j in range(d):
-                qa, qb = i, offset + j
-                if keys[qa] == keys[qb]:
-                    out[i, j] = 0.0
-                    continue
-                if _canonical_flip(pts.xyz[qa], pts.xyz[qb]):
-                    qa, qb = qb, qa
-                key = (keys[qa], keys[qb])
-                cells.setdefault(key, []).append((i, j))
-                ends.setdefault(key, (qa, qb))
-        pairs = list(ends.items())
-        if effort == "exact" and pairs:
-            # search each pair from the end that makes the search smaller
-            first = np.array([q[0] for _, q in pairs])
-            second = np.array([q[1] for _, q in pairs])
-            swap = self._search_from_second(pts.xyz[first], pts.xyz[second])
-            pairs = [(key, (b, a) if sw else (a, b))
-                     for (key, _), a, b, sw in zip(pairs, first.tolist(), second.tolist(), swap,
-                                                   strict=True)]
+        pts, at = self._distinct(src if destinations is None else
+                                 _Snapped(np.concatenate([src.face, dst.face]),
+                                          np.concatenate([src.xyz, dst.xyz])))
+        rows, cols = at[:s], at[s:] if destinations is not None else at
+        want = np.zeros((len(pts.face), len(pts.face)), dtype=bool)
+        want[rows[:, None], cols[None, :]] = True
+        want = np.triu(want | want.T, 1)  # each unordered distinct pair once
         token = cancel.current().child(deadline)
         try:
-            return self._fill(out, pairs, cells, pts, effort, token)
+            if effort == "fast":
+                full = self._fast_pairs(pts, np.argwhere(want), token)
+            else:
+                full = self._exact_matrix(pts, want, token)
         finally:
             token.close()
+        np.fill_diagonal(full, 0.0)
+        return full[rows[:, None], cols[None, :]]
 
-    def _fill(self, out: NDArray[np.float64],
-              pairs: list[tuple[tuple[tuple[int, ...], tuple[int, ...]], tuple[int, int]]],
-              cells: dict[tuple[tuple[int, ...], tuple[int, ...]], list[tuple[int, int]]],
-              pts: _Snapped, effort: str, token: CancelToken) -> NDArray[np.float64]:
-        """Solve each distinct pair and write it into every cell of ``out`` it answers."""
-        if effort == "fast":
-            dist, pred = self._steiner.search(pts.face, pts.xyz)
-            assert pred is not None
+    def bounded_matrix(self, points: ArrayLike, *, neighbours: int = 8,
+                       exact_until: float | None = None, deadline: float | None = None
+                       ) -> BoundedMatrix:
+        """Certified upper bounds of every pairwise surface distance, exact where it pays.
 
-            def solve(qa: int, qb: int) -> float:
-                route = self._refine_pair(dist, pred, pts, qa, qb, full=False)
-                return np.inf if route is None else route.length
-        else:
-            prepared = [self._end(int(f), p) for f, p in zip(pts.face, pts.xyz, strict=True)]
+        For a fleet plan: the solver ranks on these numbers, and every leg it chooses
+        is then answered exactly (most are exact already).
 
-            def solve(qa: int, qb: int) -> float:
-                return self._exact_pair(int(pts.face[qa]), pts.xyz[qa], int(pts.face[qb]),
-                                        pts.xyz[qb], path=False,
-                                        ends=(prepared[qa], prepared[qb]), token=token)[0]
+        Parameters
+        ----------
+        points : (P, 2|3)
+        neighbours : int
+            Each point's this many nearest others (by the straight chord) are searched
+            exactly, nearest first, until ``exact_until``.
+        exact_until, deadline : float, optional
+            ``time.monotonic()`` values: the exact searches stop at the first (what
+            they finished is kept), the whole call raises :class:`SolveTimeout` past
+            the second.
 
-        def run(chunk: list[tuple[tuple[tuple[int, ...], tuple[int, ...]], tuple[int, int]]]
-                ) -> list[float]:
-            values = []
-            for _, (qa, qb) in chunk:
+        Returns
+        -------
+        BoundedMatrix
+
+        Notes
+        -----
+        Upper bounds: the traditional Dijkstra over mesh edges from each point, out to
+        a little beyond its ``neighbours + 4``-th nearest point (a path along edges
+        lies on the surface, so it is never shorter than the geodesic), the exact
+        values, and chains of those through other points
+        (:func:`planner.geodesic.bounds.close_upper_bounds`).  A pair that no chain
+        joins but that lies in one passable piece gets a full edge search.  Pairs in
+        different pieces are ``np.inf``: no path joins them.
+        """
+        snapped = self._snap(points, "points")
+        pts, at = self._distinct(snapped)
+        n = len(pts.face)
+        token = cancel.current().child(deadline)
+        try:
+            upper = np.full((n, n), np.inf)
+            exact = np.eye(n, dtype=bool)
+            np.fill_diagonal(upper, 0.0)
+            if n > 1:
+                chord = np.linalg.norm(pts.xyz[:, None, :] - pts.xyz[None, :, :], axis=2)
+                pairs = neighbour_pairs(chord, neighbours)
+                pairs = pairs[self._same_piece(pts, pairs)]
+                ends = self._ends(pts)
+                limit = token.child(exact_until)
+                # the exact searches run on their threads (the kernels release the GIL)
+                # while this thread runs the edge searches (csgraph holds it)
+                with ThreadPoolExecutor(max_workers=1) as side:
+                    found = side.submit(self._exact_pairs, pts, ends, pairs, limit,
+                                        partial=True)
+                    upper = np.minimum(upper, self._edge_bounds(pts, chord, neighbours + 4,
+                                                                token))
+                    values = found.result()
+                limit.close()
                 token.check()
-                values.append(solve(qa, qb))
-            return values
+                done = ~np.isnan(values)
+                i, j = pairs[done, 0], pairs[done, 1]
+                upper[i, j] = upper[j, i] = values[done]
+                exact[i, j] = exact[j, i] = True
+                upper = close_upper_bounds(upper)
+                upper = self._fill_unjoined(pts, upper, token)
+        finally:
+            token.close()
+        return BoundedMatrix(upper=upper[at[:, None], at[None, :]],
+                             exact=exact[at[:, None], at[None, :]])
 
-        n_run = max(1, min(self.threads, len(pairs)))
-        if n_run == 1:
-            values = run(pairs)
-        else:
-            # the kernels release the GIL: pairs run side by side, taken from a shared
-            # queue in small chunks, the farthest first (a pair's cost grows with the
-            # square of its length), so no thread is left with the long tail
-            span = np.array([np.linalg.norm(pts.xyz[qa] - pts.xyz[qb]) for _, (qa, qb) in pairs])
-            order = np.argsort(-span, kind="stable")
-            size = 4
-            chunks = [[pairs[k] for k in order[c:c + size]] for c in range(0, len(order), size)]
-            with ThreadPoolExecutor(max_workers=n_run) as pool:
-                parts = list(pool.map(run, chunks))
-            values = [0.0] * len(pairs)
-            for c, part in zip(range(0, len(order), size), parts, strict=True):
-                for k, value in zip(order[c:c + size], part, strict=True):
-                    values[k] = value
-        for (key, _), value in zip(pairs, values, strict=True):
-            for i, j in cells[key]:
-                out[i, j] = value
+    def pair_distances(self, a: ArrayLike, b: ArrayLike, *, deadline: float | None = None
+                       ) -> NDArray[np.float64]:
+        """Exact surface distance of each pair ``(a[k], b[k])``.
+
+        Returns
+        -------
+        (K,) float64, np.inf where no passable path joins the pair
+        """
+        pa, pb = self._snap(a, "a"), self._snap(b, "b")
+        if len(pa.face) != len(pb.face):
+            raise InvalidInput("a and b must hold the same number of points",
+                               {"a": len(pa.face), "b": len(pb.face)})
+        k = len(pa.face)
+        if k == 0:
+            return np.zeros(0)
+        pts, at = self._distinct(_Snapped(np.concatenate([pa.face, pb.face]),
+                                          np.concatenate([pa.xyz, pb.xyz])))
+        lo, hi = np.minimum(at[:k], at[k:]), np.maximum(at[:k], at[k:])
+        pairs = np.unique(np.stack([lo, hi], axis=1), axis=0)
+        pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+        token = cancel.current().child(deadline)
+        try:
+            values = self._exact_pairs(pts, self._ends(pts), pairs, token)
+        finally:
+            token.close()
+        full = np.zeros((len(pts.face), len(pts.face)))
+        full[pairs[:, 0], pairs[:, 1]] = full[pairs[:, 1], pairs[:, 0]] = values
+        return full[at[:k], at[k:]]
+
+    # ---------------------------------------------------------- matrix internals
+    def _distinct(self, pts: _Snapped) -> tuple[_Snapped, NDArray[np.int64]]:
+        """The distinct points (equal to 1e-12 of the map's size) and each one's index."""
+        keys = np.round(pts.xyz / self._scale * 1e12).astype(np.int64)
+        _, first, at = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+        return _Snapped(pts.face[first], pts.xyz[first]), at.reshape(-1).astype(np.int64)
+
+    def _ends(self, pts: _Snapped) -> list[_End]:
+        return [self._end(int(f), p) for f, p in zip(pts.face, pts.xyz, strict=True)]
+
+    def _same_piece(self, pts: _Snapped, pairs: NDArray[np.int64]) -> NDArray[np.bool_]:
+        piece = self._piece[self.topology.faces[pts.face, 0]]
+        return piece[pairs[:, 0]] == piece[pairs[:, 1]]
+
+    def _exact_matrix(self, pts: _Snapped, want: NDArray[np.bool_], token: CancelToken
+                      ) -> NDArray[np.float64]:
+        """Exact distances of the wanted pairs ``i < j``, by rows and pairs (see matrix)."""
+        n = len(pts.face)
+        full = np.full((n, n), np.inf)
+        ends = self._ends(pts)
+        chord = np.linalg.norm(pts.xyz[:, None, :] - pts.xyz[None, :, :], axis=2)
+        piece = self._piece[self.topology.faces[pts.face, 0]]
+        todo = (want | want.T) & (piece[:, None] == piece[None, :])
+        np.fill_diagonal(todo, False)
+        xy = self.topology.vertices[:, :2]
+        chosen = one_to_many_rows(chord, todo, xy.min(axis=0), xy.max(axis=0), pts.xyz,
+                                  density=self._density, max_windows=self.max_windows)
+        rows: list[tuple[int, NDArray[np.int64]]] = []
+        for u in np.flatnonzero(chosen)[np.argsort(-todo[chosen].sum(axis=1), kind="stable")]:
+            targets = np.flatnonzero(todo[u])
+            if len(targets) > 1:  # what earlier rows took is gone; one pair is a pair
+                rows.append((int(u), targets))
+                todo[u, :] = False
+                todo[:, u] = False
+        answers = self._run(rows, lambda row: self._exact_row(pts, ends, row[0], row[1], token),
+                            token)
+        for (u, targets), values in zip(rows, answers, strict=True):
+            if values is None:  # past the window cap: the row's pairs one by one
+                todo[u, targets] = todo[targets, u] = True
+            else:
+                full[u, targets] = full[targets, u] = values
+        pairs = np.argwhere(np.triu(todo, 1))
+        values = self._exact_pairs(pts, ends, pairs, token)
+        full[pairs[:, 0], pairs[:, 1]] = full[pairs[:, 1], pairs[:, 0]] = values
+        return full
+
+    def _exact_row(self, pts: _Snapped, ends: list[_End], u: int, targets: NDArray[np.int64],
+                   token: CancelToken) -> NDArray[np.float64] | None:
+        """One propagation from point ``u`` in distance order, until every target is final.
+
+        Returns the targets' distances, or None past the window cap.
+        """
+        t = self.topology
+        first = ends[u]
+        t_face = np.concatenate([ends[j].face for j in targets])
+        t_bary = np.concatenate([ends[j].bary for j in targets])
+        t_vertex = np.concatenate([ends[j].vertices for j in targets])
+        res = exact_search(t.vertices, t.faces, t.face_edges, t.edge_faces, t.vertex_faces_ptr,
+                           t.vertex_faces, t.vertex_angle, t.corner_angles, t.rim_vertex,
+                           first.faces, pts.xyz[u], first.vertex, t_face, t_bary, t_vertex,
+                           np.inf, np.full(3, np.nan), self.max_windows, token.flag)
+        t_dist, v_dist = res[0], res[1]
+        if np.isnan(t_dist).any():
+            token.check()
+            return None
+        on_vertex = t_vertex >= 0
+        t_dist[on_vertex] = np.minimum(t_dist[on_vertex], v_dist[t_vertex[on_vertex]])
+        self._learn_density(len(res[6]), float(np.pi * np.max(
+            np.linalg.norm(pts.xyz[targets] - pts.xyz[u], axis=1)) ** 2))
+        return t_dist
+
+    def _exact_pairs(self, pts: _Snapped, ends: list[_End], pairs: NDArray[np.int64],
+                     token: CancelToken, *, partial: bool = False) -> NDArray[np.float64]:
+        """Exact distance of each pair of points (one A* search each, from its better end).
+
+        With ``partial``, a set ``token`` ends the work early and the pairs not
+        answered are nan; otherwise it raises.
+        """
+        if len(pairs) == 0:
+            return np.zeros(0)
+        a, b = pairs[:, 0], pairs[:, 1]
+        swap = self._search_from_second(pts.xyz[a], pts.xyz[b])
+        first, second = np.where(swap, b, a), np.where(swap, a, b)
+
+        def solve(k: int) -> float:
+            qa, qb = int(first[k]), int(second[k])
+            return self._exact_pair(int(pts.face[qa]), pts.xyz[qa], int(pts.face[qb]),
+                                    pts.xyz[qb], path=False, ends=(ends[qa], ends[qb]),
+                                    token=token)[0]
+
+        order = list(range(len(pairs)))
+        if not partial:  # farthest first: a pair's cost grows with its length squared
+            span = np.linalg.norm(pts.xyz[a] - pts.xyz[b], axis=1)
+            order = np.argsort(-span, kind="stable").tolist()
+        values = self._run(order, solve, token, partial=partial)
+        out = np.full(len(pairs), np.nan)
+        for k, value in zip(order, values, strict=True):
+            if value is not None:
+                out[k] = value
         return out
+
+    def _fast_pairs(self, pts: _Snapped, pairs: NDArray[np.int64], token: CancelToken
+                    ) -> NDArray[np.float64]:
+        """``effort="fast"``: the refined Steiner seeds of each pair (a true path length)."""
+        n = len(pts.face)
+        full = np.full((n, n), np.inf)
+        dist, pred = self._steiner.search(pts.face, pts.xyz)
+        assert pred is not None
+
+        def solve(k: int) -> float:
+            route = self._refine_pair(dist, pred, pts, int(pairs[k, 0]), int(pairs[k, 1]),
+                                      full=False)
+            return np.inf if route is None else route.length
+
+        values = self._run(list(range(len(pairs))), solve, token)
+        for (i, j), value in zip(pairs.tolist(), values, strict=True):
+            full[i, j] = full[j, i] = value
+        return full
+
+    def _run(self, tasks: list[_Task], solve: Callable[[_Task], _Result], token: CancelToken,
+             *, partial: bool = False) -> list[_Result | None]:
+        """``solve`` each task on ``threads`` threads, in the order given.
+
+        The kernels release the GIL, so tasks run side by side, taken from a shared
+        queue one at a time (the first are the largest, so no thread is left with the
+        long tail).  A set ``token`` raises; with ``partial`` it ends the work and the
+        tasks not done answer None.
+        """
+        results: list[_Result | None] = [None] * len(tasks)
+        queue = iter(range(len(tasks)))
+        lock = threading.Lock()
+
+        def work() -> None:
+            while True:
+                if token.cancelled:
+                    if partial:
+                        return
+                    token.check()
+                with lock:
+                    k = next(queue, None)
+                if k is None:
+                    return
+                try:
+                    results[k] = solve(tasks[k])
+                except (SolveTimeout, Cancelled):
+                    if not partial:
+                        raise
+                    return
+
+        n_run = max(1, min(self.threads, len(tasks)))
+        if n_run == 1:
+            work()
+        else:
+            with ThreadPoolExecutor(max_workers=n_run) as pool:
+                for future in [pool.submit(work) for _ in range(n_run)]:
+                    future.result()
+        return results
+
+    def _edge_bounds(self, pts: _Snapped, chord: NDArray[np.float64], reach: int,
+                     token: CancelToken) -> NDArray[np.float64]:
+        """Edge-graph (traditional Dijkstra) distances from each point to the others
+        within about its ``reach``-th nearest: upper bounds, ``np.inf`` beyond."""
+        n = len(pts.face)
+        near = np.sort(chord, axis=1)[:, min(reach, n - 1)]
+        limit = near * _EDGE_REACH + 2.0 * self._edge_length
+        out = np.full((n, n), np.inf)
+        for c in range(0, n, _EDGE_BATCH):
+            token.check()
+            rows = slice(c, c + _EDGE_BATCH)
+            dist, _ = self._edges.search(pts.face[rows], pts.xyz[rows], predecessors=False,
+                                         limit=limit[rows])
+            out[rows] = self._edges.gather(dist, pts.face, pts.xyz)[0]
+        return np.minimum(out, out.T)
+
+    def _fill_unjoined(self, pts: _Snapped, upper: NDArray[np.float64], token: CancelToken
+                       ) -> NDArray[np.float64]:
+        """Full edge searches for pairs in one passable piece that no chain joined."""
+        piece = self._piece[self.topology.faces[pts.face, 0]]
+        missing = ~np.isfinite(upper) & (piece[:, None] == piece[None, :])
+        while missing.any():
+            token.check()
+            u = int(np.argmax(missing.sum(axis=1)))
+            dist, _ = self._edges.search(pts.face[u:u + 1], pts.xyz[u:u + 1],
+                                         predecessors=False)
+            row = self._edges.gather(dist, pts.face, pts.xyz)[0][0]
+            upper[u] = upper[:, u] = np.minimum(upper[u], row)
+            upper = close_upper_bounds(upper)
+            missing = ~np.isfinite(upper) & (piece[:, None] == piece[None, :])
+        return upper
+
+    def _learn_density(self, windows: int, area: float) -> None:
+        """Fold one search's windows per unit of area into the running estimate."""
+        if area > 0.0 and windows > 0:
+            self._density = 0.8 * self._density + 0.2 * windows / area
 
     # ---------------------------------------------------------------- internals
     def _search_from_second(self, a: NDArray[np.float64], b: NDArray[np.float64]
@@ -501,6 +777,7 @@ class SurfaceSolver:
         if np.isnan(t_dist[0]):
             token.check()
             return self._seeded_pair(fa, a, fb, b)
+        self._learn_density(len(w_edge), float(ellipse_area(np.array(np.linalg.norm(b - a)))))
         at_vertex = tv >= 0 and v_dist[tv] <= t_dist[0]
         dist = float(v_dist[tv] if at_vertex else t_dist[0])
         if not path or not np.isfinite(dist):

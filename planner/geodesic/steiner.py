@@ -56,9 +56,13 @@ class SearchGraph:
                    self.weights.nbytes + self.face_nodes.nbytes)
 
     def search(self, faces: NDArray[np.int64], points: NDArray[np.float64], *,
-               predecessors: bool = True, limit: float = np.inf
+               predecessors: bool = True, limit: float | NDArray[np.float64] = np.inf
                ) -> tuple[NDArray[np.float64], NDArray[np.int32] | None]:
         """Dijkstra from surface points (each in ``faces[i]``) to every node.
+
+        ``limit``: one bound for every search, or ``(Q,)`` bounds, one per point; nodes
+        beyond it are left at ``np.inf`` (the search stops there, so it costs what it
+        covers).
 
         Returns
         -------
@@ -77,14 +81,16 @@ class SearchGraph:
         graph = csr_matrix((data, indices, indptr), shape=(total, total))
         dist = np.empty((q, total))
         pred = np.empty((q, total), dtype=np.int32) if predecessors else None
+        limits = np.broadcast_to(np.asarray(limit, dtype=np.float64), (q,))
         # one source per call: csgraph holds the GIL for a whole call, and shorter
         # calls keep the service's event loop (health checks) responsive
         for i in range(q):
             if pred is not None:
                 dist[i], pred[i] = dijkstra(graph, directed=True, indices=self.n_nodes + i,
-                                            return_predecessors=True, limit=limit)
+                                            return_predecessors=True, limit=limits[i])
             else:
-                dist[i] = dijkstra(graph, directed=True, indices=self.n_nodes + i, limit=limit)
+                dist[i] = dijkstra(graph, directed=True, indices=self.n_nodes + i,
+                                   limit=limits[i])
         return dist, pred
 
     def gather(self, dist: NDArray[np.float64], faces: NDArray[np.int64],

@@ -24,5 +24,5 @@ async def plan(body: PlanRequest, solvers: SolversDep, settings: SettingsDep,
     planning.check_plan_size(body, settings)
     return await pool.run(body.time_limit_ms / 1000.0 + settings.compute_timeout_s,
                           planning.compute_plan, solvers, body, started=started,
-                          geometry_timeout_s=settings.compute_timeout_s, pool=pool,
+                          pool=pool,
                           plan_workers=settings.plan_workers)

@@ -165,3 +165,30 @@ def test_time_limit_too_short_is_a_timeout(client: TestClient, map_id: str, erro
     body = error(plan(client, map_id, robots=[{"id": "a", "start": [1, 1]}], targets=targets,
                       time_limit_ms=1), 503, "Timeout")
     assert body["detail"]["reason"] == "time_limit"
+
+
+@pytest.mark.parametrize("neighbours", [8, 0])  # 0: no leg is exact before the solve
+@pytest.mark.parametrize("geometry", [True, False])
+def test_every_leg_is_exact(client: TestClient, map_id: str, monkeypatch: pytest.MonkeyPatch,
+                            geometry: bool, neighbours: int) -> None:
+    """The solver ranks on upper bounds; each leg of the answer is the exact distance."""
+    import service.planning
+
+    monkeypatch.setattr(service.planning, "_NEIGHBOURS", neighbours)
+    rng = np.random.default_rng(21)
+    spots = [p for p in rng.uniform(0.5, 18.5, (60, 2)).tolist()
+             if not (7.5 <= p[0] <= 11.5 and 7.5 <= p[1] <= 11.5)][:27]  # not on the rock
+    robots = [{"id": f"r{i}", "start": spots[i]} for i in range(3)]
+    robots[0]["return_to_start"] = True
+    targets = [{"id": f"t{i}", "location": p} for i, p in enumerate(spots[3:])]
+    answer = plan(client, map_id, robots=robots, targets=targets, geometry=geometry).json()
+    where = {r["id"]: r["start"] for r in robots} | {t["id"]: t["location"] for t in targets}
+    where |= {f"{r['id']}:end": r["start"] for r in robots}
+    legs = [leg for route in answer["routes"] for leg in route["legs"]]
+    assert len(legs) >= len(targets) and not answer["unassigned"]
+    exact = client.post(f"/v1/maps/{map_id}/matrix", json={
+        "sources": [where[leg["from"]] for leg in legs],
+        "destinations": [where[leg["to"]] for leg in legs]}).json()["distances"]
+    assert_allclose([leg["distance"] for leg in legs],
+                    [exact[k][k] for k in range(len(legs))], rtol=1e-9)
+    assert all((leg["geometry"] is not None) == geometry for leg in legs)
