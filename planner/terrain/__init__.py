@@ -1,4 +1,5 @@
-"""Terrain meshes: meshing, the validation gate, point location and mesh topology.
+"""Terrain meshes: meshing, the validation gate, point location, mesh topology and the
+surfaces of robot profiles.
 
 Conventions (written once, in :mod:`planner.terrain.mesh`): vertices are ``(N, 3)
 float64``, faces ``(M, 3)`` integer indices, ``np.inf`` is unreachable and ``-1`` is
@@ -14,6 +15,7 @@ from planner.terrain.mesh import (
     terrain_from_mesh,
     terrain_from_points,
 )
+from planner.terrain.profile import Profile, profile_surface
 from planner.terrain.topology import MeshTopology, build_topology
 from planner.terrain.validation import (
     check_grid,
@@ -27,6 +29,7 @@ __all__ = [
     "FaceLocator",
     "Located",
     "MeshTopology",
+    "Profile",
     "TerrainMesh",
     "build_topology",
     "check_grid",
@@ -36,6 +39,7 @@ __all__ = [
     "check_query_points",
     "face_slopes_deg",
     "grid_faces",
+    "profile_surface",
     "terrain_from_heightmap",
     "terrain_from_mesh",
     "terrain_from_points",

@@ -215,7 +215,7 @@ def _finish(vertices: NDArray[np.float64], faces: NDArray[np.int64],
         blocked = shapely.union_all(polys)
         if robot_radius > 0:
             blocked = blocked.buffer(robot_radius)
-        vertices, faces, passable = _cut_obstacles(vertices, faces, blocked)
+        vertices, faces, passable, _ = _cut_obstacles(vertices, faces, blocked)
     if max_slope_deg is not None:
         passable &= face_slopes_deg(vertices, faces) <= float(max_slope_deg) + 1e-9
     return TerrainMesh(vertices=vertices, faces=faces, passable=passable, obstacles=rings,
@@ -223,8 +223,9 @@ def _finish(vertices: NDArray[np.float64], faces: NDArray[np.int64],
 
 
 def _cut_obstacles(vertices: NDArray[np.float64], faces: NDArray[np.int64],
-                   blocked: shapely.Geometry) -> tuple[NDArray[np.float64], NDArray[np.int64],
-                                                       NDArray[np.bool_]]:
+                   blocked: shapely.Geometry
+                   ) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.bool_],
+                              NDArray[np.int64]]:
     """Split the faces that an obstacle rim crosses; mark the inside impassable.
 
     The rim-crossing faces are re-triangulated (constrained Delaunay of their
@@ -232,6 +233,13 @@ def _cut_obstacles(vertices: NDArray[np.float64], faces: NDArray[np.int64],
     vertices that coincide are merged so the mesh stays conforming.  Should the
     cut leave a crack (a numerical corner case), the crossing faces are made
     impassable instead, which is conservative.
+
+    Returns
+    -------
+    vertices : (N', 3) float64
+    faces : (M', 3) int64
+    passable : (M',) bool, False inside ``blocked``
+    owner : (M',) int64, the input face each output face lies in (and in whose plane)
     """
     tri_xy = vertices[faces][:, :, :2]
     rings = np.concatenate([tri_xy, tri_xy[:, :1]], axis=1)
@@ -243,8 +251,9 @@ def _cut_obstacles(vertices: NDArray[np.float64], faces: NDArray[np.int64],
     # point of its edge still gets that point as a vertex, so the cut stays conforming
     crossing_idx = np.flatnonzero(touches & ~inside)
     passable = ~inside
+    same = np.arange(len(faces), dtype=np.int64)
     if len(crossing_idx) == 0:
-        return vertices, faces, passable
+        return vertices, faces, passable, same
 
     new_xy: list[NDArray[np.float64]] = []
     new_face_of: list[int] = []
@@ -264,7 +273,7 @@ def _cut_obstacles(vertices: NDArray[np.float64], faces: NDArray[np.int64],
                     new_face_of.append(int(f))
                     new_inside.append(piece_inside)
     if not new_xy:
-        return vertices, faces, passable
+        return vertices, faces, passable, same
     pieces = np.stack(new_xy)  # (P, 3, 2)
     owner = np.asarray(new_face_of, dtype=np.int64)
     # z from the owning face's plane (barycentric in xy)
@@ -291,6 +300,7 @@ def _cut_obstacles(vertices: NDArray[np.float64], faces: NDArray[np.int64],
     new_faces = np.where(flip[:, None], new_faces[:, [0, 2, 1]], new_faces)
     out_faces = np.concatenate([faces[keep], new_faces])
     out_pass = np.concatenate([passable[keep], ~piece_inside])
+    out_owner = np.concatenate([same[keep], owner[good]])
     used, remap = np.unique(out_faces, return_inverse=True)
     out_vertices = all_vertices[used]
     out_faces = remap.reshape(-1, 3).astype(np.int64)
@@ -298,8 +308,8 @@ def _cut_obstacles(vertices: NDArray[np.float64], faces: NDArray[np.int64],
         _check_conforming(vertices, faces, out_vertices, out_faces)
     except InvalidMesh:
         passable[crossing_idx] = False
-        return vertices, faces, passable
-    return out_vertices, out_faces, out_pass
+        return vertices, faces, passable, same
+    return out_vertices, out_faces, out_pass, out_owner
 
 
 def _check_conforming(old_vertices: NDArray[np.float64], old_faces: NDArray[np.int64],
