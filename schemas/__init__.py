@@ -3,7 +3,7 @@
 This package imports neither :mod:`planner` nor :mod:`service`.
 """
 
-from schemas.common import ErrorBody, LineString, Method, Point
+from schemas.common import ErrorBody, LineString, Method, Point, RobotProfile
 from schemas.maps import Bounds, Heightmap, MapCreate, MapList, MapMeta, Obstacle, TriangleMesh
 from schemas.paths import MatrixRequest, MatrixResponse, RouteRequest, RouteResponse
 from schemas.plan import (
@@ -36,6 +36,7 @@ __all__ = [
     "PlanSummary",
     "Point",
     "RobotIn",
+    "RobotProfile",
     "RoutePlan",
     "RouteRequest",
     "RouteResponse",

@@ -21,6 +21,7 @@ __all__ = [
     "Point",
     "Point2",
     "Point3",
+    "RobotProfile",
     "StrictModel",
     "SurfacePoint",
 ]
@@ -73,6 +74,27 @@ class StrictModel(BaseModel):
     """Base of request models: unknown fields are rejected (typos do not pass silently)."""
 
     model_config = ConfigDict(extra="forbid", validate_by_name=True, validate_by_alias=True)
+
+
+class RobotProfile(StrictModel):
+    """What one robot type may drive over: the map's passable surface, minus the faces
+    steeper than `max_slope_deg`, minus the obstacles grown by `clearance`."""
+
+    max_slope_deg: FiniteFloat | None = Field(
+        default=None,
+        gt=0.0,
+        le=90.0,
+        description="Faces steeper than this (degrees from the horizontal) are impassable "
+        "for the robot; null adds no limit to the map's own.",
+        examples=[12.0],
+    )
+    clearance: FiniteFloat = Field(
+        default=0.0,
+        ge=0.0,
+        description="Distance (map units) the robot keeps from every obstacle polygon; the "
+        "map's rim and its other impassable faces are not grown.",
+        examples=[1.5],
+    )
 
 
 class LineString(BaseModel):

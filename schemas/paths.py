@@ -6,7 +6,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from schemas.common import LineString, Method, Point, StrictModel, SurfacePoint
+from schemas.common import LineString, Method, Point, RobotProfile, StrictModel, SurfacePoint
 
 Effort = Literal["exact", "fast"]
 
@@ -16,6 +16,11 @@ _METHOD_DOC = (
     "`extended` (default): the surface-optimal path, exact geodesic on the mesh; "
     "`dijkstra`: the traditional baseline over mesh edges with 3-D edge lengths."
 )
+_PROFILE_DOC = (
+    "Route for a robot type: only over faces no steeper than `max_slope_deg` and no "
+    "nearer than `clearance` to an obstacle. A point passable for the map but not for "
+    "the profile fails with `InObstacle`. Omitted: the map as stored."
+)
 
 
 class RouteRequest(StrictModel):
@@ -24,6 +29,7 @@ class RouteRequest(StrictModel):
     from_: Point = Field(validation_alias="from", serialization_alias="from", examples=[[0.0, 1.0]])
     to: Point = Field(examples=[[16.0, 17.0]])
     method: Method = Field(default="extended", description=_METHOD_DOC)
+    profile: RobotProfile | None = Field(default=None, description=_PROFILE_DOC)
 
 
 class RouteResponse(BaseModel):
@@ -58,6 +64,7 @@ class MatrixRequest(StrictModel):
         "it (used by `/v1/plan` to rank targets; on the benchmark terrains it costs about as "
         "much as `exact`).",
     )
+    profile: RobotProfile | None = Field(default=None, description=_PROFILE_DOC)
 
 
 class MatrixResponse(BaseModel):

@@ -6,21 +6,22 @@ Runs in a worker thread.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 
 from planner.errors import InObstacle, OutsideMap
 from planner.geodesic import SurfaceSolver
-from schemas.common import LineString
+from planner.terrain import Profile
+from schemas.common import LineString, RobotProfile
 from schemas.paths import MatrixRequest, MatrixResponse, RouteRequest, RouteResponse
 from service.errors import TooBig
 from service.solvers import SolverCache
 
 __all__ = [
-    "check_matrix_size", "compute_matrix", "compute_route", "locate", "point_error", "xy",
-    "xyz_list",
+    "check_matrix_size", "compute_matrix", "compute_route", "locate", "point_error",
+    "profile_of", "xy", "xyz_list",
 ]
 
 
@@ -35,9 +36,20 @@ def xyz_list(points: NDArray[np.float64]) -> list[list[float]]:
     return rows
 
 
-def locate(solver: SurfaceSolver, points: NDArray[np.float64], field: str
-           ) -> NDArray[np.float64]:
-    """Snap ``points`` onto the surface; errors name the request ``field`` and index."""
+def profile_of(spec: RobotProfile | None) -> Profile | None:
+    """The planner's profile of a request's ``profile`` (None: the map as stored)."""
+    if spec is None:
+        return None
+    return Profile(max_slope_deg=spec.max_slope_deg, clearance=spec.clearance)
+
+
+def locate(solver: SurfaceSolver, points: NDArray[np.float64], field: str, *,
+           map_solver: Callable[[], SurfaceSolver] | None = None) -> NDArray[np.float64]:
+    """Snap ``points`` onto the surface; errors name the request ``field`` and index.
+
+    ``map_solver`` gives the map's own solver when ``solver`` is a robot profile's: a
+    point passable on the map but closed by the profile is then said to be so.
+    """
     try:
         return np.asarray(solver.locate(points), dtype=np.float64)
     except (OutsideMap, InObstacle) as exc:
@@ -45,24 +57,38 @@ def locate(solver: SurfaceSolver, points: NDArray[np.float64], field: str
         index = detail.get("index")
         single = len(points) == 1 or not isinstance(index, int)
         where = field if single else f"{field}[{index}]"
-        raise point_error(exc, where, points[0 if single else index],
-                          {**detail, "field": field}) from None
+        point = points[0 if single else index]
+        closed = isinstance(exc, InObstacle) and map_solver is not None and \
+            map_solver().classify(point[None, :2])[1][0] == "ok"
+        raise point_error(exc, where, point, {**detail, "field": field},
+                          profile_closed=closed) from None
 
 
 def point_error(exc: OutsideMap | InObstacle, where: str, point: NDArray[np.float64],
-                detail: dict[str, object]) -> OutsideMap | InObstacle:
-    """The same error kind, with a message naming the request field."""
+                detail: dict[str, object], *, profile_closed: bool = False
+                ) -> OutsideMap | InObstacle:
+    """The same error kind, with a message naming the request field.
+
+    ``profile_closed``: the point is passable on the map but not for the robot profile
+    (``detail`` then says ``"profile": true``).
+    """
     coords = [float(v) for v in point[:2]]
     if isinstance(exc, OutsideMap):
         return OutsideMap(f"{where} {coords} lies outside the map", detail)
+    if profile_closed:
+        return InObstacle(f"{where} {coords} is passable on the map but not for the profile: "
+                          f"steeper than its max_slope_deg or within its clearance of an "
+                          f"obstacle", {**detail, "profile": True})
     return InObstacle(f"{where} {coords} lies inside an obstacle or an impassable area", detail)
 
 
 def compute_route(solvers: SolverCache, map_id: str, request: RouteRequest) -> RouteResponse:
-    """Shortest surface path of one pair."""
-    solver = solvers.get(map_id)
-    a = locate(solver, xy([request.from_]), "from")
-    b = locate(solver, xy([request.to]), "to")
+    """Shortest surface path of one pair (on the request profile's surface, if any)."""
+    profile = profile_of(request.profile)
+    solver = solvers.get(map_id, profile)
+    own = None if profile is None else (lambda: solvers.get(map_id))
+    a = locate(solver, xy([request.from_]), "from", map_solver=own)
+    b = locate(solver, xy([request.to]), "to", map_solver=own)
     path = solver.route(a[0], b[0], method=request.method)
     coords = xyz_list(path.points)
     return RouteResponse(distance=float(path.distance), method=request.method,
@@ -82,19 +108,23 @@ def check_matrix_size(request: MatrixRequest, max_cells: int) -> None:
 
 def compute_matrix(solvers: SolverCache, map_id: str, request: MatrixRequest, *,
                    deadline: float | None = None) -> MatrixResponse:
-    """Surface distances between every source and destination.
+    """Surface distances between every source and destination (on the request profile's
+    surface, if any).
 
     ``deadline`` is a ``time.monotonic()`` value after which the matrix stops with
     :class:`planner.errors.SolveTimeout` (503 ``Timeout``).
     """
-    solver = solvers.get(map_id)
-    sources = locate(solver, xy(request.sources), "sources")
+    profile = profile_of(request.profile)
+    solver = solvers.get(map_id, profile)
+    own = None if profile is None else (lambda: solvers.get(map_id))
+    sources = locate(solver, xy(request.sources), "sources", map_solver=own)
     if request.destinations is None:
         destinations = sources
         dist = solver.matrix(sources, method=request.method, deadline=deadline,
                              effort=request.effort)
     else:
-        destinations = locate(solver, xy(request.destinations), "destinations")
+        destinations = locate(solver, xy(request.destinations), "destinations",
+                              map_solver=own)
         dist = solver.matrix(sources, destinations, method=request.method,
                              deadline=deadline, effort=request.effort)
     rows = [[float(d) if math.isfinite(d) else None for d in row]
