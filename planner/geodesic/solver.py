@@ -82,6 +82,15 @@ class _Route:
 
 
 @dataclass(frozen=True)
+class _Leg:
+    """One straight leg of a route that passes pinch vertices: its channel and ends."""
+
+    channel: NDArray[np.int64]
+    start: NDArray[np.float64]
+    end: NDArray[np.float64]
+
+
+@dataclass(frozen=True)
 class _End:
     """A surface point as either end of an exact search: as the source, the faces
     holding it (its fan at a vertex) and the vertex it sits on (-1: none); as the
@@ -293,7 +302,14 @@ class SurfaceSolver:
         if not np.isfinite(dist) or channel is None:
             raise Unreachable("no passable path joins the two points")
         t = self.topology
-        length, pts = route_length(t.vertices, t.faces, channel, ends.xyz[0], ends.xyz[1])[:2]
+        if isinstance(channel, list):  # through a pinch vertex: one channel per leg
+            parts = [route_length(t.vertices, t.faces, leg.channel, leg.start, leg.end)[:2]
+                     for leg in channel]
+            length = sum(float(p[0]) for p in parts)
+            pts = np.concatenate([parts[0][1]] + [p[1][1:] for p in parts[1:]])
+        else:
+            length, pts = route_length(t.vertices, t.faces, channel, ends.xyz[0],
+                                       ends.xyz[1])[:2]
         pts = pts[::-1].copy() if flip else pts
         return SurfacePath(distance=float(length), points=pts, method="extended")
 
@@ -468,8 +484,9 @@ class SurfaceSolver:
 
     def _exact_pair(self, fa: int, a: NDArray[np.float64], fb: int, b: NDArray[np.float64], *,
                     path: bool, ends: tuple[_End, _End] | None = None
-                    ) -> tuple[float, NDArray[np.int64] | None]:
-        """Exact distance from ``a`` (in face ``fa``) to ``b`` and, if asked, its channel.
+                    ) -> tuple[float, NDArray[np.int64] | list[_Leg] | None]:
+        """Exact distance from ``a`` (in face ``fa``) to ``b`` and, if asked, its channel
+        (or its legs, when the path passes a vertex where two passable pieces meet).
 
         ``ends``: the two points' :meth:`_end`, when the caller has them already.
         """
@@ -507,12 +524,79 @@ class SurfaceSolver:
         if src_vertex >= 0:
             rev.append(src_vertex)
         channel = channel_from_nodes(t, n, 1, rev[::-1], fa, fb, self._scratch())
-        if channel is None:  # not seen in tests; the seeded refinement gives the geometry
+        if channel is None:
+            # no chain of faces joined by edges: the path passes a pinch vertex (two
+            # passable pieces meeting at one vertex, as slope limits make); each leg
+            # between the vertices it bends at has its own channel
+            inner = rev[::-1][(1 if src_vertex >= 0 else 0):len(rev) - (1 if at_vertex else 0)]
+            legs = self._legs(inner, fa, a, src_vertex, fb, b, tv if at_vertex else -1)
+            if legs is not None:
+                return dist, legs
+            # not seen in tests; the seeded refinement gives the geometry
             seeded, channel = self._seeded_pair(fa, a, fb, b)
             return min(dist, seeded), channel
         final, _ = refine(t.vertices, t.faces, t.face_edges, t.edge_faces, t.edges,
                           t.corner_angles, t.vertex_angle, channel, a, b, self._scratch())
         return dist, final
+
+    def _legs(self, nodes: list[int], fa: int, a: NDArray[np.float64], va: int, fb: int,
+              b: NDArray[np.float64], vb: int) -> list[_Leg] | None:
+        """Split an exact search's path at the vertices it bends at, one refined
+        channel per leg; None if a leg has none.
+
+        ``nodes`` are the path's vertex and ``n + edge`` nodes strictly between ``a``
+        (in face ``fa``, on vertex ``va`` or -1) and ``b`` (``fb``, ``vb``).  A geodesic
+        is straight between its bend vertices, so the legs' lengths add up to the
+        searched distance.
+        """
+        t = self.topology
+        n = t.vertices.shape[0]
+        # each stop: (point, face holding it, its vertex or -1)
+        stops: list[tuple[NDArray[np.float64], int, int]] = [(a, fa, va)]
+        between: list[list[int]] = [[]]  # the edge nodes crossed after each stop
+        for node in nodes:
+            if node < n:
+                stops.append((t.vertices[node], -1, node))
+                between.append([])
+            else:
+                between[-1].append(node)
+        stops.append((b, fb, vb))
+        legs: list[_Leg] = []
+        for k, edges in enumerate(between):
+            (p, pf, pv), (q, qf, qv) = stops[k], stops[k + 1]
+            first = self._leg_face(pf, pv, edges[0] - n if edges else -1, qf, qv)
+            last = self._leg_face(qf, qv, edges[-1] - n if edges else -1, pf, pv)
+            if first < 0 or last < 0:
+                return None
+            if not edges and first != last:
+                last = first
+            channel = channel_from_nodes(t, n, 1, edges, first, last, self._scratch())
+            if channel is None:
+                return None
+            final, _ = refine(t.vertices, t.faces, t.face_edges, t.edge_faces, t.edges,
+                              t.corner_angles, t.vertex_angle, channel, p, q, self._scratch())
+            legs.append(_Leg(final, p, q))
+        return legs
+
+    def _leg_face(self, face: int, vertex: int, edge: int, other_face: int,
+                  other_vertex: int) -> int:
+        """The face a leg starts in at a stop (a point in ``face``, on ``vertex`` or -1):
+        the face holding ``vertex`` beside the leg's first crossed ``edge``, or, with no
+        edge crossed, one holding both stops; -1 when there is none."""
+        t = self.topology
+        if vertex < 0:
+            return face
+        if edge >= 0:
+            cands = t.edge_faces[edge]
+        else:
+            cands = t.vertex_faces[t.vertex_faces_ptr[vertex]:t.vertex_faces_ptr[vertex + 1]]
+        for f in cands.tolist():
+            if f < 0 or vertex not in t.faces[f]:
+                continue
+            if edge >= 0 or (other_vertex >= 0 and other_vertex in t.faces[f]) or \
+                    (other_vertex < 0 and f == other_face):
+                return int(f)
+        return -1
 
     def _tree_nodes(self, pred: NDArray[np.int32], row: int, node: int) -> list[int]:
         """Graph nodes from the query of ``row`` to ``node`` (query excluded)."""

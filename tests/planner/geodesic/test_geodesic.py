@@ -425,6 +425,41 @@ def test_unreachable_pieces(wall: Callable[[], TerrainMesh], method: str) -> Non
     assert np.isfinite(solver.route(EAST[0], EAST[1], method=method).distance)
 
 
+# Open cells of a flat grid that meet only at vertices (the other cells are rocks whose
+# corners touch there): a path between them passes those pinch vertices, as paths on
+# slope-limited surfaces do.
+ONE_PINCH = [[[1, 0], [2, 0], [2, 1], [1, 1]], [[0, 1], [1, 1], [1, 2], [0, 2]]]
+TWO_PINCHES = [[[1, 0], [3, 0], [3, 2], [2, 2], [2, 1], [1, 1]],
+               [[0, 1], [1, 1], [1, 2], [2, 2], [2, 3], [0, 3]]]
+PINCH_CASES = [
+    (ONE_PINCH, [0.25, 0.5], [1.5, 1.75], [[1, 1]]),
+    (ONE_PINCH, [0.0, 0.0], [2.0, 2.0], [[1, 1]]),  # from vertex to vertex, along edges
+    (ONE_PINCH, [0.5, 0.0], [2.0, 1.5], [[1, 1]]),  # ends on the map's rim
+    (TWO_PINCHES, [0.5, 0.25], [2.5, 2.75], [[1, 1], [2, 2]]),
+]
+
+
+@pytest.mark.parametrize(("rocks", "a", "b", "via"), PINCH_CASES,
+                         ids=["one", "vertex-to-vertex", "rim-to-rim", "two"])
+def test_regression_route_through_a_pinch_vertex(rocks: list[Any], a: list[float],
+                                                  b: list[float], via: list[list[float]]
+                                                  ) -> None:
+    size = 1 + int(np.max(np.concatenate([np.asarray(r) for r in rocks])))
+    solver = SurfaceSolver(terrain_from_heightmap(np.zeros((size, size)), 1.0,
+                                                  obstacles=rocks))
+    stops = np.array([a, *via, b], dtype=float)
+    want = float(np.linalg.norm(np.diff(stops, axis=0), axis=1).sum())
+    path = solver.route(a, b)
+    assert_allclose(path.distance, want, rtol=1e-12)
+    assert_allclose(np.linalg.norm(np.diff(path.points, axis=0), axis=1).sum(), want,
+                    rtol=1e-12)
+    for v in via:
+        assert np.any(np.all(np.abs(path.points[:, :2] - v) < 1e-12, axis=1))
+    assert_allclose(solver.matrix([a, b])[0, 1], want, rtol=1e-12)
+    back = solver.route(b, a)
+    assert_allclose(back.distance, want, rtol=1e-12)
+
+
 # ------------------------------------------- properties on random terrains
 
 N_QUERY = 9

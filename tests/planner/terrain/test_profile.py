@@ -215,32 +215,11 @@ def test_profile_paths_on_rough_terrains(rough: tuple[TerrainMesh, SurfaceSolver
     dist = solver.matrix(pts)
     pairs = [(i, j) for i in range(len(pts)) for j in range(i + 1, len(pts))
              if np.isfinite(dist[i, j])]
-    routed = 0
+    assert len(pairs) >= 4
     for i, j in pairs:
-        try:
-            path = solver.route(pts[i], pts[j])
-        except Unreachable:
-            # the known failure of test_regression_route_through_a_pinch_vertex (slope
-            # limits only); every path that is answered must keep the profile
-            assert max_slope_deg is not None
-            continue
+        path = solver.route(pts[i], pts[j])
         assert_profile_path(terrain, path.points, max_slope_deg, clearance)
         assert_allclose(path.distance, dist[i, j], rtol=1e-6)
-        routed += 1
-    assert routed >= 3
-
-
-@pytest.mark.xfail(strict=True, raises=Unreachable,
-                   reason="a route whose geodesic passes a vertex where two passable pieces "
-                          "meet has no channel of edge-adjacent faces (the matrix answers it)")
-def test_regression_route_through_a_pinch_vertex(rough_grid: TerrainMesh) -> None:
-    # the map's own slope limit makes the same surface as the profile's
-    surface = profile_surface(rough_grid, max_slope_deg=25.0)
-    solver = SurfaceSolver(surface)
-    a, b = [3.0181, 7.2434], [5.0934, 6.4530]
-    dist = solver.matrix([a, b])[0, 1]
-    assert np.isfinite(dist)
-    assert_allclose(solver.route(a, b).distance, dist, rtol=1e-6)
 
 
 def test_both_limits_together(ridge: TerrainMesh) -> None:
