@@ -232,7 +232,8 @@ def _cut_obstacles(vertices: NDArray[np.float64], faces: NDArray[np.int64],
     pieces inside and outside the obstacle, z from the face's own plane), then
     vertices that coincide are merged so the mesh stays conforming.  Should the
     cut leave a crack (a numerical corner case), the crossing faces are made
-    impassable instead, which is conservative.
+    impassable instead, which is conservative.  Vectorised: shapely's array
+    operations over the faces whose box meets an obstacle part's box.
 
     Returns
     -------
@@ -242,39 +243,47 @@ def _cut_obstacles(vertices: NDArray[np.float64], faces: NDArray[np.int64],
     owner : (M',) int64, the input face each output face lies in (and in whose plane)
     """
     tri_xy = vertices[faces][:, :, :2]
-    rings = np.concatenate([tri_xy, tri_xy[:, :1]], axis=1)
+    passable = np.ones(len(faces), dtype=bool)
+    same = np.arange(len(faces), dtype=np.int64)
+    # only faces whose box meets the box of an obstacle part can meet the obstacle
+    near = _near_boxes(tri_xy, shapely.bounds(shapely.get_parts(blocked)))
+    rings = np.concatenate([tri_xy[near], tri_xy[near, :1]], axis=1)
     triangles = shapely.polygons(rings)
     shapely.prepare(blocked)
     inside = shapely.covered_by(triangles, blocked)
     touches = shapely.intersects(triangles, blocked)
+    passable[near[inside]] = False
     # faces the rim crosses or touches: a face that only touches the obstacle at a
     # point of its edge still gets that point as a vertex, so the cut stays conforming
-    crossing_idx = np.flatnonzero(touches & ~inside)
-    passable = ~inside
-    same = np.arange(len(faces), dtype=np.int64)
+    crossing = touches & ~inside
+    crossing_idx = near[crossing]
     if len(crossing_idx) == 0:
         return vertices, faces, passable, same
 
-    new_xy: list[NDArray[np.float64]] = []
-    new_face_of: list[int] = []
-    new_inside: list[bool] = []
-    for f in crossing_idx:
-        tri = triangles[f]
-        for piece_inside, piece in ((False, tri.difference(blocked)),
-                                    (True, tri.intersection(blocked))):
-            for poly in _polygons_of(piece):
-                if poly.area <= 1e-14 * tri.area:
-                    continue
-                cdt = shapely.constrained_delaunay_triangles(poly)
-                for t in _polygons_of(cdt):
-                    if t.area <= 1e-14 * tri.area:
-                        continue
-                    new_xy.append(np.asarray(t.exterior.coords[:3], dtype=np.float64))
-                    new_face_of.append(int(f))
-                    new_inside.append(piece_inside)
-    if not new_xy:
+    # the pieces of each crossing face outside and inside the obstacle, triangulated
+    tris = triangles[crossing]
+    tri_area = shapely.area(tris)
+    pieces_of = np.concatenate([shapely.difference(tris, blocked),
+                                shapely.intersection(tris, blocked)])
+    piece_face = np.tile(np.arange(len(tris)), 2)
+    piece_flag = np.repeat([False, True], len(tris))
+    polys, idx = _polygon_parts(pieces_of)
+    big = shapely.area(polys) > 1e-14 * tri_area[piece_face[idx]]
+    polys, idx = polys[big], idx[big]
+    cdt, tidx = _polygon_parts(shapely.constrained_delaunay_triangles(polys))
+    idx = idx[tidx]
+    big = shapely.area(cdt) > 1e-14 * tri_area[piece_face[idx]]
+    cdt, idx = cdt[big], idx[big]
+    # the order of a loop over faces, outside pieces first
+    order = np.lexsort((piece_flag[idx], piece_face[idx]))
+    cdt, idx = cdt[order], idx[order]
+    if len(cdt) == 0:
         return vertices, faces, passable, same
-    pieces = np.stack(new_xy)  # (P, 3, 2)
+    corners_xy = shapely.get_coordinates(shapely.get_exterior_ring(cdt)).reshape(len(cdt), -1, 2)
+    new_xy = corners_xy[:, :3]
+    new_face_of = crossing_idx[piece_face[idx]]
+    new_inside = piece_flag[idx]
+    pieces = np.ascontiguousarray(new_xy, dtype=np.float64)  # (P, 3, 2)
     owner = np.asarray(new_face_of, dtype=np.int64)
     # z from the owning face's plane (barycentric in xy)
     corners = vertices[faces[owner]]  # (P, 3, 3)
@@ -321,9 +330,9 @@ def _check_conforming(old_vertices: NDArray[np.float64], old_faces: NDArray[np.i
     """
     def rim_length(v: NDArray[np.float64], f: NDArray[np.int64]) -> tuple[float, int]:
         e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
-        uniq, counts = np.unique(e, axis=0, return_counts=True)
-        rim = uniq[counts == 1]
-        length = float(np.linalg.norm(v[rim[:, 0]] - v[rim[:, 1]], axis=1).sum())
+        key, counts = np.unique(e[:, 0] * len(v) + e[:, 1], return_counts=True)  # one int each
+        rim = key[counts == 1]
+        length = float(np.linalg.norm(v[rim // len(v)] - v[rim % len(v)], axis=1).sum())
         return length, int(np.count_nonzero(counts > 2))
 
     old_len, _ = rim_length(old_vertices, old_faces)
@@ -332,17 +341,43 @@ def _check_conforming(old_vertices: NDArray[np.float64], old_faces: NDArray[np.i
         raise InvalidMesh("obstacle cut is not conforming")
 
 
-def _polygons_of(geom: shapely.Geometry) -> list[shapely.Polygon]:
-    if geom.is_empty:
-        return []
-    if isinstance(geom, shapely.Polygon):
-        return [geom]
-    if hasattr(geom, "geoms"):
-        out: list[shapely.Polygon] = []
-        for g in geom.geoms:
-            out.extend(_polygons_of(g))
-        return out
-    return []
+def _near_boxes(tri_xy: NDArray[np.float64], boxes: NDArray[np.float64]) -> NDArray[np.int64]:
+    """Faces whose xy box meets one of ``boxes`` (``(P, 4)`` as ``xmin, ymin, xmax, ymax``).
+
+    Faces are sorted by their lowest x once; each box then takes the range of faces
+    that can reach it (a face is at most the widest face wide), so the work is a loop
+    over the boxes, not the faces.
+
+    Returns
+    -------
+    faces : (F,) int64, ascending
+    """
+    lo = tri_xy.min(axis=1)
+    hi = tri_xy.max(axis=1)
+    order = np.argsort(lo[:, 0], kind="stable")
+    lo_x = lo[order, 0]
+    width = float((hi[:, 0] - lo[:, 0]).max()) if len(lo) else 0.0
+    eps = 1e-9 * (float(np.ptp(lo, axis=0).max()) + width if len(lo) else 1.0)
+    near = np.zeros(len(lo), dtype=bool)
+    for x0, y0, x1, y1 in np.asarray(boxes, dtype=np.float64).reshape(-1, 4):
+        cand = order[np.searchsorted(lo_x, x0 - width - eps, "left"):
+                     np.searchsorted(lo_x, x1 + eps, "right")]
+        meets = (hi[cand, 0] >= x0 - eps) & (lo[cand, 1] <= y1 + eps) & \
+            (hi[cand, 1] >= y0 - eps)
+        near[cand[meets]] = True
+    return np.flatnonzero(near)
+
+
+def _polygon_parts(geoms: NDArray[Any]) -> tuple[NDArray[Any], NDArray[np.int64]]:
+    """The polygons in ``geoms`` (multi-parts and collections opened, depth first, in
+    order; empty parts, lines and points dropped), with the index of the geometry each
+    came from."""
+    idx = np.arange(len(geoms), dtype=np.int64)
+    while len(geoms) and (shapely.get_type_id(geoms) >= 4).any():
+        geoms, part_of = shapely.get_parts(geoms, return_index=True)
+        idx = idx[part_of]
+    keep = (shapely.get_type_id(geoms) == 3) & ~shapely.is_empty(geoms)
+    return geoms[keep], idx[keep]
 
 
 def _plane_z(corners: NDArray[np.float64], xy: NDArray[np.float64]) -> NDArray[np.float64]:
