@@ -127,7 +127,9 @@ def profile_surface(terrain: TerrainMesh, *, max_slope_deg: float | None = None,
     raised until the grown rim is nowhere closer than ``clearance`` to an
     obstacle (measured exactly, polygon to polygon): every point the robot may
     reach keeps at least ``clearance`` from every obstacle, and gives away at
-    most about 0.3 % of it at the arcs.
+    most about 0.3 % of it at the arcs.  The cut merges points closer than 1e-9 of
+    the map's extent, so a clearance below about 1e-8 of it is kept only to that
+    tolerance.
 
     Examples
     --------

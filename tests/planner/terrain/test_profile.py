@@ -154,6 +154,19 @@ def test_clearance_route_keeps_its_distance(rock: TerrainMesh) -> None:
     assert exact - 1e-9 <= path.distance <= exact * 1.001
 
 
+@pytest.mark.parametrize("clearance", [1e-12, 1e-8, 1e-5, 1e-3])
+def test_tiny_clearances(rock: TerrainMesh, clearance: float) -> None:
+    # below the cut's tolerance (1e-9 of the map's extent) the rim stays where it was;
+    # above it, the path keeps the clearance to within that tolerance
+    a, b = ROCK_PAIR
+    on_map = SurfaceSolver(rock).route(a, b)
+    solver = SurfaceSolver(profile_surface(rock, clearance=clearance))
+    path = solver.route(a, b)
+    assert_profile_path(rock, path.points, None, clearance)
+    assert on_map.distance - 1e-12 <= path.distance <= on_map.distance + 10 * clearance
+    assert_allclose(solver.matrix([a, b])[0, 1], path.distance, rtol=1e-9)
+
+
 @pytest.mark.parametrize("clearance", [0.25, 1.0, 2.5])
 def test_clearance_closes_the_band_and_only_it(rock: TerrainMesh, clearance: float) -> None:
     surface = profile_surface(rock, clearance=clearance)
