@@ -52,7 +52,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     metrics = Metrics()
     store = MapStore(settings.data_dir, on_corrupt=lambda _id: metrics.corrupt.inc())
     store.open()
-    solvers = SolverCache(store, settings.solver_cache_size, metrics)
+    solvers = SolverCache(store, settings.solver_cache_size, metrics,
+                          max_bytes=settings.solver_cache_bytes)
     pool = WorkerPool(settings.workers, settings.queue_size,
                       retry_after_s=settings.retry_after_s,
                       on_reject=metrics.rejected.inc, on_timeout=metrics.timeouts.inc)

@@ -68,10 +68,16 @@ class Settings(BaseSettings):
         default=120.0,
         gt=0,
         description="Time bound of an upload, a route or a matrix (queueing "
-        "included); for a plan it bounds the geometry phase after the solve.",
+        "included); for a plan it is added to `time_limit_ms` as the request's bound "
+        "(a cold map's preparation may need it).",
     )
     solver_cache_size: int = Field(
         default=8, gt=0, description="Prepared map solvers kept in memory."
+    )
+    solver_cache_bytes: int = Field(
+        default=8 * 2**30, gt=0,
+        description="Memory the prepared solvers may hold together (the least recently "
+        "used go first; the last one stays whatever its size).",
     )
 
     api_key: str | None = Field(

@@ -3,6 +3,7 @@
 Layout under the data directory::
 
     maps/m_<12 hex>.map      one committed map per file
+    maps/m_<12 hex>.prep     its prepared solver arrays (service.prepared)
     maps/.tmp-<pid>-<boot>-<rand>   a write in flight (never listed)
     quarantine/              entries that failed their checks, set aside for inspection
 
@@ -46,7 +47,7 @@ from pydantic import ValidationError
 from schemas.maps import MapMeta
 from service.errors import MapNotFound, StoreUnavailable
 
-__all__ = ["MAP_ID_RE", "CorruptEntry", "MapStore"]
+__all__ = ["MAP_ID_RE", "CorruptEntry", "MapStore", "fsync_dir", "temporary_name"]
 
 log = logging.getLogger("surfplan.store")
 
@@ -165,6 +166,10 @@ class MapStore:
         """Metadata of ``map_id``; raises :class:`MapNotFound` if absent or corrupt."""
         return self._verified(map_id).meta
 
+    def payload_sha256(self, map_id: str) -> str:
+        """The checksum of the stored map's payload (its content's version)."""
+        return self._verified(map_id).payload_sha256
+
     def exists(self, map_id: str) -> bool:
         """Whether an intact entry ``map_id`` is stored."""
         try:
@@ -224,7 +229,7 @@ class MapStore:
             "payload_sha256": hashlib.sha256(payload).hexdigest(),
         }, sort_keys=True, separators=(",", ":")).encode()
         final = self._path(map_id)
-        tmp = self.maps_dir / f"{_TMP_PREFIX}{os.getpid()}-{_BOOT}-{secrets.token_hex(8)}"
+        tmp = self.maps_dir / temporary_name()
         with self.lock(map_id):
             try:
                 with open(tmp, "xb") as f:
@@ -236,7 +241,7 @@ class MapStore:
                     f.flush()
                     os.fsync(f.fileno())
                 os.replace(tmp, final)
-                _fsync_dir(self.maps_dir)
+                fsync_dir(self.maps_dir)
             except OSError as exc:
                 with suppress(OSError):
                     tmp.unlink()
@@ -256,7 +261,7 @@ class MapStore:
                 raise StoreUnavailable(f"cannot delete map {map_id}: {exc}") from exc
             finally:
                 self._forget(map_id)
-            _fsync_dir(self.maps_dir)
+            fsync_dir(self.maps_dir)
 
     # -- internals -----------------------------------------------------------------
 
@@ -349,7 +354,7 @@ class MapStore:
                 return
             os.replace(self._path(map_id),
                        self.quarantine_dir / f"{map_id}.{stamp}.{secrets.token_hex(2)}")
-            _fsync_dir(self.maps_dir)
+            fsync_dir(self.maps_dir)
 
     def _remove_stale_temporaries(self) -> None:
         for name in os.listdir(self.maps_dir):
@@ -367,6 +372,12 @@ class MapStore:
             log.warning("removing unfinished write %s", name)
             with suppress(OSError):
                 (self.maps_dir / name).unlink()
+
+
+def temporary_name() -> str:
+    """A fresh name for a write in flight in the maps directory (never listed; a dead
+    writer's is removed at the next start)."""
+    return f"{_TMP_PREFIX}{os.getpid()}-{_BOOT}-{secrets.token_hex(8)}"
 
 
 def _corrupt_error(map_id: str) -> MapNotFound:
@@ -399,7 +410,7 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def _fsync_dir(path: Path) -> None:
+def fsync_dir(path: Path) -> None:
     fd = os.open(path, os.O_RDONLY)
     try:
         os.fsync(fd)

@@ -80,7 +80,7 @@ def close_upper_bounds(upper: NDArray[np.float64]) -> NDArray[np.float64]:
     Examples
     --------
     >>> inf = np.inf
-    >>> close_upper_bounds(np.array([[0, 1, inf], [1, 0, 2], [inf, 2, 0.0]]))[0, 2]
+    >>> float(close_upper_bounds(np.array([[0, 1, inf], [1, 0, 2], [inf, 2, 0.0]]))[0, 2])
     3.0
     """
     p = upper.shape[0]

@@ -27,10 +27,10 @@ follows Chen and Han (1990) with the filter of Xin and Wang (2009).
 from __future__ import annotations
 
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import numpy as np
 import shapely
@@ -75,6 +75,10 @@ _CHORD_SAMPLES = 15  # points along a pair's chord that choose the end to search
 _EDGE_REACH = 1.5  # an edge search's bound, in chords to its point's farthest neighbour
 _EDGE_BATCH = 16  # points per csgraph call of the edge searches
 _WINDOWS_PER_VERTEX = 30.0  # first guess of a search's window density, before any search
+
+_PREPARED_FORMAT = 1  # bump when prepared_arrays changes what it holds
+_TOPOLOGY_ARRAYS = ("edges", "face_edges", "edge_faces", "corner_angles", "vertex_angle",
+                    "rim_vertex", "vertex_faces_ptr", "vertex_faces")
 
 _Task = TypeVar("_Task")
 _Result = TypeVar("_Result")
@@ -192,7 +196,8 @@ class SurfaceSolver:
     def __init__(self, terrain: TerrainMesh, *, steiner_points: int = 2, max_via: int = 10,
                  via_slack: float = 0.3, via_rings: int = 2, n_improve: int = 1,
                  max_flips: int = 24, threads: int | None = None,
-                 max_windows: int = 2_000_000) -> None:
+                 max_windows: int = 2_000_000,
+                 prepared: Mapping[str, NDArray[Any]] | None = None) -> None:
         self.terrain = terrain
         self.max_windows = min(int(max_windows), 2**31 - 2)  # the search's int32 indices
         self.threads = int(threads) if threads is not None else _default_threads()
@@ -203,25 +208,28 @@ class SurfaceSolver:
         self.via_rings = int(via_rings)
         self.steiner_points = int(steiner_points)
         verts = terrain.vertices
-        self._locator = FaceLocator(verts, terrain.faces, terrain.passable)
         self._pass_faces = np.flatnonzero(terrain.passable).astype(np.int64)
         self._to_pass = np.full(terrain.n_faces, -1, dtype=np.int64)
         self._to_pass[self._pass_faces] = np.arange(len(self._pass_faces))
         pfaces = terrain.faces[self._pass_faces]
         if len(pfaces) == 0:
             pfaces = np.zeros((0, 3), dtype=np.int64)
-        self.topology: MeshTopology = build_topology(verts, pfaces)
         # the seeding graph serves only fast matrices and the window-cap fallback: built
         # on first use (most of the memory per vertex)
         self._steiner_graph: SearchGraph | None = None
         self._steiner_lock = threading.Lock()
-        self._edges: SearchGraph = edge_graph(self.topology)
-        # passable pieces (joined through shared vertices too): a pair in two pieces is
-        # unreachable without a search over the whole of its piece
-        n_v = len(verts)
-        adjacency = csr_matrix((np.ones(len(self._edges.indices)), self._edges.indices,
-                                self._edges.indptr), shape=(n_v, n_v))
-        self._piece = connected_components(adjacency, directed=False)[1].astype(np.int64)
+        if prepared is None:
+            self._locator = FaceLocator(verts, terrain.faces, terrain.passable)
+            self.topology: MeshTopology = build_topology(verts, pfaces)
+            self._edges: SearchGraph = edge_graph(self.topology)
+            # passable pieces (joined through shared vertices too): a pair in two pieces
+            # is unreachable without a search over the whole of its piece
+            n_v = len(verts)
+            adjacency = csr_matrix((np.ones(len(self._edges.indices)), self._edges.indices,
+                                    self._edges.indptr), shape=(n_v, n_v))
+            self._piece = connected_components(adjacency, directed=False)[1].astype(np.int64)
+        else:
+            self._restore(prepared, pfaces)
         polys = [shapely.Polygon(r) for r in terrain.obstacles]
         self._blocked = shapely.union_all(polys) if polys else None
         if self._blocked is not None:
@@ -234,6 +242,55 @@ class SurfaceSolver:
         box = np.ptp(verts[:, :2], axis=0)
         self._density = _WINDOWS_PER_VERTEX * len(verts) / max(float(box[0] * box[1]), 1e-300)
         self._local = threading.local()  # per-thread scratch for the kernels
+
+    def prepared_arrays(self) -> dict[str, NDArray[Any]]:
+        """What preparing this solver computed, as plain arrays (``prepared=`` takes them).
+
+        A caller that keeps them beside the map (the service's store does) prepares the
+        map again by loading instead of rebuilding; the Steiner graph, built on first
+        use, is not among them.
+        """
+        t = self.topology
+        out: dict[str, NDArray[Any]] = {
+            "format": np.array([_PREPARED_FORMAT]),
+            "piece": self._piece,
+            "edges_indptr": self._edges.indptr, "edges_indices": self._edges.indices,
+            "edges_weights": self._edges.weights,
+        }
+        out |= {f"locator{name}": value for name, value in self._locator.arrays().items()}
+        out |= {f"topology_{name}": getattr(t, name) for name in _TOPOLOGY_ARRAYS}
+        return out
+
+    def _restore(self, prepared: Mapping[str, NDArray[Any]], pfaces: NDArray[np.int64]) -> None:
+        """Take :meth:`prepared_arrays` of the same terrain; ValueError when they do not fit."""
+        terrain = self.terrain
+        verts = terrain.vertices
+        try:
+            if int(np.asarray(prepared["format"]).reshape(-1)[0]) != _PREPARED_FORMAT:
+                raise ValueError("prepared arrays of another format")
+            self._locator = FaceLocator.from_arrays(
+                verts, terrain.faces, terrain.passable,
+                {k.removeprefix("locator"): v for k, v in prepared.items()
+                 if k.startswith("locator")})
+            self.topology = MeshTopology(
+                vertices=verts, faces=pfaces,
+                **{name: np.asarray(prepared[f"topology_{name}"]) for name in _TOPOLOGY_ARRAYS})
+            self._edges = SearchGraph(
+                n_nodes=len(verts), positions=verts, indptr=prepared["edges_indptr"],
+                indices=prepared["edges_indices"], weights=prepared["edges_weights"],
+                face_nodes=self.topology.faces.astype(np.int64))
+            self._piece = np.asarray(prepared["piece"])
+        except KeyError as exc:
+            raise ValueError(f"prepared arrays lack {exc}") from None
+        except (TypeError, IndexError, AttributeError) as exc:
+            raise ValueError(f"prepared arrays of the wrong kind: {exc}") from None
+        t, n, m = self.topology, len(verts), len(pfaces)
+        if (t.face_edges.shape != (m, 3) or t.vertex_angle.shape != (n,) or
+                t.edge_faces.shape != (len(t.edges), 2) or self._piece.shape != (n,) or
+                self._edges.indptr.shape != (n + 1,) or
+                t.vertex_faces_ptr.shape != (n + 1,) or
+                (len(t.edges) and int(t.edges.max()) >= n)):
+            raise ValueError("the prepared arrays do not fit the terrain")
 
     @property
     def _steiner(self) -> SearchGraph:

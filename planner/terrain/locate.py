@@ -8,6 +8,7 @@ querying are vectorised.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -88,6 +89,33 @@ class FaceLocator:
         self._det = np.where(np.abs(det) > 0, det, np.nan)
         self._bary_tol = self._eps * np.sqrt(np.abs(self._det)) / np.maximum(
             np.abs(self._det), 1e-300) * 4.0
+
+    _STATE = ("_lo", "_eps", "_shape", "_cell", "_cell_faces", "_cell_ptr", "_a", "_e1", "_e2",
+              "_det", "_bary_tol")
+
+    def arrays(self) -> dict[str, NDArray[Any]]:
+        """The prepared state, to store and give back to :meth:`from_arrays`."""
+        return {name: np.asarray(getattr(self, name)) for name in self._STATE}
+
+    @classmethod
+    def from_arrays(cls, vertices: NDArray[np.float64], faces: NDArray[np.int64],
+                    passable: NDArray[np.bool_], arrays: dict[str, NDArray[Any]]
+                    ) -> FaceLocator:
+        """A locator from :meth:`arrays` of the same mesh (no bucket grid is rebuilt).
+
+        Raises KeyError or ValueError when ``arrays`` do not fit the mesh.
+        """
+        self = cls.__new__(cls)
+        self.vertices, self.faces, self.passable = vertices, faces, passable
+        for name in cls._STATE:
+            setattr(self, name, arrays[name])
+        self._eps = float(self._eps)
+        m = len(faces)
+        if (self._a.shape != (m, 2) or self._det.shape != (m,) or
+                self._cell_ptr.shape != (int(np.prod(self._shape)) + 1,) or
+                (len(self._cell_faces) and int(self._cell_faces.max()) >= m)):
+            raise ValueError("the prepared locator does not fit the mesh")
+        return self
 
     @property
     def nbytes(self) -> int:

@@ -29,11 +29,12 @@ MAP_CREATE_BODY = {
              responses={200: {"model": MapMeta, "description": "The same content was already "
                               "stored; its metadata."}, **errors(401, 413, 422, 503)})
 async def create_map(request: Request, response: Response, store: StoreDep,
-                     settings: SettingsDep, pool: PoolDep) -> MapMeta:
+                     settings: SettingsDep, pool: PoolDep, solvers: SolversDep) -> MapMeta:
     """Store a terrain (exactly one of heightmap, points, mesh), mesh it, return its metadata."""
     body = await request.body()
     meta, created = await pool.run(settings.compute_timeout_s, maps.create_map, store, settings,
                                    body)
+    solvers.prepare_soon(meta.map_id)  # the first route finds it ready, or nearly
     if not created:
         response.status_code = status.HTTP_200_OK
     return meta

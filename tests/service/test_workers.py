@@ -114,11 +114,13 @@ def test_timed_out_matrix_stops_and_frees_its_worker(make_app, error) -> None:
     """The exact search reads its cancel flag: a matrix past its bound stops at once, so the
     only worker is free for the next request (a matrix left running would hold it for
     seconds, and the short route behind it would time out too)."""
-    with TestClient(make_app(workers=1, queue_size=2, compute_timeout_s=0.6)) as c:
-        body = {"name": "rough", "heightmap": {"z": _rough(97, 3), "spacing": 1.0}}
+    body = {"name": "rough", "heightmap": {"z": _rough(97, 3), "spacing": 1.0}}
+    route = {"from": [2, 2], "to": [6, 5]}
+    with TestClient(make_app()) as c:  # stored and prepared without the short bound
         mid = c.post("/v1/maps", json=body).json()["map_id"]
-        route = {"from": [2, 2], "to": [6, 5]}
-        assert c.post(f"/v1/maps/{mid}/route", json=route).status_code == 200  # prepared
+        assert c.post(f"/v1/maps/{mid}/route", json=route).status_code == 200
+    with TestClient(make_app(workers=1, queue_size=2, compute_timeout_s=0.6)) as c:
+        assert c.post(f"/v1/maps/{mid}/route", json=route).status_code == 200  # cached
         points = np.random.default_rng(5).uniform(1.0, 95.0, (60, 2)).tolist()
         r = c.post(f"/v1/maps/{mid}/matrix", json={"sources": points})
         assert error(r, 503, "Timeout")["detail"]["reason"] == "time_bound"

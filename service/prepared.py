@@ -1,0 +1,146 @@
+"""Prepared solver arrays kept beside each stored map, so a restart loads instead of rebuilding.
+
+Layout: ``maps/m_<12 hex>.prep`` next to the map's ``.map`` file::
+
+    b"SFPPRE1\\n"                   8 bytes, format magic
+    header length                   4 bytes, big-endian
+    header                          JSON: {"map_id", "map_sha256", "arrays": [[name, dtype,
+                                    shape, offset, nbytes], ...], "payload_bytes",
+                                    "payload_sha256"}
+    sha256(header)                  32 bytes
+    payload                         the arrays' raw bytes, each at an 8-byte boundary
+
+The header names the map payload's checksum it was computed from, so a prepared file
+never outlives its map's content.  Writes are atomic like the map store's (a temporary
+name in the same directory, fsync, rename, fsync of the directory); a reader verifies
+the header checksum, the size and the payload checksum, and a file that fails any
+check is deleted and reported absent: the caller rebuilds it.  Arrays are plain
+numbers read with ``np.frombuffer``, never unpickled.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import struct
+from collections.abc import Mapping
+from contextlib import suppress
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from service.store import MapStore, fsync_dir, temporary_name
+
+__all__ = ["PreparedStore"]
+
+log = logging.getLogger("surfplan.prepared")
+
+_MAGIC = b"SFPPRE1\n"
+_HLEN = struct.Struct(">I")
+_DIGEST = 32
+_SUFFIX = ".prep"
+_MAX_HEADER = 1 << 22
+_ALIGN = 8
+
+
+class PreparedStore:
+    """Prepared arrays of the maps in ``store``, one file per map.
+
+    Parameters
+    ----------
+    store : MapStore
+        The maps they belong to (its directory, and each map's payload checksum).
+    """
+
+    def __init__(self, store: MapStore) -> None:
+        self._store = store
+
+    def path(self, map_id: str) -> Path:
+        return self._store.maps_dir / f"{map_id}{_SUFFIX}"
+
+    def put(self, map_id: str, arrays: Mapping[str, NDArray[Any]]) -> bool:
+        """Write the arrays of ``map_id`` atomically; False (logged) if the disk refused."""
+        map_sha = self._store.payload_sha256(map_id)
+        index, chunks, offset = [], [], 0
+        for name, value in arrays.items():
+            data = np.asarray(value, order="C")  # 0-d stays 0-d
+            raw = data.tobytes()
+            pad = -len(raw) % _ALIGN
+            index.append([name, data.dtype.str, list(data.shape), offset, len(raw)])
+            chunks.append(raw + b"\0" * pad)
+            offset += len(raw) + pad
+        h = hashlib.sha256()
+        for chunk in chunks:
+            h.update(chunk)
+        header = json.dumps({"map_id": map_id, "map_sha256": map_sha, "arrays": index,
+                             "payload_bytes": offset, "payload_sha256": h.hexdigest()},
+                            separators=(",", ":")).encode()
+        tmp = self._store.maps_dir / temporary_name()
+        try:
+            with open(tmp, "xb") as f:
+                f.write(_MAGIC + _HLEN.pack(len(header)) + header)
+                f.write(hashlib.sha256(header).digest())
+                for chunk in chunks:
+                    f.write(chunk)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, self.path(map_id))
+            fsync_dir(self._store.maps_dir)
+        except OSError as exc:
+            with suppress(OSError):
+                tmp.unlink()
+            log.warning("could not keep the prepared arrays of map %s: %s", map_id, exc)
+            return False
+        return True
+
+    def load(self, map_id: str) -> dict[str, NDArray[Any]] | None:
+        """The arrays of ``map_id``, checked; None when absent, stale or damaged (deleted)."""
+        path = self.path(map_id)
+        try:
+            with open(path, "rb") as f:
+                return self._read(map_id, f, os.fstat(f.fileno()).st_size)
+        except FileNotFoundError:
+            return None
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            log.warning("prepared arrays of map %s are unusable (%s); rebuilding them",
+                        map_id, exc)
+            self.delete(map_id)
+            return None
+
+    def delete(self, map_id: str) -> None:
+        with suppress(FileNotFoundError):
+            self.path(map_id).unlink()
+
+    def _read(self, map_id: str, f: Any, size: int) -> dict[str, NDArray[Any]]:
+        head = f.read(len(_MAGIC) + _HLEN.size)
+        if len(head) != len(_MAGIC) + _HLEN.size or not head.startswith(_MAGIC):
+            raise ValueError("bad magic or truncated header")
+        (hlen,) = _HLEN.unpack(head[len(_MAGIC):])
+        if hlen > _MAX_HEADER:
+            raise ValueError("header length out of range")
+        header = f.read(hlen)
+        if len(header) != hlen or hashlib.sha256(header).digest() != f.read(_DIGEST):
+            raise ValueError("header checksum mismatch")
+        doc = json.loads(header)
+        if doc["map_id"] != map_id or doc["map_sha256"] != self._store.payload_sha256(map_id):
+            raise ValueError("made for another version of the map")
+        nbytes = int(doc["payload_bytes"])
+        if size != len(head) + hlen + _DIGEST + nbytes:
+            raise ValueError("file size does not match its header")
+        payload = bytearray(nbytes)
+        if f.readinto(payload) != nbytes:
+            raise ValueError("payload truncated")
+        if hashlib.sha256(payload).hexdigest() != doc["payload_sha256"]:
+            raise ValueError("payload checksum mismatch")
+        out: dict[str, NDArray[Any]] = {}
+        for name, dtype, shape, offset, length in doc["arrays"]:
+            kind = np.dtype(dtype)
+            if kind.hasobject or offset + length > nbytes:
+                raise ValueError(f"array {name} is out of range")
+            out[name] = np.frombuffer(payload, dtype=kind, count=length // kind.itemsize,
+                                      offset=offset).reshape(shape)
+        return out
