@@ -16,14 +16,16 @@ from __future__ import annotations
 
 import itertools
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
+from planner import cancel
 from planner.errors import InObstacle, OutsideMap, SolveTimeout
 from planner.fleet import FleetPlan, Robot, Target, plan_fleet
-from planner.geodesic import SurfaceSolver
+from planner.geodesic import SurfacePath, SurfaceSolver
 from planner.parallel import usable_cpus
 from schemas.common import LineString
 from schemas.plan import (
@@ -244,14 +246,27 @@ def _routes(solver: SurfaceSolver, request: PlanRequest, pts: _Points, fleet: Fl
         plans.append((names, points, nodes, dists))
     geometry: dict[tuple[int, int], LineString] = {}
     if request.geometry:
-        for r, (_, points, _, dists) in enumerate(plans):
-            for k in range(len(points) - 1):
-                if time.monotonic() > deadline:
-                    raise Timeout("building the route geometry took too long",
-                                  {"reason": "time_limit", "phase": "geometry"})
-                path = solver.route(points[k], points[k + 1], method=request.method)
-                geometry[r, k] = LineString(coordinates=xyz_list(path.points))
-                dists[k] = float(path.distance)
+        hops = [(r, k) for r, (_, points, _, _) in enumerate(plans)
+                for k in range(len(points) - 1)]
+        token = cancel.current().child(deadline)
+
+        def route(leg: tuple[int, int]) -> SurfacePath:
+            r, k = leg
+            with cancel.scope(token):
+                return solver.route(plans[r][1][k], plans[r][1][k + 1], method=request.method)
+
+        try:
+            # the searches release the GIL: the legs are routed side by side
+            with ThreadPoolExecutor(max_workers=max(1, min(solver.threads, len(hops)))) as run:
+                paths = list(run.map(route, hops))
+        except SolveTimeout:
+            raise Timeout("building the route geometry took too long",
+                          {"reason": "time_limit", "phase": "geometry"}) from None
+        finally:
+            token.close()
+        for (r, k), path in zip(hops, paths, strict=True):
+            geometry[r, k] = LineString(coordinates=xyz_list(path.points))
+            plans[r][3][k] = float(path.distance)
     elif request.method != "dijkstra":
         todo = [(r, k) for r, (_, _, nodes, _) in enumerate(plans)
                 for k in range(len(nodes) - 1) if not exact[nodes[k], nodes[k + 1]]]

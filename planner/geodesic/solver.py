@@ -26,11 +26,10 @@ follows Chen and Han (1990) with the filter of Xin and Wang (2009).
 
 from __future__ import annotations
 
-import threading
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Any, TypeVar
+from typing import Any
 
 import numpy as np
 import shapely
@@ -41,23 +40,22 @@ from scipy.sparse.csgraph import connected_components
 from planner import cancel
 from planner.cancel import CancelToken
 from planner.errors import (
-    Cancelled,
     InObstacle,
     InvalidInput,
     OutsideMap,
-    SolveTimeout,
     Unreachable,
 )
+from planner.geodesic import matrix
 from planner.geodesic.bounds import (
     close_upper_bounds,
     ellipse_area,
     neighbour_pairs,
-    one_to_many_rows,
 )
 from planner.geodesic.channel import channel_from_nodes
 from planner.geodesic.exact import exact_search
-from planner.geodesic.refine import improve_sides, refine, route_length
-from planner.geodesic.steiner import SearchGraph, edge_graph, steiner_graph
+from planner.geodesic.refine import refine, route_length
+from planner.geodesic.seeded import SeededRefiner
+from planner.geodesic.steiner import SearchGraph, edge_graph
 from planner.parallel import usable_cpus
 from planner.terrain import (
     FaceLocator,
@@ -72,16 +70,11 @@ __all__ = ["METHODS", "BoundedMatrix", "SurfacePath", "SurfaceSolver", "distance
 
 METHODS = ("extended", "dijkstra")
 _CHORD_SAMPLES = 15  # points along a pair's chord that choose the end to search from
-_EDGE_REACH = 1.5  # an edge search's bound, in chords to its point's farthest neighbour
-_EDGE_BATCH = 16  # points per csgraph call of the edge searches
 _WINDOWS_PER_VERTEX = 30.0  # first guess of a search's window density, before any search
 
 _PREPARED_FORMAT = 1  # bump when prepared_arrays changes what it holds
 _TOPOLOGY_ARRAYS = ("edges", "face_edges", "edge_faces", "corner_angles", "vertex_angle",
                     "rim_vertex", "vertex_faces_ptr", "vertex_faces")
-
-_Task = TypeVar("_Task")
-_Result = TypeVar("_Result")
 
 
 @dataclass(frozen=True)
@@ -116,12 +109,6 @@ class BoundedMatrix:
 
     upper: NDArray[np.float64]
     exact: NDArray[np.bool_]
-
-
-@dataclass(frozen=True)
-class _Route:
-    length: float
-    channel: NDArray[np.int64]
 
 
 @dataclass(frozen=True)
@@ -201,12 +188,6 @@ class SurfaceSolver:
         self.terrain = terrain
         self.max_windows = min(int(max_windows), 2**31 - 2)  # the search's int32 indices
         self.threads = int(threads) if threads is not None else _default_threads()
-        self.n_improve = int(n_improve)
-        self.max_flips = int(max_flips)
-        self.max_via = int(max_via)
-        self.via_slack = float(via_slack)
-        self.via_rings = int(via_rings)
-        self.steiner_points = int(steiner_points)
         verts = terrain.vertices
         self._pass_faces = np.flatnonzero(terrain.passable).astype(np.int64)
         self._to_pass = np.full(terrain.n_faces, -1, dtype=np.int64)
@@ -214,10 +195,6 @@ class SurfaceSolver:
         pfaces = terrain.faces[self._pass_faces]
         if len(pfaces) == 0:
             pfaces = np.zeros((0, 3), dtype=np.int64)
-        # the seeding graph serves only fast matrices and the window-cap fallback: built
-        # on first use (most of the memory per vertex)
-        self._steiner_graph: SearchGraph | None = None
-        self._steiner_lock = threading.Lock()
         if prepared is None:
             self._locator = FaceLocator(verts, terrain.faces, terrain.passable)
             self.topology: MeshTopology = build_topology(verts, pfaces)
@@ -241,7 +218,12 @@ class SurfaceSolver:
             if len(t.edges) else 0.0
         box = np.ptp(verts[:, :2], axis=0)
         self._density = _WINDOWS_PER_VERTEX * len(verts) / max(float(box[0] * box[1]), 1e-300)
-        self._local = threading.local()  # per-thread scratch for the kernels
+        # the seeded paths serve only fast matrices and the window-cap fallback; their
+        # Steiner graph is built on first use (most of the memory per vertex)
+        self._seeded = SeededRefiner(
+            self.topology, steiner_points=int(steiner_points), max_via=int(max_via),
+            via_slack=float(via_slack), via_rings=int(via_rings), n_improve=int(n_improve),
+            max_flips=int(max_flips))
 
     def prepared_arrays(self) -> dict[str, NDArray[Any]]:
         """What preparing this solver computed, as plain arrays (``prepared=`` takes them).
@@ -293,15 +275,12 @@ class SurfaceSolver:
             raise ValueError("the prepared arrays do not fit the terrain")
 
     @property
-    def _steiner(self) -> SearchGraph:
-        """The Steiner seeding graph, built on first use (thread-safe)."""
-        graph = self._steiner_graph
-        if graph is None:
-            with self._steiner_lock:
-                if self._steiner_graph is None:
-                    self._steiner_graph = steiner_graph(self.topology, self.steiner_points)
-                graph = self._steiner_graph
-        return graph
+    def _steiner_graph(self) -> SearchGraph | None:
+        """The Steiner seeding graph once built (None before its first use)."""
+        return self._seeded.built
+
+    def _scratch(self) -> NDArray[np.int64]:
+        return self._seeded.scratch()
 
     @property
     def nbytes(self) -> int:
@@ -471,9 +450,9 @@ class SurfaceSolver:
         token = cancel.current().child(deadline)
         try:
             if effort == "fast":
-                full = self._fast_pairs(pts, np.argwhere(want), token)
+                full = matrix.fast_pairs(self, pts, np.argwhere(want), token)
             else:
-                full = self._exact_matrix(pts, want, token)
+                full = matrix.exact_matrix(self, pts, want, token)
         finally:
             token.close()
         np.fill_diagonal(full, 0.0)
@@ -492,7 +471,8 @@ class SurfaceSolver:
         points : (P, 2|3)
         neighbours : int
             Each point's this many nearest others (by the straight chord) are searched
-            exactly, nearest first, until ``exact_until``.
+            exactly, nearest first, until ``exact_until``; the edge searches reach a
+            little beyond the farthest of them, until then too.
         exact_until, deadline : float, optional
             ``time.monotonic()`` values: the exact searches stop at the first (what
             they finished is kept), the whole call raises :class:`SolveTimeout` past
@@ -505,7 +485,7 @@ class SurfaceSolver:
         Notes
         -----
         Upper bounds: the traditional Dijkstra over mesh edges from each point, out to
-        a little beyond its ``neighbours + 4``-th nearest point (a path along edges
+        a little beyond its ``neighbours``-th nearest point (a path along edges
         lies on the surface, so it is never shorter than the geodesic), the exact
         values, and chains of those through other points
         (:func:`planner.geodesic.bounds.close_upper_bounds`).  A pair that no chain
@@ -529,10 +509,10 @@ class SurfaceSolver:
                 # the exact searches run on their threads (the kernels release the GIL)
                 # while this thread runs the edge searches (csgraph holds it)
                 with ThreadPoolExecutor(max_workers=1) as side:
-                    found = side.submit(self._exact_pairs, pts, ends, pairs, limit,
+                    found = side.submit(matrix.exact_pairs, self, pts, ends, pairs, limit,
                                         partial=True)
-                    upper = np.minimum(upper, self._edge_bounds(pts, chord, neighbours + 4,
-                                                                token))
+                    upper = np.minimum(upper, matrix.edge_bounds(self, pts, chord, neighbours,
+                                                                limit))
                     values = found.result()
                 limit.close()
                 token.check()
@@ -541,7 +521,7 @@ class SurfaceSolver:
                 upper[i, j] = upper[j, i] = values[done]
                 exact[i, j] = exact[j, i] = True
                 upper = close_upper_bounds(upper)
-                upper = self._fill_unjoined(pts, upper, token)
+                upper = matrix.fill_unjoined(self, pts, upper, token)
         finally:
             token.close()
         return BoundedMatrix(upper=upper[at[:, None], at[None, :]],
@@ -569,7 +549,7 @@ class SurfaceSolver:
         pairs = pairs[pairs[:, 0] != pairs[:, 1]]
         token = cancel.current().child(deadline)
         try:
-            values = self._exact_pairs(pts, self._ends(pts), pairs, token)
+            values = matrix.exact_pairs(self, pts, self._ends(pts), pairs, token)
         finally:
             token.close()
         full = np.zeros((len(pts.face), len(pts.face)))
@@ -589,182 +569,6 @@ class SurfaceSolver:
     def _same_piece(self, pts: _Snapped, pairs: NDArray[np.int64]) -> NDArray[np.bool_]:
         piece = self._piece[self.topology.faces[pts.face, 0]]
         return piece[pairs[:, 0]] == piece[pairs[:, 1]]
-
-    def _exact_matrix(self, pts: _Snapped, want: NDArray[np.bool_], token: CancelToken
-                      ) -> NDArray[np.float64]:
-        """Exact distances of the wanted pairs ``i < j``, by rows and pairs (see matrix)."""
-        n = len(pts.face)
-        full = np.full((n, n), np.inf)
-        ends = self._ends(pts)
-        chord = np.linalg.norm(pts.xyz[:, None, :] - pts.xyz[None, :, :], axis=2)
-        piece = self._piece[self.topology.faces[pts.face, 0]]
-        todo = (want | want.T) & (piece[:, None] == piece[None, :])
-        np.fill_diagonal(todo, False)
-        xy = self.topology.vertices[:, :2]
-        chosen = one_to_many_rows(chord, todo, xy.min(axis=0), xy.max(axis=0), pts.xyz,
-                                  density=self._density, max_windows=self.max_windows)
-        rows: list[tuple[int, NDArray[np.int64]]] = []
-        for u in np.flatnonzero(chosen)[np.argsort(-todo[chosen].sum(axis=1), kind="stable")]:
-            targets = np.flatnonzero(todo[u])
-            if len(targets) > 1:  # what earlier rows took is gone; one pair is a pair
-                rows.append((int(u), targets))
-                todo[u, :] = False
-                todo[:, u] = False
-        answers = self._run(rows, lambda row: self._exact_row(pts, ends, row[0], row[1], token),
-                            token)
-        for (u, targets), values in zip(rows, answers, strict=True):
-            if values is None:  # past the window cap: the row's pairs one by one
-                todo[u, targets] = todo[targets, u] = True
-            else:
-                full[u, targets] = full[targets, u] = values
-        pairs = np.argwhere(np.triu(todo, 1))
-        values = self._exact_pairs(pts, ends, pairs, token)
-        full[pairs[:, 0], pairs[:, 1]] = full[pairs[:, 1], pairs[:, 0]] = values
-        return full
-
-    def _exact_row(self, pts: _Snapped, ends: list[_End], u: int, targets: NDArray[np.int64],
-                   token: CancelToken) -> NDArray[np.float64] | None:
-        """One propagation from point ``u`` in distance order, until every target is final.
-
-        Returns the targets' distances, or None past the window cap.
-        """
-        t = self.topology
-        first = ends[u]
-        t_face = np.concatenate([ends[j].face for j in targets])
-        t_bary = np.concatenate([ends[j].bary for j in targets])
-        t_vertex = np.concatenate([ends[j].vertices for j in targets])
-        res = exact_search(t.vertices, t.faces, t.face_edges, t.edge_faces, t.vertex_faces_ptr,
-                           t.vertex_faces, t.vertex_angle, t.corner_angles, t.rim_vertex,
-                           first.faces, pts.xyz[u], first.vertex, t_face, t_bary, t_vertex,
-                           np.inf, np.full(3, np.nan), self.max_windows, token.flag)
-        t_dist, v_dist = res[0], res[1]
-        if np.isnan(t_dist).any():
-            token.check()
-            return None
-        on_vertex = t_vertex >= 0
-        t_dist[on_vertex] = np.minimum(t_dist[on_vertex], v_dist[t_vertex[on_vertex]])
-        self._learn_density(len(res[6]), float(np.pi * np.max(
-            np.linalg.norm(pts.xyz[targets] - pts.xyz[u], axis=1)) ** 2))
-        return t_dist
-
-    def _exact_pairs(self, pts: _Snapped, ends: list[_End], pairs: NDArray[np.int64],
-                     token: CancelToken, *, partial: bool = False) -> NDArray[np.float64]:
-        """Exact distance of each pair of points (one A* search each, from its better end).
-
-        With ``partial``, a set ``token`` ends the work early and the pairs not
-        answered are nan; otherwise it raises.
-        """
-        if len(pairs) == 0:
-            return np.zeros(0)
-        a, b = pairs[:, 0], pairs[:, 1]
-        swap = self._search_from_second(pts.xyz[a], pts.xyz[b])
-        first, second = np.where(swap, b, a), np.where(swap, a, b)
-
-        def solve(k: int) -> float:
-            qa, qb = int(first[k]), int(second[k])
-            return self._exact_pair(int(pts.face[qa]), pts.xyz[qa], int(pts.face[qb]),
-                                    pts.xyz[qb], path=False, ends=(ends[qa], ends[qb]),
-                                    token=token)[0]
-
-        order = list(range(len(pairs)))
-        if not partial:  # farthest first: a pair's cost grows with its length squared
-            span = np.linalg.norm(pts.xyz[a] - pts.xyz[b], axis=1)
-            order = np.argsort(-span, kind="stable").tolist()
-        values = self._run(order, solve, token, partial=partial)
-        out = np.full(len(pairs), np.nan)
-        for k, value in zip(order, values, strict=True):
-            if value is not None:
-                out[k] = value
-        return out
-
-    def _fast_pairs(self, pts: _Snapped, pairs: NDArray[np.int64], token: CancelToken
-                    ) -> NDArray[np.float64]:
-        """``effort="fast"``: the refined Steiner seeds of each pair (a true path length)."""
-        n = len(pts.face)
-        full = np.full((n, n), np.inf)
-        dist, pred = self._steiner.search(pts.face, pts.xyz)
-        assert pred is not None
-
-        def solve(k: int) -> float:
-            route = self._refine_pair(dist, pred, pts, int(pairs[k, 0]), int(pairs[k, 1]),
-                                      full=False)
-            return np.inf if route is None else route.length
-
-        values = self._run(list(range(len(pairs))), solve, token)
-        for (i, j), value in zip(pairs.tolist(), values, strict=True):
-            full[i, j] = full[j, i] = value
-        return full
-
-    def _run(self, tasks: list[_Task], solve: Callable[[_Task], _Result], token: CancelToken,
-             *, partial: bool = False) -> list[_Result | None]:
-        """``solve`` each task on ``threads`` threads, in the order given.
-
-        The kernels release the GIL, so tasks run side by side, taken from a shared
-        queue one at a time (the first are the largest, so no thread is left with the
-        long tail).  A set ``token`` raises; with ``partial`` it ends the work and the
-        tasks not done answer None.
-        """
-        results: list[_Result | None] = [None] * len(tasks)
-        queue = iter(range(len(tasks)))
-        lock = threading.Lock()
-
-        def work() -> None:
-            while True:
-                if token.cancelled:
-                    if partial:
-                        return
-                    token.check()
-                with lock:
-                    k = next(queue, None)
-                if k is None:
-                    return
-                try:
-                    results[k] = solve(tasks[k])
-                except (SolveTimeout, Cancelled):
-                    if not partial:
-                        raise
-                    return
-
-        n_run = max(1, min(self.threads, len(tasks)))
-        if n_run == 1:
-            work()
-        else:
-            with ThreadPoolExecutor(max_workers=n_run) as pool:
-                for future in [pool.submit(work) for _ in range(n_run)]:
-                    future.result()
-        return results
-
-    def _edge_bounds(self, pts: _Snapped, chord: NDArray[np.float64], reach: int,
-                     token: CancelToken) -> NDArray[np.float64]:
-        """Edge-graph (traditional Dijkstra) distances from each point to the others
-        within about its ``reach``-th nearest: upper bounds, ``np.inf`` beyond."""
-        n = len(pts.face)
-        near = np.sort(chord, axis=1)[:, min(reach, n - 1)]
-        limit = near * _EDGE_REACH + 2.0 * self._edge_length
-        out = np.full((n, n), np.inf)
-        for c in range(0, n, _EDGE_BATCH):
-            token.check()
-            rows = slice(c, c + _EDGE_BATCH)
-            dist, _ = self._edges.search(pts.face[rows], pts.xyz[rows], predecessors=False,
-                                         limit=limit[rows])
-            out[rows] = self._edges.gather(dist, pts.face, pts.xyz)[0]
-        return np.minimum(out, out.T)
-
-    def _fill_unjoined(self, pts: _Snapped, upper: NDArray[np.float64], token: CancelToken
-                       ) -> NDArray[np.float64]:
-        """Full edge searches for pairs in one passable piece that no chain joined."""
-        piece = self._piece[self.topology.faces[pts.face, 0]]
-        missing = ~np.isfinite(upper) & (piece[:, None] == piece[None, :])
-        while missing.any():
-            token.check()
-            u = int(np.argmax(missing.sum(axis=1)))
-            dist, _ = self._edges.search(pts.face[u:u + 1], pts.xyz[u:u + 1],
-                                         predecessors=False)
-            row = self._edges.gather(dist, pts.face, pts.xyz)[0][0]
-            upper[u] = upper[:, u] = np.minimum(upper[u], row)
-            upper = close_upper_bounds(upper)
-            missing = ~np.isfinite(upper) & (piece[:, None] == piece[None, :])
-        return upper
 
     def _learn_density(self, windows: int, area: float) -> None:
         """Fold one search's windows per unit of area into the running estimate."""
@@ -817,15 +621,6 @@ class SurfaceSolver:
             return _End(holding, -1, np.array([face]), bary[None, :], np.array([-1]))
         return _End(np.array([face]), -1, np.array([face]), bary[None, :], np.array([-1]))
 
-    def _seeded_pair(self, fa: int, a: NDArray[np.float64], fb: int, b: NDArray[np.float64]
-                     ) -> tuple[float, NDArray[np.int64] | None]:
-        """Length and channel from the Steiner seeds (bounded memory, usually exact)."""
-        ends = _Snapped(np.array([fa, fb]), np.stack([a, b]))
-        dist, pred = self._steiner.search(ends.face, ends.xyz)
-        assert pred is not None
-        route = self._refine_pair(dist, pred, ends, 0, 1)
-        return (np.inf, None) if route is None else (route.length, route.channel)
-
     def _exact_pair(self, fa: int, a: NDArray[np.float64], fb: int, b: NDArray[np.float64], *,
                     path: bool, ends: tuple[_End, _End] | None = None,
                     token: CancelToken | None = None
@@ -850,7 +645,7 @@ class SurfaceSolver:
         t_dist, v_dist, t_win, t_src, v_win, v_src, w_edge, w_parent = res
         if np.isnan(t_dist[0]):
             token.check()
-            return self._seeded_pair(fa, a, fb, b)
+            return self._seeded.pair(fa, a, fb, b)
         self._learn_density(len(w_edge), float(ellipse_area(np.array(np.linalg.norm(b - a)))))
         at_vertex = tv >= 0 and v_dist[tv] <= t_dist[0]
         dist = float(v_dist[tv] if at_vertex else t_dist[0])
@@ -883,7 +678,7 @@ class SurfaceSolver:
             if legs is not None:
                 return dist, legs
             # not seen in tests; the seeded refinement gives the geometry
-            seeded, channel = self._seeded_pair(fa, a, fb, b)
+            seeded, channel = self._seeded.pair(fa, a, fb, b)
             return min(dist, seeded), channel
         final, _ = refine(t.vertices, t.faces, t.face_edges, t.edge_faces, t.edges,
                           t.corner_angles, t.vertex_angle, channel, a, b, self._scratch())
@@ -947,130 +742,6 @@ class SurfaceSolver:
                     (other_vertex < 0 and f == other_face):
                 return int(f)
         return -1
-
-    def _tree_nodes(self, pred: NDArray[np.int32], row: int, node: int) -> list[int]:
-        """Graph nodes from the query of ``row`` to ``node`` (query excluded)."""
-        graph_n = self._steiner.n_nodes
-        out: list[int] = []
-        cur = int(node)
-        while cur >= 0 and cur < graph_n:
-            out.append(cur)
-            cur = int(pred[row, cur])
-        out.reverse()
-        return out
-
-    def _refine_pair(self, dist: NDArray[np.float64], pred: NDArray[np.int32], pts: _Snapped,
-                     qa: int, qb: int, full: bool = True) -> _Route | None:
-        """Exact-refined route from query ``qa`` to query ``qb`` (rows of ``dist``)."""
-        fa, fb = int(pts.face[qa]), int(pts.face[qb])
-        a, b = pts.xyz[qa], pts.xyz[qb]
-        rows = np.array([qa, qb])
-        d, via = self._steiner.gather(dist[rows], pts.face[[qb, qa]], pts.xyz[[qb, qa]])
-        if not np.isfinite(d[0, 0]) and not np.isfinite(d[1, 1]):
-            return None
-        if fa == fb:
-            return _Route(float(np.linalg.norm(b - a)), np.array([fa], dtype=np.int64))
-        n = self.topology.vertices.shape[0]
-        seeds: list[list[int]] = []
-        if np.isfinite(d[0, 0]):
-            seeds.append(self._tree_nodes(pred, qa, int(via[0, 0])))
-        if np.isfinite(d[1, 1]):
-            seeds.append(self._tree_nodes(pred, qb, int(via[1, 1]))[::-1])
-        tried: list[_Route] = []
-        covered = np.zeros(n, dtype=bool)
-        for nodes in seeds:
-            self._try_seed(nodes, fa, fb, a, b, tried, covered)
-        if not tried:
-            return None
-        if not full:
-            return min(tried, key=lambda r: r.length)
-        # via-vertex alternatives: valleys of d(a, u) + d(u, b) away from tried channels
-        total = dist[qa, :n] + dist[qb, :n]
-        bound = min(d[0, 0], d[1, 1]) * (1.0 + self.via_slack)
-        edges = self.topology.edges
-        lo = np.ones(n, dtype=bool)
-        su, sv = total[edges[:, 0]], total[edges[:, 1]]
-        lo[edges[:, 0][su > sv]] = False
-        lo[edges[:, 1][sv > su]] = False
-        ok = (total <= bound) & np.isfinite(total)
-        # first the valleys' local minima (other corridors, e.g. round the other side of
-        # a hill), then any vertex outside a band round every corridor tried so far
-        for pool, rings in ((np.flatnonzero(lo & ok), 0),
-                            (np.flatnonzero(ok & ~lo), self.via_rings)):
-            pool = pool[np.argsort(total[pool])]
-            band = covered.copy()
-            for route in tried:
-                self._cover(band, route.channel, rings)
-            n_via = 0
-            for u in pool.tolist():
-                if n_via >= self.max_via:
-                    break
-                if band[u]:
-                    continue
-                n_via += 1
-                nodes = self._tree_nodes(pred, qa, u) + self._tree_nodes(pred, qb, u)[::-1][1:]
-                count = len(tried)
-                self._try_seed(nodes, fa, fb, a, b, tried, covered)
-                band[covered] = True
-                if len(tried) > count:
-                    self._cover(band, tried[-1].channel, rings)
-        return self._improve(tried, a, b)
-
-    def _scratch(self) -> NDArray[np.int64]:
-        mark = getattr(self._local, "mark", None)
-        if mark is None:
-            mark = np.full(max(len(self.topology.faces), 1), -1, dtype=np.int64)
-            self._local.mark = mark
-        return mark
-
-    def _cover(self, band: NDArray[np.bool_], channel: NDArray[np.int64], rings: int) -> None:
-        """Mark the vertices of ``channel`` and ``rings`` rings of faces round them."""
-        t = self.topology
-        verts = np.unique(t.faces[channel])
-        for _ in range(rings):
-            ptr = t.vertex_faces_ptr
-            counts = ptr[verts + 1] - ptr[verts]
-            idx = np.repeat(ptr[verts] - np.cumsum(counts) + counts, counts) + \
-                np.arange(int(counts.sum()))
-            verts = np.unique(t.faces[t.vertex_faces[idx]])
-        band[verts] = True
-
-    def _try_seed(self, nodes: list[int], fa: int, fb: int, a: NDArray[np.float64],
-                  b: NDArray[np.float64], tried: list[_Route],
-                  covered: NDArray[np.bool_]) -> None:
-        """Refine the channel of one seed path and remember it."""
-        t = self.topology
-        channel = channel_from_nodes(t, t.vertices.shape[0], self.steiner_points, nodes, fa, fb,
-                                     self._scratch())
-        if channel is None:
-            return
-        final, length = refine(t.vertices, t.faces, t.face_edges, t.edge_faces, t.edges,
-                               t.corner_angles, t.vertex_angle, channel, a, b, self._scratch())
-        covered[t.faces[final].reshape(-1)] = True
-        covered[t.faces[channel].reshape(-1)] = True
-        tried.append(_Route(float(length), final))
-
-    def _improve(self, tried: list[_Route], a: NDArray[np.float64],
-                 b: NDArray[np.float64]) -> _Route | None:
-        """Side flips on the best few distinct refined channels; the shortest wins."""
-        t = self.topology
-        tried.sort(key=lambda r: r.length)
-        best: _Route | None = None
-        seen: list[NDArray[np.int64]] = []
-        for route in tried:
-            if len(seen) >= self.n_improve:
-                break
-            if any(len(c) == len(route.channel) and np.array_equal(c, route.channel)
-                   for c in seen):
-                continue
-            seen.append(route.channel)
-            final, length = improve_sides(t.vertices, t.faces, t.face_edges, t.edge_faces,
-                                          t.edges, t.corner_angles, t.vertex_angle,
-                                          t.rim_vertex, route.channel, a, b, self._scratch(),
-                                          max_tries=self.max_flips)
-            if best is None or length < best.length:
-                best = _Route(float(length), final)
-        return best
 
     def _dijkstra_route(self, ends: _Snapped) -> SurfacePath:
         graph = self._edges

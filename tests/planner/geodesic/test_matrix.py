@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
+import planner.geodesic.matrix as matrix_module
 import planner.geodesic.solver as solver_module
 from planner.geodesic import SurfaceSolver
 from planner.terrain import TerrainMesh, terrain_from_heightmap
@@ -36,7 +37,8 @@ def _count_searches(monkeypatch: pytest.MonkeyPatch) -> list[str]:
         kinds.append("row" if np.isnan(args[16][0]) else "pair")
         return real(*args)
 
-    monkeypatch.setattr(solver_module, "exact_search", counted)
+    monkeypatch.setattr(solver_module, "exact_search", counted)  # pairs
+    monkeypatch.setattr(matrix_module, "exact_search", counted)  # rows
     return kinds
 
 

@@ -1,0 +1,223 @@
+"""Matrix engines of :class:`planner.geodesic.SurfaceSolver`: rows, pairs and bounds as tasks.
+
+A matrix is a set of independent tasks: one exact propagation per chosen source (its
+destinations all at once), one A* search per remaining pair, or the traditional
+Dijkstra's bounds from each point; :func:`run_tasks` spreads them over threads (the
+kernels release the GIL) and stops them through a :class:`planner.cancel.CancelToken`.
+The cost model that picks rows over pairs is
+:func:`planner.geodesic.bounds.one_to_many_rows`.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from typing import TYPE_CHECKING, TypeVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+from planner.cancel import CancelToken
+from planner.errors import Cancelled, SolveTimeout
+from planner.geodesic.bounds import close_upper_bounds, one_to_many_rows
+from planner.geodesic.exact import exact_search
+
+if TYPE_CHECKING:
+    from planner.geodesic.solver import SurfaceSolver, _End, _Snapped
+
+__all__ = ["edge_bounds", "exact_matrix", "exact_pairs", "fast_pairs", "fill_unjoined",
+           "run_tasks"]
+
+_EDGE_REACH = 1.3  # an edge search's bound, in chords to its point's farthest neighbour
+_EDGE_BATCH = 16  # points per csgraph call of the edge searches
+
+_Task = TypeVar("_Task")
+_Result = TypeVar("_Result")
+
+
+def exact_matrix(solver: SurfaceSolver, pts: _Snapped, want: NDArray[np.bool_],
+                 token: CancelToken) -> NDArray[np.float64]:
+    """Exact distances of the wanted pairs ``i < j``, by rows and pairs (see matrix)."""
+    n = len(pts.face)
+    full = np.full((n, n), np.inf)
+    ends = solver._ends(pts)
+    chord = np.linalg.norm(pts.xyz[:, None, :] - pts.xyz[None, :, :], axis=2)
+    piece = solver._piece[solver.topology.faces[pts.face, 0]]
+    todo = (want | want.T) & (piece[:, None] == piece[None, :])
+    np.fill_diagonal(todo, False)
+    xy = solver.topology.vertices[:, :2]
+    chosen = one_to_many_rows(chord, todo, xy.min(axis=0), xy.max(axis=0), pts.xyz,
+                              density=solver._density, max_windows=solver.max_windows)
+    rows: list[tuple[int, NDArray[np.int64]]] = []
+    for u in np.flatnonzero(chosen)[np.argsort(-todo[chosen].sum(axis=1), kind="stable")]:
+        targets = np.flatnonzero(todo[u])
+        if len(targets) > 1:  # what earlier rows took is gone; one pair is a pair
+            rows.append((int(u), targets))
+            todo[u, :] = False
+            todo[:, u] = False
+    answers = run_tasks(solver.threads, rows,
+                        lambda row: _exact_row(solver, pts, ends, row[0], row[1], token), token)
+    for (u, targets), values in zip(rows, answers, strict=True):
+        if values is None:  # past the window cap: the row's pairs one by one
+            todo[u, targets] = todo[targets, u] = True
+        else:
+            full[u, targets] = full[targets, u] = values
+    pairs = np.argwhere(np.triu(todo, 1))
+    values = exact_pairs(solver, pts, ends, pairs, token)
+    full[pairs[:, 0], pairs[:, 1]] = full[pairs[:, 1], pairs[:, 0]] = values
+    return full
+
+
+def _exact_row(solver: SurfaceSolver, pts: _Snapped, ends: list[_End], u: int,
+               targets: NDArray[np.int64], token: CancelToken) -> NDArray[np.float64] | None:
+    """One propagation from point ``u`` in distance order, until every target is final.
+
+    Returns the targets' distances, or None past the window cap.
+    """
+    t = solver.topology
+    first = ends[u]
+    t_face = np.concatenate([ends[j].face for j in targets])
+    t_bary = np.concatenate([ends[j].bary for j in targets])
+    t_vertex = np.concatenate([ends[j].vertices for j in targets])
+    res = exact_search(t.vertices, t.faces, t.face_edges, t.edge_faces, t.vertex_faces_ptr,
+                       t.vertex_faces, t.vertex_angle, t.corner_angles, t.rim_vertex,
+                       first.faces, pts.xyz[u], first.vertex, t_face, t_bary, t_vertex,
+                       np.inf, np.full(3, np.nan), solver.max_windows, token.flag)
+    t_dist, v_dist = res[0], res[1]
+    if np.isnan(t_dist).any():
+        token.check()
+        return None
+    on_vertex = t_vertex >= 0
+    t_dist[on_vertex] = np.minimum(t_dist[on_vertex], v_dist[t_vertex[on_vertex]])
+    solver._learn_density(len(res[6]), float(np.pi * np.max(
+        np.linalg.norm(pts.xyz[targets] - pts.xyz[u], axis=1)) ** 2))
+    return t_dist
+
+
+def exact_pairs(solver: SurfaceSolver, pts: _Snapped, ends: list[_End], pairs: NDArray[np.int64],
+                token: CancelToken, *, partial: bool = False) -> NDArray[np.float64]:
+    """Exact distance of each pair of points (one A* search each, from its better end).
+
+    With ``partial``, a set ``token`` ends the work early and the pairs not
+    answered are nan; otherwise it raises.
+    """
+    if len(pairs) == 0:
+        return np.zeros(0)
+    a, b = pairs[:, 0], pairs[:, 1]
+    swap = solver._search_from_second(pts.xyz[a], pts.xyz[b])
+    first, second = np.where(swap, b, a), np.where(swap, a, b)
+
+    def solve(k: int) -> float:
+        qa, qb = int(first[k]), int(second[k])
+        return solver._exact_pair(int(pts.face[qa]), pts.xyz[qa], int(pts.face[qb]),
+                                  pts.xyz[qb], path=False, ends=(ends[qa], ends[qb]),
+                                  token=token)[0]
+
+    order = list(range(len(pairs)))
+    if not partial:  # farthest first: a pair's cost grows with its length squared
+        span = np.linalg.norm(pts.xyz[a] - pts.xyz[b], axis=1)
+        order = np.argsort(-span, kind="stable").tolist()
+    values = run_tasks(solver.threads, order, solve, token, partial=partial)
+    out = np.full(len(pairs), np.nan)
+    for k, value in zip(order, values, strict=True):
+        if value is not None:
+            out[k] = value
+    return out
+
+
+def fast_pairs(solver: SurfaceSolver, pts: _Snapped, pairs: NDArray[np.int64],
+               token: CancelToken) -> NDArray[np.float64]:
+    """``effort="fast"``: the refined Steiner seeds of each pair (a true path length)."""
+    n = len(pts.face)
+    full = np.full((n, n), np.inf)
+    dist, pred = solver._seeded.graph.search(pts.face, pts.xyz)
+    assert pred is not None
+
+    def solve(k: int) -> float:
+        route = solver._seeded.refine_pair(dist, pred, pts.face, pts.xyz, int(pairs[k, 0]),
+                                           int(pairs[k, 1]), full=False)
+        return np.inf if route is None else route.length
+
+    values = run_tasks(solver.threads, list(range(len(pairs))), solve, token)
+    for (i, j), value in zip(pairs.tolist(), values, strict=True):
+        full[i, j] = full[j, i] = value
+    return full
+
+
+def run_tasks(threads: int, tasks: list[_Task], solve: Callable[[_Task], _Result],
+              token: CancelToken, *, partial: bool = False) -> list[_Result | None]:
+    """``solve`` each task on ``threads`` threads, in the order given.
+
+    The kernels release the GIL, so tasks run side by side, taken from a shared
+    queue one at a time (the first are the largest, so no thread is left with the
+    long tail).  A set ``token`` raises; with ``partial`` it ends the work and the
+    tasks not done answer None.
+    """
+    results: list[_Result | None] = [None] * len(tasks)
+    queue = iter(range(len(tasks)))
+    lock = threading.Lock()
+
+    def work() -> None:
+        while True:
+            if token.cancelled:
+                if partial:
+                    return
+                token.check()
+            with lock:
+                k = next(queue, None)
+            if k is None:
+                return
+            try:
+                results[k] = solve(tasks[k])
+            except (SolveTimeout, Cancelled):
+                if not partial:
+                    raise
+                return
+
+    n_run = max(1, min(threads, len(tasks)))
+    if n_run == 1:
+        work()
+    else:
+        with ThreadPoolExecutor(max_workers=n_run) as pool:
+            for future in [pool.submit(work) for _ in range(n_run)]:
+                future.result()
+    return results
+
+
+def edge_bounds(solver: SurfaceSolver, pts: _Snapped, chord: NDArray[np.float64], reach: int,
+                token: CancelToken) -> NDArray[np.float64]:
+    """Edge-graph (traditional Dijkstra) distances from each point to the others
+    within about its ``reach``-th nearest: upper bounds, ``np.inf`` beyond.
+
+    A set ``token`` ends the work early: the rows not searched stay ``np.inf``.
+    """
+    n = len(pts.face)
+    near = np.sort(chord, axis=1)[:, min(reach, n - 1)]
+    limit = near * _EDGE_REACH + 2.0 * solver._edge_length
+    out = np.full((n, n), np.inf)
+    for c in range(0, n, _EDGE_BATCH):
+        if token.cancelled:
+            break
+        rows = slice(c, c + _EDGE_BATCH)
+        dist, _ = solver._edges.search(pts.face[rows], pts.xyz[rows], predecessors=False,
+                                       limit=limit[rows])
+        out[rows] = solver._edges.gather(dist, pts.face, pts.xyz)[0]
+    return np.minimum(out, out.T)
+
+
+def fill_unjoined(solver: SurfaceSolver, pts: _Snapped, upper: NDArray[np.float64],
+                  token: CancelToken) -> NDArray[np.float64]:
+    """Full edge searches for pairs in one passable piece that no chain joined."""
+    piece = solver._piece[solver.topology.faces[pts.face, 0]]
+    missing = ~np.isfinite(upper) & (piece[:, None] == piece[None, :])
+    while missing.any():
+        token.check()
+        u = int(np.argmax(missing.sum(axis=1)))
+        dist, _ = solver._edges.search(pts.face[u:u + 1], pts.xyz[u:u + 1],
+                                       predecessors=False)
+        row = solver._edges.gather(dist, pts.face, pts.xyz)[0][0]
+        upper[u] = upper[:, u] = np.minimum(upper[u], row)
+        upper = close_upper_bounds(upper)
+        missing = ~np.isfinite(upper) & (piece[:, None] == piece[None, :])
+    return upper
