@@ -1,6 +1,6 @@
 """Prepared solver arrays kept beside each stored map, so a restart loads instead of rebuilding.
 
-Layout: ``maps/m_<12 hex>.prep`` next to the map's ``.map`` file::
+Layout: ``prepared/m_<12 hex>.prep`` under the data directory, one per stored map::
 
     b"SFPPRE1\\n"                   8 bytes, format magic
     header length                   4 bytes, big-endian
@@ -11,8 +11,11 @@ Layout: ``maps/m_<12 hex>.prep`` next to the map's ``.map`` file::
     payload                         the arrays' raw bytes, each at an 8-byte boundary
 
 The header names the map payload's checksum it was computed from, so a prepared file
-never outlives its map's content.  Writes are atomic like the map store's (a temporary
-name in the same directory, fsync, rename, fsync of the directory); a reader verifies
+never outlives its map's content.  A write in flight is a ``.tmp-`` file in the same
+folder; one left by a killed process is removed at the next start once it is an hour
+old (another replica may still be writing a younger one).  Writes are atomic like the
+map store's (a temporary name in the same directory, fsync, rename, fsync of the
+directory); a reader verifies
 the header checksum, the size and the payload checksum, and a file that fails any
 check is deleted and reported absent: the caller rebuilds it.  Arrays are plain
 numbers read with ``np.frombuffer``, never unpickled.
@@ -25,6 +28,7 @@ import json
 import logging
 import os
 import struct
+import time
 from collections.abc import Mapping
 from contextlib import suppress
 from pathlib import Path
@@ -58,9 +62,19 @@ class PreparedStore:
 
     def __init__(self, store: MapStore) -> None:
         self._store = store
+        self.dir = store.root / "prepared"
 
     def path(self, map_id: str) -> Path:
-        return self._store.maps_dir / f"{map_id}{_SUFFIX}"
+        return self.dir / f"{map_id}{_SUFFIX}"
+
+    def remove_stale(self, older_than_s: float = 3600.0) -> None:
+        """Remove writes in flight left by a killed process (older than an hour)."""
+        with suppress(OSError):
+            for entry in os.scandir(self.dir):
+                if entry.name.startswith(".tmp-") and \
+                        time.time() - entry.stat().st_mtime > older_than_s:
+                    with suppress(OSError):
+                        os.unlink(entry.path)
 
     def put(self, map_id: str, arrays: Mapping[str, NDArray[Any]]) -> bool:
         """Write the arrays of ``map_id`` atomically; False (logged) if the disk refused."""
@@ -79,8 +93,9 @@ class PreparedStore:
         header = json.dumps({"map_id": map_id, "map_sha256": map_sha, "arrays": index,
                              "payload_bytes": offset, "payload_sha256": h.hexdigest()},
                             separators=(",", ":")).encode()
-        tmp = self._store.maps_dir / temporary_name()
+        tmp = self.dir / temporary_name()
         try:
+            self.dir.mkdir(exist_ok=True)
             with open(tmp, "xb") as f:
                 f.write(_MAGIC + _HLEN.pack(len(header)) + header)
                 f.write(hashlib.sha256(header).digest())
@@ -89,7 +104,7 @@ class PreparedStore:
                 f.flush()
                 os.fsync(f.fileno())
             os.replace(tmp, self.path(map_id))
-            fsync_dir(self._store.maps_dir)
+            fsync_dir(self.dir)
         except OSError as exc:
             with suppress(OSError):
                 tmp.unlink()

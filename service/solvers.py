@@ -53,6 +53,7 @@ class SolverCache:
                  max_bytes: int | None = None) -> None:
         self._store = store
         self._prepared = PreparedStore(store)
+        self._prepared.remove_stale()
         self._size = size
         self._max_bytes = max_bytes
         self._metrics = metrics

@@ -3,9 +3,9 @@
 Layout under the data directory::
 
     maps/m_<12 hex>.map      one committed map per file
-    maps/m_<12 hex>.prep     its prepared solver arrays (service.prepared)
     maps/.tmp-<pid>-<boot>-<rand>   a write in flight (never listed)
     quarantine/              entries that failed their checks, set aside for inspection
+    prepared/                prepared solver arrays of the maps (service.prepared)
 
 A map file is::
 

@@ -40,7 +40,7 @@ def test_metrics(client: TestClient, map_id: str) -> None:
     assert re.search(r'surfplan_http_request_duration_seconds_count\{method="POST",'
                      r'route="/v1/maps/\{map_id\}/route"\} 3\.0', text)
     assert "surfplan_solver_cache_misses_total 1.0" in text
-    assert "surfplan_solver_cache_hits_total 2.0" in text
+    assert "surfplan_solver_cache_hits_total 3.0" in text  # the upload prepared it
     assert "surfplan_maps 1.0" in text
     assert "surfplan_solver_cache_entries 1.0" in text
 
@@ -59,7 +59,10 @@ def test_solver_cache_is_bounded(make_app, body) -> None:
         for mid in (a, b, a):
             assert c.post(f"/v1/maps/{mid}/route", json=route).status_code == 200
         text = c.get("/metrics").text
-        assert "surfplan_solver_cache_misses_total 3.0" in text
+        # each upload also prepares its map in the background: at least the three
+        # alternating routes miss, whatever the order
+        misses = re.search(r"^surfplan_solver_cache_misses_total (\S+)$", text, re.M)
+        assert misses is not None and float(misses.group(1)) >= 3.0
         assert "surfplan_solver_cache_entries 1.0" in text
 
 

@@ -24,7 +24,7 @@ def _wait_for(path: Path) -> bytes:
 
 
 def _prepared_file(tmp_path: Path, map_id: str) -> Path:
-    return tmp_path / "data" / "maps" / f"{map_id}.prep"
+    return tmp_path / "data" / "prepared" / f"{map_id}.prep"
 
 
 def _first(make_app: Any, body: Any, tmp_path: Path) -> tuple[str, float, bytes]:
@@ -83,7 +83,7 @@ def test_deleting_a_map_deletes_its_prepared_arrays(make_app, body, tmp_path) ->
     with TestClient(make_app()) as c:
         assert c.delete(f"/v1/maps/{map_id}").status_code == 204
     assert not _prepared_file(tmp_path, map_id).exists()
-    assert not any(p.name.startswith(".tmp-") for p in (tmp_path / "data" / "maps").iterdir())
+    assert not any(p.name.startswith(".tmp-") for p in (tmp_path / "data" / "prepared").iterdir())
 
 
 def test_an_upload_prepares_the_map_in_the_background(make_app, body, tmp_path) -> None:

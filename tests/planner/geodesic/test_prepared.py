@@ -26,7 +26,7 @@ def test_prepared_arrays_of_another_terrain_are_refused(
         rough: tuple[TerrainMesh, SurfaceSolver]) -> None:
     terrain, solver = rough
     other = SurfaceSolver(terrain_from_heightmap(np.zeros((5, 5)), 1.0))
-    with pytest.raises(ValueError, match="do not fit|prepared"):
+    with pytest.raises(ValueError, match=r"do not fit|prepared"):
         SurfaceSolver(terrain, prepared=other.prepared_arrays())
     arrays = solver.prepared_arrays()
     with pytest.raises(ValueError, match="format"):
