@@ -17,11 +17,13 @@ from fastapi.middleware.cors import CORSMiddleware
 from fastapi.openapi.utils import get_openapi
 from fastapi.security import APIKeyHeader
 
+from schemas.jobs import JobCreate
 from schemas.maps import MapCreate
 from service.errors import install_error_handlers
+from service.jobs import JobRegistry
 from service.metrics import Metrics
 from service.middleware import GuardMiddleware, ObserveMiddleware
-from service.routes import maps_router, ops_router, paths_router, plan_router
+from service.routes import jobs_router, maps_router, ops_router, paths_router, plan_router
 from service.settings import Settings
 from service.solvers import SolverCache
 from service.store import MapStore
@@ -56,6 +58,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     pool = WorkerPool(settings.workers, settings.queue_size,
                       retry_after_s=settings.retry_after_s,
                       on_reject=metrics.rejected.inc, on_timeout=metrics.timeouts.inc)
+    jobs = JobRegistry(store, solvers, pool, settings)
     metrics.bind(maps=store.count, cached_solvers=lambda: len(solvers),
                  cached_bytes=lambda: solvers.nbytes, in_flight=lambda: pool.in_flight)
 
@@ -65,6 +68,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         log.info("surfplan ready", extra={"data_dir": str(settings.data_dir),
                                           "workers": settings.workers})
         yield
+        jobs.shutdown()
         pool.shutdown()
 
     api = FastAPI(title="Surfplan", version="0.1.0", description=_DESCRIPTION,
@@ -74,6 +78,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     api.state.solvers = solvers
     api.state.pool = pool
     api.state.metrics = metrics
+    api.state.jobs = jobs
 
     v1_deps: list[Any] = []
     if settings.api_key:
@@ -82,7 +87,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         from fastapi import Security
 
         v1_deps = [Security(APIKeyHeader(name="X-API-Key", auto_error=False))]
-    for router in (maps_router, paths_router, plan_router):
+    for router in (maps_router, paths_router, plan_router, jobs_router):
         api.include_router(router, dependencies=v1_deps)
     api.include_router(ops_router)
     install_error_handlers(api)
@@ -99,16 +104,18 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
 
 def _declare_raw_bodies(api: FastAPI) -> None:
-    """Add :class:`MapCreate` (validated off the event loop, not by FastAPI) to OpenAPI."""
+    """Add :class:`MapCreate` and :class:`JobCreate` (validated off the event loop, not by
+    FastAPI) to OpenAPI."""
 
     def openapi() -> dict[str, Any]:
         if api.openapi_schema is None:
             schema = get_openapi(title=api.title, version=api.version,
                                  description=api.description, routes=api.routes)
-            extra = MapCreate.model_json_schema(ref_template="#/components/schemas/{model}")
             components = schema.setdefault("components", {}).setdefault("schemas", {})
-            components.update(extra.pop("$defs", {}))
-            components["MapCreate"] = extra
+            for model in (MapCreate, JobCreate):
+                extra = model.model_json_schema(ref_template="#/components/schemas/{model}")
+                components.update(extra.pop("$defs", {}))
+                components[model.__name__] = extra
             api.openapi_schema = schema
         return api.openapi_schema
 

@@ -23,12 +23,14 @@ from planner.errors import PlannerError
 __all__ = [
     "STATUS_BY_CODE",
     "BodyTooLarge",
+    "JobNotFound",
     "MapNotFound",
     "ServiceError",
     "StoreUnavailable",
     "Timeout",
     "TooBig",
     "Unauthorized",
+    "error_body",
     "error_response",
     "install_error_handlers",
 ]
@@ -42,6 +44,7 @@ STATUS_BY_CODE: dict[str, int] = {
     "Unreachable": 422,
     "Unauthorized": 401,
     "MapNotFound": 404,
+    "JobNotFound": 404,
     "NotFound": 404,
     "MethodNotAllowed": 405,
     "TooBig": 413,
@@ -73,6 +76,12 @@ class MapNotFound(ServiceError):
     """No stored map has this id (or the stored entry failed its checksum)."""
 
     code = "MapNotFound"
+
+
+class JobNotFound(ServiceError):
+    """No job has this id (never submitted, or finished and forgotten)."""
+
+    code = "JobNotFound"
 
 
 class TooBig(ServiceError):
@@ -121,18 +130,37 @@ def error_response(code: str, message: str, detail: Any = None, *, status: int |
     )
 
 
+def error_body(exc: Exception) -> tuple[int, dict[str, Any]]:
+    """``(status, envelope)`` that the handlers answer for ``exc`` (a job's ``error``)."""
+    if isinstance(exc, PlannerError | ServiceError):
+        status = STATUS_BY_CODE.get(exc.code, 422 if isinstance(exc, PlannerError) else 500)
+        return status, {"code": exc.code, "message": exc.message,
+                        "detail": _jsonable(exc.detail)}
+    if isinstance(exc, RequestValidationError):
+        code, message, items = _validation(exc)
+        return 422, {"code": code, "message": message, "detail": items}
+    log.error("unhandled error in a job", exc_info=exc)
+    return 500, {"code": "InternalError", "message": "internal error; the incident was logged",
+                 "detail": None}
+
+
 def _domain_error(request: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, PlannerError | ServiceError)
-    status = STATUS_BY_CODE.get(exc.code, 422 if isinstance(exc, PlannerError) else 500)
+    status, body = error_body(exc)
     headers = exc.headers if isinstance(exc, ServiceError) else None
     if status >= 500:
         log.warning("%s: %s", exc.code, exc.message)
-    return error_response(exc.code, exc.message, _jsonable(exc.detail), status=status,
+    return error_response(body["code"], body["message"], body["detail"], status=status,
                           headers=headers)
 
 
 def _validation_error(request: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, RequestValidationError)
+    code, message, items = _validation(exc)
+    return error_response(code, message, items, status=422)
+
+
+def _validation(exc: RequestValidationError) -> tuple[str, str, list[dict[str, Any]]]:
     errors = exc.errors()
     items = [_validation_item(e) for e in errors[:_MAX_VALIDATION_ITEMS]]
     first = items[0] if items else {"loc": [], "msg": "invalid request"}
@@ -140,7 +168,7 @@ def _validation_error(request: Request, exc: Exception) -> JSONResponse:
     message = f"{where}: {first['msg']}" if where else str(first["msg"])
     if len(errors) > 1:
         message += f" (and {len(errors) - 1} more)"
-    return error_response("InvalidInput", message, items, status=422)
+    return "InvalidInput", message, items
 
 
 def _validation_item(error: Mapping[str, Any]) -> dict[str, Any]:

@@ -23,10 +23,11 @@ from planner.terrain import (
 )
 from schemas.maps import Bounds, MapCreate, MapMeta
 from service.errors import TooBig
+from service.progress import NO_PROGRESS, Progress
 from service.settings import Settings
 from service.store import MapStore
 
-__all__ = ["build_terrain", "content_id", "create_map", "parse_map_create"]
+__all__ = ["build_terrain", "content_id", "create_map", "parse_map_create", "store_map"]
 
 _ID_SCHEME = b"surfplan-map-v1"
 
@@ -99,15 +100,23 @@ def build_terrain(request: MapCreate) -> TerrainMesh:
                              obstacles=obstacles, max_slope_deg=request.max_slope_deg)
 
 
-def create_map(store: MapStore, settings: Settings, body: bytes) -> tuple[MapMeta, bool]:
+def create_map(store: MapStore, settings: Settings, body: bytes,
+               progress: Progress = NO_PROGRESS) -> tuple[MapMeta, bool]:
     """Parse, mesh and store an upload; ``(metadata, created)``, idempotent by content."""
-    request = parse_map_create(body)
+    return store_map(store, settings, parse_map_create(body), progress)
+
+
+def store_map(store: MapStore, settings: Settings, request: MapCreate,
+              progress: Progress = NO_PROGRESS) -> tuple[MapMeta, bool]:
+    """Mesh and store a parsed upload; ``(metadata, created)``, idempotent by content."""
+    progress.phase("meshing")
     _check_size(request, settings)
     map_id = content_id(request)
     with store.lock(map_id):
         if store.exists(map_id):
             return store.get(map_id), False
         terrain = build_terrain(request)
+        progress.advance(0.9)
         if terrain.n_vertices > settings.max_map_vertices:
             raise TooBig(f"the meshed map has {terrain.n_vertices} vertices; the limit is "
                          f"{settings.max_map_vertices}",

@@ -30,6 +30,7 @@ from schemas.plan import (
     UnassignedReason,
 )
 from service.errors import Timeout, TooBig
+from service.progress import NO_PROGRESS, Progress
 from service.queries import point_error, xy, xyz_list
 from service.settings import Settings
 from service.solvers import SolverCache
@@ -66,7 +67,7 @@ class _Points:
 
 def compute_plan(solvers: SolverCache, request: PlanRequest, *, started: float,
                  geometry_timeout_s: float, pool: WorkerPool,
-                 plan_workers: int = 1) -> PlanResponse:
+                 plan_workers: int = 1, progress: Progress = NO_PROGRESS) -> PlanResponse:
     """Solve ``request``; ``started`` is the ``time.monotonic()`` of its arrival.
 
     The time limit runs from arrival, not counting the preparation of the map's solver
@@ -75,14 +76,18 @@ def compute_plan(solvers: SolverCache, request: PlanRequest, *, started: float,
     pool: OR-Tools holds the GIL for its whole time limit.  It may use
     ``plan_workers`` processes when this plan is the only computation in flight
     and the cores allow (under load a second search would only slow the others).
+    ``progress`` hears of the phases ``preparing``, ``matrix``, ``solving`` and
+    ``geometry``.
     """
+    progress.phase("preparing")
     before = time.monotonic()
     solver = solvers.get(request.map_id)
     pool.warm_processes()
     deadline = started + (time.monotonic() - before) + request.time_limit_ms / 1000.0
+    progress.phase("matrix")
     t0 = time.perf_counter()
     pts = _snap(solver, request)
-    r2t, t2t, t2e = _distances(solver, request, pts, deadline)
+    r2t, t2t, t2e = _distances(solver, request, pts, deadline, progress)
     matrix_ms = (time.perf_counter() - t0) * 1000.0
     remaining = deadline - time.monotonic()
     if remaining <= 0:
@@ -95,6 +100,7 @@ def compute_plan(solvers: SolverCache, request: PlanRequest, *, started: float,
     targets = [Target(id=request.targets[i].id, service_time=request.targets[i].service_time,
                       priority=request.targets[i].priority,
                       skills=frozenset(request.targets[i].skills)) for i in pts.valid]
+    progress.phase("solving", expected_s=remaining)
     t1 = time.perf_counter()
     alone = pool.in_flight <= 1
     workers = max(1, min(plan_workers, usable_cpus())) if alone else 1
@@ -102,9 +108,10 @@ def compute_plan(solvers: SolverCache, request: PlanRequest, *, started: float,
                             objective=request.objective, time_limit_s=remaining, seed=0,
                             workers=workers)
     solve_ms = (time.perf_counter() - t1) * 1000.0
+    progress.phase("geometry")
     t2 = time.perf_counter()
     routes = _routes(solver, request, pts, fleet, r2t, t2t, t2e,
-                     deadline=time.monotonic() + geometry_timeout_s)
+                     deadline=time.monotonic() + geometry_timeout_s, progress=progress)
     geometry_ms = (time.perf_counter() - t2) * 1000.0
     return PlanResponse(
         map_id=request.map_id, objective=request.objective, method=request.method,
@@ -159,7 +166,8 @@ def _locate_robots(solver: SurfaceSolver, request: PlanRequest, which: str,
                           {**detail, "robot": robot, "field": which}) from None
 
 
-def _distances(solver: SurfaceSolver, request: PlanRequest, pts: _Points, deadline: float
+def _distances(solver: SurfaceSolver, request: PlanRequest, pts: _Points, deadline: float,
+               progress: Progress
                ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None]:
     """One matrix from starts + targets to targets + ends, sliced for the fleet solver."""
     n_r, n_t = len(request.robots), len(pts.valid)
@@ -173,7 +181,7 @@ def _distances(solver: SurfaceSolver, request: PlanRequest, pts: _Points, deadli
             # allocation needs ranking-quality distances: the fast effort (true surface
             # paths, usually exact); legs with geometry are then routed exactly
             dist = solver.matrix(sources, destinations, method=request.method,
-                                 deadline=deadline, effort="fast")
+                                 deadline=deadline, effort="fast", progress=progress.advance)
         except SolveTimeout:
             raise Timeout(f"the distance matrix did not finish within the "
                           f"{request.time_limit_ms} ms time limit",
@@ -193,8 +201,11 @@ def _distances(solver: SurfaceSolver, request: PlanRequest, pts: _Points, deadli
 
 def _routes(solver: SurfaceSolver, request: PlanRequest, pts: _Points, fleet: FleetPlan,
             r2t: NDArray[np.float64], t2t: NDArray[np.float64],
-            t2e: NDArray[np.float64] | None, *, deadline: float) -> list[RoutePlan]:
+            t2e: NDArray[np.float64] | None, *, deadline: float,
+            progress: Progress) -> list[RoutePlan]:
     out: list[RoutePlan] = []
+    n_legs = sum(len(p.target_indices) + 1 for p in fleet.routes if p.target_indices)  # at most
+    done = 0
     for r, plan in enumerate(fleet.routes):
         robot = request.robots[r]
         order = list(plan.target_indices)
@@ -212,6 +223,8 @@ def _routes(solver: SurfaceSolver, request: PlanRequest, pts: _Points, fleet: Fl
             for k in range(len(names) - 1):
                 geometry = None
                 if request.geometry:
+                    progress.advance(done / max(n_legs, 1))
+                    done += 1
                     if time.monotonic() > deadline:
                         raise Timeout("building the route geometry took too long",
                                       {"reason": "time_bound", "phase": "geometry"})

@@ -16,6 +16,7 @@ from planner.geodesic import SurfaceSolver
 from schemas.common import LineString
 from schemas.paths import MatrixRequest, MatrixResponse, RouteRequest, RouteResponse
 from service.errors import TooBig
+from service.progress import NO_PROGRESS, Progress
 from service.solvers import SolverCache
 
 __all__ = [
@@ -81,22 +82,27 @@ def check_matrix_size(request: MatrixRequest, max_cells: int) -> None:
 
 
 def compute_matrix(solvers: SolverCache, map_id: str, request: MatrixRequest, *,
-                   deadline: float | None = None) -> MatrixResponse:
+                   deadline: float | None = None,
+                   progress: Progress = NO_PROGRESS) -> MatrixResponse:
     """Surface distances between every source and destination.
 
     ``deadline`` is a ``time.monotonic()`` value after which the matrix stops with
-    :class:`planner.errors.SolveTimeout` (503 ``Timeout``).
+    :class:`planner.errors.SolveTimeout` (503 ``Timeout``).  ``progress`` hears of the
+    phases ``preparing`` (the map's solver) and ``matrix`` (pair by pair).
     """
+    progress.phase("preparing")
     solver = solvers.get(map_id)
+    progress.phase("matrix")
     sources = locate(solver, xy(request.sources), "sources")
     if request.destinations is None:
         destinations = sources
         dist = solver.matrix(sources, method=request.method, deadline=deadline,
-                             effort=request.effort)
+                             effort=request.effort, progress=progress.advance)
     else:
         destinations = locate(solver, xy(request.destinations), "destinations")
         dist = solver.matrix(sources, destinations, method=request.method,
-                             deadline=deadline, effort=request.effort)
+                             deadline=deadline, effort=request.effort,
+                             progress=progress.advance)
     rows = [[float(d) if math.isfinite(d) else None for d in row]
             for row in np.asarray(dist, dtype=np.float64).tolist()]
     return MatrixResponse(distances=rows, sources=xyz_list(sources),

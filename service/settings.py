@@ -70,6 +70,15 @@ class Settings(BaseSettings):
         description="Time bound of an upload, a route or a matrix (queueing "
         "included); for a plan it bounds the geometry phase after the solve.",
     )
+    job_retention_s: float = Field(
+        default=900.0, ge=600.0,
+        description="Seconds a finished job stays readable at /v1/jobs (at least 10 minutes).",
+    )
+    max_jobs: int = Field(
+        default=1000, gt=0,
+        description="Jobs kept at once (running and finished); beyond it a new job answers "
+        "503 Timeout with Retry-After.",
+    )
     solver_cache_size: int = Field(
         default=8, gt=0, description="Prepared map solvers kept in memory."
     )

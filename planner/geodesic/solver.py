@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -299,7 +300,8 @@ class SurfaceSolver:
 
     def matrix(self, sources: ArrayLike, destinations: ArrayLike | None = None, *,
                method: str = "extended", deadline: float | None = None,
-               effort: str = "exact") -> NDArray[np.float64]:
+               effort: str = "exact", progress: Callable[[float], None] | None = None
+               ) -> NDArray[np.float64]:
         """Surface distances from every source to every destination.
 
         Parameters
@@ -314,6 +316,9 @@ class SurfaceSolver:
             seeds, no side flips): a true surface path length, never shorter than
             the geodesic and usually equal to it, several times cheaper; good
             for ranking targets in a plan, whose legs are then routed exactly.
+        progress : callable, optional
+            Called with the fraction of the pairs done before each pair, from the
+            threads that solve them; an exception it raises stops the matrix.
 
         Returns
         -------
@@ -380,13 +385,20 @@ class SurfaceSolver:
                                         pts.xyz[qb], path=False,
                                         ends=(prepared[qa], prepared[qb]))[0]
 
+        done = [0]
+        done_lock = threading.Lock()
+
         def run(chunk: list[tuple[tuple[tuple[int, ...], tuple[int, ...]], tuple[int, int]]]
                 ) -> list[float]:
             values = []
             for _, (qa, qb) in chunk:
                 if deadline is not None and time.monotonic() > deadline:
                     raise SolveTimeout("the distance matrix did not finish within its time bound")
+                if progress is not None:
+                    progress(done[0] / len(pairs))
                 values.append(solve(qa, qb))
+                with done_lock:
+                    done[0] += 1
             return values
 
         n_run = max(1, min(self.threads, len(pairs)))
