@@ -7,10 +7,12 @@ same :class:`~service.workers.WorkerPool`, with the same time bound, and passes 
 serialised as the endpoint serialises it; its ``error`` is the envelope the endpoint
 would answer.
 
-Cancelling a job makes its progress hook raise :class:`JobCancelled` at the next
-report (between two matrix pairs, two legs or two phases) and stops a fleet solve
-running in the solver process.  Jobs live in this process's memory: finished ones are
-kept ``job_retention_s`` (at least 10 minutes), then forgotten.
+Cancelling a job sets the :class:`planner.cancel.CancelToken` the worker pool runs it
+under: the exact-search kernels stop within a fraction of a second, the matrix and leg
+loops at the next pair, and a fleet solve in its solver process is killed with that
+process (:meth:`WorkerPool.in_process`).  Its progress hook raises
+:class:`JobCancelled` at the next report as well.  Jobs live in this process's memory:
+finished ones are kept ``job_retention_s`` (at least 10 minutes), then forgotten.
 """
 
 from __future__ import annotations
@@ -27,7 +29,8 @@ from typing import Any
 from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, ValidationError
 
-from planner.errors import InvalidInput
+from planner import cancel
+from planner.errors import Cancelled, InvalidInput
 from schemas.common import ErrorBody
 from schemas.jobs import JobCreate, JobKind, JobPhase, JobStatus, JobView
 from schemas.maps import MapCreate
@@ -342,14 +345,19 @@ class JobRegistry:
 
     async def _run(self, job: Job, timeout_s: float, work: Callable[[], BaseModel]) -> None:
         def started() -> BaseModel:
-            if job.progress.cancelled:
-                raise JobCancelled("the job was cancelled before it started")
-            job.status = "running"
-            return work()
+            # runs in the worker thread, inside the pool's cancel scope
+            forget = job.progress.on_cancel(cancel.current().cancel)
+            try:
+                if job.progress.cancelled:
+                    raise JobCancelled("the job was cancelled before it started")
+                job.status = "running"
+                return work()
+            finally:
+                forget()
 
         try:
             answer = await self._pool.run(timeout_s, started)
-        except JobCancelled:
+        except (JobCancelled, Cancelled):
             job.status = "cancelled"
         except asyncio.CancelledError:
             job.status = "cancelled"

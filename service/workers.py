@@ -4,12 +4,17 @@ Meshing, solver preparation, routes, matrices and plans run here so the event lo
 keeps answering (``/healthz`` stays fast).  At most ``workers + queue_size``
 computations are admitted; beyond that a request is refused at once with
 503 ``Timeout`` and ``Retry-After``.  A computation that does not finish within its
-time bound answers 503 ``Timeout``; a queued one is cancelled, a running one keeps
-its thread until it returns (Python threads cannot be interrupted).
+time bound answers 503 ``Timeout``; a queued one is cancelled, a running one is told
+to stop through its :class:`planner.cancel.CancelToken` (the exact-search kernels read
+its flag; it is set at the bound, or when the client goes away) and frees its thread
+within a fraction of a second.
 
 Some libraries hold the GIL for a whole call (OR-Tools' routing solve does, for its
 full time limit); :meth:`WorkerPool.in_process` runs such a call in a separate
-process, started on first use and kept, so the event loop is never starved.
+process, started on first use and kept, so the event loop is never starved.  Each
+such call has a process of its own for its duration, so when its cancel token is set
+(a deleted job, the time bound) that process and the helpers it started are killed at
+once and a fresh one takes its place; no other call is disturbed.
 """
 
 from __future__ import annotations
@@ -17,13 +22,20 @@ from __future__ import annotations
 import asyncio
 import multiprocessing
 import os
+import signal
+import sys
 import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures import TimeoutError as FutureTimeout
 from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, ParamSpec, TypeVar
 
+from planner import cancel
+from planner.cancel import CancelToken
 from planner.parallel import exit_with_parent
 from service.errors import Timeout
 
@@ -31,6 +43,16 @@ __all__ = ["WorkerPool"]
 
 P = ParamSpec("P")
 T = TypeVar("T")
+
+_CANCEL_POLL_S = 0.05  # how often a call in a process looks at its cancel token
+
+
+@dataclass(frozen=True)
+class _Slot:
+    """One solver process (a single-process pool) and its pid."""
+
+    executor: ProcessPoolExecutor
+    pid: int
 
 
 class WorkerPool:
@@ -59,7 +81,8 @@ class WorkerPool:
         self._admitted = 0
         self._on_reject = on_reject
         self._on_timeout = on_timeout
-        self._processes: ProcessPoolExecutor | None = None
+        self._idle: list[_Slot] = []  # solver processes waiting for a call
+        self._busy: set[_Slot] = set()
         self._process_lock = threading.Lock()
 
     @property
@@ -87,16 +110,24 @@ class WorkerPool:
                 {"reason": "overloaded", "in_flight": busy},
                 headers={"Retry-After": str(self.retry_after_s)},
             )
+        # the computation runs inside a cancel scope: its kernels stop at the time bound
+        # (or when the caller gives up) instead of running on unseen
+        token = CancelToken(time.monotonic() + timeout_s)
         try:
-            future: Future[T] = self._executor.submit(fn, *args, **kwargs)
+            future: Future[T] = self._executor.submit(_in_scope, token, fn, *args, **kwargs)
         except BaseException:
+            token.close()
             self._release(None)
             raise
         future.add_done_callback(self._release)
+        future.add_done_callback(lambda _: token.close())
         try:
             return await asyncio.wait_for(asyncio.wrap_future(future), timeout_s)
-        except TimeoutError:
+        except (TimeoutError, asyncio.CancelledError):
+            token.cancel()
             future.cancel()
+            if not isinstance(sys.exc_info()[1], TimeoutError):
+                raise
             if self._on_timeout is not None:
                 self._on_timeout()
             raise Timeout(
@@ -119,42 +150,124 @@ class WorkerPool:
                 self._executor = self._new_executor()
 
     def warm_processes(self) -> float:
-        """Start the process pool if it is not running; returns the seconds it took."""
+        """Have a solver process ready for the next call; returns the seconds it took to
+        start one (0 when one was waiting)."""
         began = time.monotonic()
         with self._process_lock:
-            if self._processes is None:
-                ctx = multiprocessing.get_context("spawn")
-                self._processes = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx,
-                                                      initializer=exit_with_parent,
-                                                      initargs=(os.getpid(),))
-                self._processes.submit(_import_fleet).result()
+            if self._idle:
+                return 0.0
+        slot = _new_slot()
+        with self._process_lock:
+            self._idle.append(slot)
         return time.monotonic() - began
 
     def in_process(self, fn: Callable[P, T], /, *args: P.args, **kwargs: P.kwargs) -> T:
-        """Run ``fn`` (picklable, with picklable arguments) in the process pool and wait.
+        """Run ``fn`` (picklable, with picklable arguments) in a solver process and wait.
 
-        Called from a worker thread; the thread waits without holding the GIL.
+        Called from a worker thread; the thread waits without holding the GIL.  When
+        the computation's :func:`planner.cancel.current` token is set meanwhile, the
+        process (and any helper it started) is killed and the token's error raised
+        (:class:`planner.errors.Cancelled` or ``SolveTimeout``).
         """
-        self.warm_processes()
-        assert self._processes is not None
+        token = cancel.current()
+        token.check()
+        slot = self._take_slot()
         try:
-            return self._processes.submit(fn, *args, **kwargs).result()
+            future = slot.executor.submit(fn, *args, **kwargs)
+            while True:
+                try:
+                    result = future.result(timeout=_CANCEL_POLL_S)
+                    break
+                except FutureTimeout:
+                    if token.cancelled:
+                        _kill_tree(slot.pid)
+                        self._drop(slot)
+                        token.check()
         except BrokenProcessPool:
-            with self._process_lock:
-                self._processes = None
+            self._drop(slot)
+            token.check()  # killed because the computation was cancelled
             raise Timeout("the solver process stopped unexpectedly; retry",
                           {"reason": "solver_process"},
                           headers={"Retry-After": str(self.retry_after_s)}) from None
+        except BaseException:
+            self._give_back(slot)
+            raise
+        self._give_back(slot)
+        return result
+
+    def _take_slot(self) -> _Slot:
+        with self._process_lock:
+            slot = self._idle.pop() if self._idle else None
+        if slot is None:
+            slot = _new_slot()
+        with self._process_lock:
+            self._busy.add(slot)
+        return slot
+
+    def _give_back(self, slot: _Slot) -> None:
+        with self._process_lock:
+            if slot in self._busy:
+                self._busy.discard(slot)
+                self._idle.append(slot)
+
+    def _drop(self, slot: _Slot) -> None:
+        with self._process_lock:
+            self._busy.discard(slot)
+        slot.executor.shutdown(wait=False, cancel_futures=True)
 
     def shutdown(self) -> None:
         """Stop accepting work; running computations finish in the background."""
         self._executor.shutdown(wait=False, cancel_futures=True)
         with self._process_lock:
-            if self._processes is not None:
-                self._processes.shutdown(wait=False, cancel_futures=True)
-                self._processes = None
+            slots, self._idle = self._idle, []
+        for slot in slots:
+            slot.executor.shutdown(wait=False, cancel_futures=True)
 
 
-def _import_fleet() -> None:
+def _in_scope(token: CancelToken, fn: Callable[..., T], /, *args: Any, **kwargs: Any) -> T:
+    """Run ``fn`` with ``token`` as the :func:`planner.cancel.current` token."""
+    with cancel.scope(token):
+        return fn(*args, **kwargs)
+
+
+def _new_slot() -> _Slot:
+    """Start a solver process, with the fleet solver loaded."""
+    executor = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=exit_with_parent, initargs=(os.getpid(),))
+    return _Slot(executor, executor.submit(_import_fleet).result())
+
+
+def _import_fleet() -> int:
     """Load the fleet solver in a fresh process (its first plan then starts at once)."""
     import planner.fleet  # noqa: F401
+
+    return os.getpid()
+
+
+def _kill_tree(pid: int) -> None:
+    """SIGKILL process ``pid`` and its descendants (on Linux, found in ``/proc``)."""
+    victims = [pid, *_descendants(pid)]
+    for victim in victims:
+        try:
+            os.kill(victim, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+
+
+def _descendants(pid: int) -> list[int]:
+    parents: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            text = stat.read_text()
+        except OSError:
+            continue
+        # "pid (comm) state ppid ...": comm may hold spaces and parentheses
+        fields = text[text.rfind(")") + 2:].split()
+        parents.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    found: list[int] = []
+    todo = [pid]
+    while todo:
+        for child in parents.get(todo.pop(), []):
+            found.append(child)
+            todo.append(child)
+    return found
