@@ -23,7 +23,16 @@ from service.errors import install_error_handlers
 from service.jobs import JobRegistry
 from service.metrics import Metrics
 from service.middleware import GuardMiddleware, ObserveMiddleware
-from service.routes import jobs_router, maps_router, ops_router, paths_router, plan_router
+from service.pictures import HillshadeCache
+from service.routes import (
+    jobs_router,
+    maps_router,
+    ops_router,
+    paths_router,
+    pictures_router,
+    plan_router,
+    viewer_router,
+)
 from service.settings import Settings
 from service.solvers import SolverCache
 from service.store import MapStore
@@ -79,6 +88,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     api.state.pool = pool
     api.state.metrics = metrics
     api.state.jobs = jobs
+    api.state.hillshades = HillshadeCache(store)
 
     v1_deps: list[Any] = []
     if settings.api_key:
@@ -87,9 +97,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         from fastapi import Security
 
         v1_deps = [Security(APIKeyHeader(name="X-API-Key", auto_error=False))]
-    for router in (maps_router, paths_router, plan_router, jobs_router):
+    for router in (maps_router, paths_router, plan_router, jobs_router, pictures_router):
         api.include_router(router, dependencies=v1_deps)
     api.include_router(ops_router)
+    api.include_router(viewer_router)
     install_error_handlers(api)
 
     api.add_middleware(GuardMiddleware, router=api.router, max_body_bytes=settings.max_body_bytes,

@@ -14,6 +14,7 @@ from planner.terrain.mesh import (
     terrain_from_mesh,
     terrain_from_points,
 )
+from planner.terrain.shade import hillshade
 from planner.terrain.topology import MeshTopology, build_topology
 from planner.terrain.validation import (
     check_grid,
@@ -36,6 +37,7 @@ __all__ = [
     "check_query_points",
     "face_slopes_deg",
     "grid_faces",
+    "hillshade",
     "terrain_from_heightmap",
     "terrain_from_mesh",
     "terrain_from_points",

@@ -4,6 +4,9 @@ from service.routes.jobs import router as jobs_router
 from service.routes.maps import router as maps_router
 from service.routes.ops import router as ops_router
 from service.routes.paths import router as paths_router
+from service.routes.pictures import router as pictures_router
+from service.routes.pictures import viewer_router
 from service.routes.plan import router as plan_router
 
-__all__ = ["jobs_router", "maps_router", "ops_router", "paths_router", "plan_router"]
+__all__ = ["jobs_router", "maps_router", "ops_router", "paths_router", "pictures_router",
+           "plan_router", "viewer_router"]
