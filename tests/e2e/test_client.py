@@ -1,0 +1,120 @@
+"""The ``surfplan`` command-line client against a real ``surfplan serve``."""
+
+from __future__ import annotations
+
+import json
+import re
+import signal
+import subprocess
+import time
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+import pytest
+from server_process import console_script
+
+Server = Any  # the ``server`` fixture's class lives in conftest.py
+
+ROBOTS = [{"id": "r1", "start": [1, 1]}, {"id": "r2", "start": [18, 18]}]
+TARGETS = [{"id": "t1", "location": [3, 16]}, {"id": "t2", "location": [16, 3]},
+           {"id": "in-rock", "location": [9.5, 9.5]}]
+
+
+def surfplan(*args: str, url: str, timeout_s: float = 120.0) -> subprocess.CompletedProcess:
+    return subprocess.run([console_script(), *args, "--url", url], capture_output=True,
+                          text=True, timeout=timeout_s, check=False)
+
+
+def without_timings(plan: dict[str, Any]) -> dict[str, Any]:
+    return {**plan, "summary": {k: v for k, v in plan["summary"].items() if k != "timings_ms"}}
+
+
+def test_plan_and_matrix_commands_print_the_answers(server: Server, terrain: dict,
+                                                    tmp_path: Path) -> None:
+    with server.client() as c:
+        map_id = c.post("/v1/maps", json=terrain).json()["map_id"]
+        plan = {"map_id": map_id, "robots": ROBOTS, "targets": TARGETS, "time_limit_ms": 1500}
+        (tmp_path / "plan.json").write_text(json.dumps(plan))
+        done = surfplan("plan", str(tmp_path / "plan.json"), url=server.url)
+        assert done.returncode == 0, done.stderr
+        answer = json.loads(done.stdout)
+        assert without_timings(answer) == without_timings(c.post("/v1/plan", json=plan).json())
+        assert "100%" in done.stderr  # the bar reached its end
+
+        matrix = {"sources": [[1, 1], [2, 15]], "destinations": [[17, 3], [15, 16]]}
+        (tmp_path / "matrix.json").write_text(json.dumps(matrix))
+        done = surfplan("matrix", str(tmp_path / "matrix.json"), "--map-id", map_id, "--quiet",
+                        url=server.url)
+        assert done.returncode == 0, done.stderr
+        assert json.loads(done.stdout) == c.post(f"/v1/maps/{map_id}/matrix", json=matrix).json()
+
+        bad = {**plan, "robots": [{"id": "r1", "start": [-5, 1]}]}
+        (tmp_path / "bad.json").write_text(json.dumps(bad))
+        failed = surfplan("plan", str(tmp_path / "bad.json"), "--quiet", url=server.url)
+        assert failed.returncode == 1 and failed.stdout == ""
+        assert json.loads(failed.stderr.strip().splitlines()[-1])["code"] == "OutsideMap"
+
+
+def test_ctrl_c_cancels_the_job(server: Server, terrain: dict, tmp_path: Path) -> None:
+    rng = np.random.default_rng(4)
+    targets = [{"id": f"t{k}", "location": p}
+               for k, p in enumerate(rng.uniform(0.5, 7.5, (150, 2)).round(3).tolist())]
+    with server.client() as c:
+        map_id = c.post("/v1/maps", json=terrain).json()["map_id"]
+    plan = {"map_id": map_id, "robots": ROBOTS, "targets": targets, "method": "dijkstra",
+            "time_limit_ms": 30000, "geometry": False}
+    (tmp_path / "long.json").write_text(json.dumps(plan))
+    proc = subprocess.Popen([console_script(), "plan", str(tmp_path / "long.json"),
+                             "--url", server.url], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(2.0)  # the job is submitted and followed
+        assert proc.poll() is None
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err
+    assert out == ""
+    job_id = re.search(r"job (j_[0-9a-f]{16}) cancelled", err)
+    assert job_id is not None, err
+    with server.client() as c:
+        assert c.get(f"/v1/jobs/{job_id.group(1)}").json()["status"] == "cancelled"
+
+
+def _ply(vertices: np.ndarray, faces: np.ndarray) -> str:
+    head = ["ply", "format ascii 1.0", f"element vertex {len(vertices)}",
+            "property float64 x", "property float64 y", "property float64 z",
+            f"element face {len(faces)}", "property list uchar int vertex_indices",
+            "end_header"]
+    rows = [" ".join(repr(float(v)) for v in row) for row in vertices]
+    rows += ["3 " + " ".join(str(int(i)) for i in face) for face in faces]
+    return "\n".join(head + rows) + "\n"
+
+
+def test_import_command_uploads_a_terrain_file(server: Server, tmp_path: Path) -> None:
+    if "/v1/maps/import" not in httpx.get(server.url + "/openapi.json").json()["paths"]:
+        # POST /v1/maps/import comes with the terrain-file work; until it is merged
+        # the command can only report the service's 404, which is checked here
+        done = surfplan("import", str(tmp_path / "x.ply"), url=server.url)
+        assert done.returncode == 2 and "x.ply" in done.stderr  # no such file
+        (tmp_path / "x.ply").write_text("ply\n")
+        done = surfplan("import", str(tmp_path / "x.ply"), "--quiet", url=server.url)
+        assert done.returncode == 1
+        code = json.loads(done.stderr.strip().splitlines()[-1])["code"]
+        assert code in ("NotFound", "MethodNotAllowed")  # the path matches GET /v1/maps/{id}
+        pytest.skip("this build has no POST /v1/maps/import")
+    xs, ys = np.meshgrid(np.arange(6.0), np.arange(5.0))
+    vertices = np.column_stack([xs.ravel(), ys.ravel(), 0.1 * np.sin(xs.ravel())])
+    faces = np.array([[r * 6 + c, r * 6 + c + 1, (r + 1) * 6 + c + 1] for r in range(4)
+                      for c in range(5)] + [[r * 6 + c, (r + 1) * 6 + c + 1, (r + 1) * 6 + c]
+                                            for r in range(4) for c in range(5)])
+    (tmp_path / "hill.ply").write_text(_ply(vertices, faces))
+    done = surfplan("import", str(tmp_path / "hill.ply"), "--name", "hill", url=server.url)
+    assert done.returncode == 0, done.stderr
+    meta = json.loads(done.stdout)
+    assert (meta["name"], meta["vertices"], meta["faces"]) == ("hill", 30, 40)
+    assert httpx.get(f"{server.url}/v1/maps/{meta['map_id']}").json() == meta
