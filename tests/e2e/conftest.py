@@ -19,6 +19,18 @@ def server(tmp_path: Path) -> Iterator[Server]:
         srv.kill()
 
 
+@pytest.fixture(scope="module")
+def module_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+    """One server shared by the tests of a module (for tests that leave no state behind
+    that another could trip on)."""
+    root = tmp_path_factory.mktemp("server")
+    srv = Server(root / "data", root)
+    srv.start()
+    yield srv
+    if srv.proc is not None and srv.proc.poll() is None:
+        srv.kill()
+
+
 def heightmap(size: int, *, seed: int = 0) -> list[list[float]]:
     """A smooth terrain of ``size x size`` heights."""
     x = np.arange(size, dtype=float)

@@ -25,12 +25,8 @@ TIMEOUT_MS = 60_000
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
-    root = tmp_path_factory.mktemp("browser")
-    srv = Server(root / "data", root)
-    srv.start()
-    yield srv
-    srv.kill()
+def server(module_server: Server) -> Server:
+    return module_server
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +41,7 @@ def browser() -> Iterator[Any]:
 @pytest.fixture
 def page(browser: Any, server: Server) -> Iterator[Any]:
     """A fresh page whose every request URL is logged in ``page.requests``."""
-    context = browser.new_context(viewport={"width": 1280, "height": 860})
+    context = browser.new_context(viewport={"width": 900, "height": 640})
     page = context.new_page()
     page.set_default_timeout(TIMEOUT_MS)
     requests: list[str] = []

@@ -17,6 +17,11 @@ from server_process import console_script
 
 Server = Any  # the ``server`` fixture's class lives in conftest.py
 
+
+@pytest.fixture(scope="module")
+def server(module_server: Server) -> Server:
+    return module_server
+
 ROBOTS = [{"id": "r1", "start": [1, 1]}, {"id": "r2", "start": [18, 18]}]
 TARGETS = [{"id": "t1", "location": [3, 16]}, {"id": "t2", "location": [16, 3]},
            {"id": "in-rock", "location": [9.5, 9.5]}]

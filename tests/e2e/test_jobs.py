@@ -13,8 +13,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 
 Server = Any  # the ``server`` fixture's class lives in conftest.py
+
+
+@pytest.fixture(scope="module")
+def server(module_server: Server) -> Server:
+    return module_server
 
 _TICK = os.sysconf("SC_CLK_TCK")
 _IDLE_SHARE = 0.25  # CPU seconds allowed in the measured second (the requirement is ~0)

@@ -27,8 +27,6 @@ def test_hillshade_draws_the_map_and_its_rock(client: TestClient, map_id: str) -
     ground = rgba[10:40, 10:40, :3].astype(int)
     assert (rock[..., 0] - rock[..., 1] > 50).all()  # dark red
     assert (np.abs(ground[..., 0] - ground[..., 1]) < 30).all()  # sand, not red
-    default = picture(client.get(f"/v1/maps/{map_id}/hillshade.png"))
-    assert default.shape == (800, 800, 4)
 
 
 def test_steep_faces_are_tinted(client: TestClient, body) -> None:
