@@ -298,6 +298,8 @@ class JobRegistry:
             return job
         job.progress.cancel()
         if job.task is not None:
+            if job.status == "queued":
+                job.task.cancel()  # takes it off the pool's queue
             await asyncio.wait([job.task], timeout=wait_s)
         return job
 
@@ -362,7 +364,9 @@ class JobRegistry:
         except asyncio.CancelledError:
             job.status = "cancelled"
             job.finished = time.time()
-            raise
+            if not job.progress.cancelled:
+                raise  # the loop is closing, not a DELETE
+            return
         except Exception as exc:
             if job.progress.cancelled:
                 job.status = "cancelled"  # the work stopped with another error on its way out

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 from typing import Any
 
 from fastapi import APIRouter, Request, Response, status
@@ -9,7 +10,7 @@ from fastapi import APIRouter, Request, Response, status
 from schemas.common import ErrorBody
 from schemas.jobs import JobView
 from service import jobs
-from service.deps import JobsDep, PoolDep, SettingsDep
+from service.deps import JobsDep, SettingsDep
 from service.routes._docs import errors
 
 __all__ = ["router"]
@@ -31,10 +32,12 @@ _JOB_NOT_FOUND: dict[int | str, dict[str, Any]] = {
 @router.post("", response_model=JobView, status_code=status.HTTP_202_ACCEPTED,
              openapi_extra=_JOB_CREATE_BODY, responses=errors(401, 413, 422, 503))
 async def create_job(request: Request, response: Response, registry: JobsDep,
-                     settings: SettingsDep, pool: PoolDep) -> JobView:
+                     settings: SettingsDep) -> JobView:
     """Start a plan, a matrix or a map upload in the background; follow it at `Location`."""
     body = await request.body()
-    spec = await pool.run(settings.compute_timeout_s, jobs.parse_job, body, settings)
+    # validated beside the event loop but not on the pool: a job is accepted (or refused)
+    # at once even while every worker is busy
+    spec = await asyncio.to_thread(jobs.parse_job, body, settings)
     job = registry.submit(spec)
     response.headers["Location"] = f"/v1/jobs/{job.job_id}"
     return job.view()

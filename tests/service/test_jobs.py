@@ -153,3 +153,30 @@ def test_progress_never_decreases_and_cancel_stops_reports() -> None:
     assert stopped == [True]
     with pytest.raises(Exception, match="cancelled"):
         progress.advance(0.9)
+
+
+def test_cancelled_jobs_stop_running_and_queued(make_app, body) -> None:
+    """With one worker: a long matrix job runs, a second job waits; both cancel, and the
+    worker is free for the next request."""
+    import numpy as np
+
+    with TestClient(make_app(workers=1, queue_size=4)) as c:
+        rough = np.round(np.random.default_rng(3).uniform(0.0, 3.0, (97, 97)), 1).tolist()
+        mid = c.post("/v1/maps", json={"name": "rough", "heightmap": {"z": rough,
+                                                                     "spacing": 1.0}}).json()
+        points = np.random.default_rng(5).uniform(1.0, 95.0, (60, 2)).round(3).tolist()
+        long = submit(c, "matrix", {"sources": points}, map_id=mid["map_id"])
+        for _ in range(3000):
+            if c.get(f"/v1/jobs/{long['job_id']}").json()["phase"] == "matrix":
+                break
+            time.sleep(0.01)
+        waiting = submit(c, "matrix", MATRIX, map_id=mid["map_id"])
+        assert c.get(f"/v1/jobs/{waiting['job_id']}").json()["status"] == "queued"
+        gone = c.delete(f"/v1/jobs/{waiting['job_id']}").json()
+        assert (gone["status"], gone["phase"], gone["result"]) == ("cancelled", None, None)
+        stopped = c.delete(f"/v1/jobs/{long['job_id']}").json()
+        assert (stopped["status"], stopped["phase"]) == ("cancelled", "matrix")
+        route = c.post(f"/v1/maps/{mid['map_id']}/route", json={"from": [2, 2], "to": [6, 5]})
+        assert route.status_code == 200, route.text
+        assert c.delete(f"/v1/jobs/{long['job_id']}").json() == c.get(
+            f"/v1/jobs/{long['job_id']}").json()  # a finished job stays as it is
