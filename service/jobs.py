@@ -339,7 +339,6 @@ class JobRegistry:
 
         def plan() -> BaseModel:
             return planning.compute_plan(self._solvers, request, started=started,
-                                         geometry_timeout_s=settings.compute_timeout_s,
                                          pool=self._pool, plan_workers=settings.plan_workers,
                                          progress=progress)
 
