@@ -39,6 +39,7 @@ from schemas.plan import (
     UnassignedReason,
 )
 from service.errors import Timeout, TooBig
+from service.progress import NO_PROGRESS, Progress
 from service.queries import point_error, xy, xyz_list
 from service.settings import Settings
 from service.solvers import SolverCache
@@ -81,7 +82,8 @@ class _Points:
 
 
 def compute_plan(solvers: SolverCache, request: PlanRequest, *, started: float,
-                 pool: WorkerPool, plan_workers: int = 1) -> PlanResponse:
+                 pool: WorkerPool, plan_workers: int = 1,
+                 progress: Progress = NO_PROGRESS) -> PlanResponse:
     """Solve ``request``; ``started`` is the ``time.monotonic()`` of its arrival.
 
     The time limit runs from arrival, not counting the preparation of the map's solver
@@ -90,12 +92,16 @@ def compute_plan(solvers: SolverCache, request: PlanRequest, *, started: float,
     pool: OR-Tools holds the GIL for its whole time limit.  It may use
     ``plan_workers`` processes when this plan is the only computation in flight
     and the cores allow (under load a second search would only slow the others).
+    ``progress`` hears of the phases ``preparing``, ``matrix``, ``solving`` and
+    ``geometry``.
     """
+    progress.phase("preparing")
     before = time.monotonic()
     solver = solvers.get(request.map_id)
     pool.warm_processes()
     limit_s = request.time_limit_ms / 1000.0
     deadline = started + (time.monotonic() - before) + limit_s
+    progress.phase("matrix")
     t0 = time.perf_counter()
     pts = _snap(solver, request)
     r2t, t2t, t2e, exact = _distances(solver, request, pts, deadline)
@@ -111,6 +117,7 @@ def compute_plan(solvers: SolverCache, request: PlanRequest, *, started: float,
     targets = [Target(id=request.targets[i].id, service_time=request.targets[i].service_time,
                       priority=request.targets[i].priority,
                       skills=frozenset(request.targets[i].skills)) for i in pts.valid]
+    progress.phase("solving", expected_s=remaining)
     t1 = time.perf_counter()
     alone = pool.in_flight <= 1
     workers = max(1, min(plan_workers, usable_cpus())) if alone else 1
@@ -118,9 +125,11 @@ def compute_plan(solvers: SolverCache, request: PlanRequest, *, started: float,
                             objective=request.objective, time_limit_s=remaining, seed=0,
                             workers=workers)
     solve_ms = (time.perf_counter() - t1) * 1000.0
+    progress.phase("geometry")
     t2 = time.perf_counter()
     routes = _routes(solver, request, pts, fleet, r2t, t2t, t2e, exact,
-                     deadline=max(deadline, time.monotonic()) + _LEG_SLACK * limit_s)
+                     deadline=max(deadline, time.monotonic()) + _LEG_SLACK * limit_s,
+                     progress=progress)
     geometry_ms = (time.perf_counter() - t2) * 1000.0
     return PlanResponse(
         map_id=request.map_id, objective=request.objective, method=request.method,
@@ -213,7 +222,7 @@ def _distances(solver: SurfaceSolver, request: PlanRequest, pts: _Points, deadli
 def _routes(solver: SurfaceSolver, request: PlanRequest, pts: _Points, fleet: FleetPlan,
             r2t: NDArray[np.float64], t2t: NDArray[np.float64],
             t2e: NDArray[np.float64] | None, exact: NDArray[np.bool_], *,
-            deadline: float) -> list[RoutePlan]:
+            deadline: float, progress: Progress = NO_PROGRESS) -> list[RoutePlan]:
     """Every route's legs with exact distances (and geometry when asked).
 
     ``exact`` is :func:`_distances`' mask over the points (starts, targets, ends): a
@@ -249,11 +258,14 @@ def _routes(solver: SurfaceSolver, request: PlanRequest, pts: _Points, fleet: Fl
         hops = [(r, k) for r, (_, points, _, _) in enumerate(plans)
                 for k in range(len(points) - 1)]
         token = cancel.current().child(deadline)
+        routed = itertools.count(1)
 
         def route(leg: tuple[int, int]) -> SurfacePath:
             r, k = leg
             with cancel.scope(token):
-                return solver.route(plans[r][1][k], plans[r][1][k + 1], method=request.method)
+                path = solver.route(plans[r][1][k], plans[r][1][k + 1], method=request.method)
+            progress.advance(next(routed) / max(len(hops), 1))
+            return path
 
         try:
             # the searches release the GIL: the legs are routed side by side

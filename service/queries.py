@@ -17,6 +17,7 @@ from planner.terrain import Profile
 from schemas.common import LineString, RobotProfile
 from schemas.paths import MatrixRequest, MatrixResponse, RouteRequest, RouteResponse
 from service.errors import TooBig
+from service.progress import NO_PROGRESS, Progress
 from service.solvers import SolverCache
 
 __all__ = [
@@ -107,26 +108,31 @@ def check_matrix_size(request: MatrixRequest, max_cells: int) -> None:
 
 
 def compute_matrix(solvers: SolverCache, map_id: str, request: MatrixRequest, *,
-                   deadline: float | None = None) -> MatrixResponse:
+                   deadline: float | None = None,
+                   progress: Progress = NO_PROGRESS) -> MatrixResponse:
     """Surface distances between every source and destination (on the request profile's
     surface, if any).
 
     ``deadline`` is a ``time.monotonic()`` value after which the matrix stops with
-    :class:`planner.errors.SolveTimeout` (503 ``Timeout``).
+    :class:`planner.errors.SolveTimeout` (503 ``Timeout``).  ``progress`` hears of the
+    phases ``preparing`` (the map's solver) and ``matrix`` (pair by pair).
     """
+    progress.phase("preparing")
     profile = profile_of(request.profile)
     solver = solvers.get(map_id, profile)
     own = None if profile is None else (lambda: solvers.get(map_id))
+    progress.phase("matrix")
     sources = locate(solver, xy(request.sources), "sources", map_solver=own)
     if request.destinations is None:
         destinations = sources
         dist = solver.matrix(sources, method=request.method, deadline=deadline,
-                             effort=request.effort)
+                             effort=request.effort, progress=progress.advance)
     else:
         destinations = locate(solver, xy(request.destinations), "destinations",
                               map_solver=own)
         dist = solver.matrix(sources, destinations, method=request.method,
-                             deadline=deadline, effort=request.effort)
+                             deadline=deadline, effort=request.effort,
+                             progress=progress.advance)
     rows = [[float(d) if math.isfinite(d) else None for d in row]
             for row in np.asarray(dist, dtype=np.float64).tolist()]
     return MatrixResponse(distances=rows, sources=xyz_list(sources),

@@ -71,6 +71,15 @@ class Settings(BaseSettings):
         "included); for a plan it is added to `time_limit_ms` as the request's bound "
         "(a cold map's preparation may need it).",
     )
+    job_retention_s: float = Field(
+        default=900.0, ge=600.0,
+        description="Seconds a finished job stays readable at /v1/jobs (at least 10 minutes).",
+    )
+    max_jobs: int = Field(
+        default=1000, gt=0,
+        description="Jobs kept at once (running and finished); beyond it a new job answers "
+        "503 Timeout with Retry-After.",
+    )
     solver_cache_size: int = Field(
         default=8, gt=0, description="Prepared map solvers kept in memory."
     )

@@ -26,7 +26,7 @@ from planner.geodesic.exact import exact_search
 if TYPE_CHECKING:
     from planner.geodesic.solver import SurfaceSolver, _End, _Snapped
 
-__all__ = ["edge_bounds", "exact_matrix", "exact_pairs", "fast_pairs", "fill_unjoined",
+__all__ = ["Ticker", "edge_bounds", "exact_matrix", "exact_pairs", "fast_pairs", "fill_unjoined",
            "run_tasks"]
 
 _EDGE_REACH = 1.3  # an edge search's bound, in chords to its point's farthest neighbour
@@ -36,8 +36,25 @@ _Task = TypeVar("_Task")
 _Result = TypeVar("_Result")
 
 
+class Ticker:
+    """Counts a matrix's finished searches and reports their share to ``progress``."""
+
+    def __init__(self, progress: Callable[[float], None] | None) -> None:
+        self.progress = progress
+        self.total = 0
+        self.done = 0
+        self._lock = threading.Lock()
+
+    def __call__(self) -> None:
+        with self._lock:
+            self.done += 1
+            share = min(self.done / max(self.total, 1), 1.0)
+        if self.progress is not None:
+            self.progress(share)
+
+
 def exact_matrix(solver: SurfaceSolver, pts: _Snapped, want: NDArray[np.bool_],
-                 token: CancelToken) -> NDArray[np.float64]:
+                 token: CancelToken, tick: Ticker | None = None) -> NDArray[np.float64]:
     """Exact distances of the wanted pairs ``i < j``, by rows and pairs (see matrix)."""
     n = len(pts.face)
     full = np.full((n, n), np.inf)
@@ -56,15 +73,20 @@ def exact_matrix(solver: SurfaceSolver, pts: _Snapped, want: NDArray[np.bool_],
             rows.append((int(u), targets))
             todo[u, :] = False
             todo[:, u] = False
+    if tick is not None:
+        tick.total = len(rows) + int(np.triu(todo, 1).sum())
     answers = run_tasks(solver.threads, rows,
-                        lambda row: _exact_row(solver, pts, ends, row[0], row[1], token), token)
+                        lambda row: _exact_row(solver, pts, ends, row[0], row[1], token), token,
+                        on_done=tick)
     for (u, targets), values in zip(rows, answers, strict=True):
         if values is None:  # past the window cap: the row's pairs one by one
             todo[u, targets] = todo[targets, u] = True
         else:
             full[u, targets] = full[targets, u] = values
     pairs = np.argwhere(np.triu(todo, 1))
-    values = exact_pairs(solver, pts, ends, pairs, token)
+    if tick is not None:
+        tick.total = tick.done + len(pairs)
+    values = exact_pairs(solver, pts, ends, pairs, token, on_done=tick)
     full[pairs[:, 0], pairs[:, 1]] = full[pairs[:, 1], pairs[:, 0]] = values
     return full
 
@@ -96,7 +118,8 @@ def _exact_row(solver: SurfaceSolver, pts: _Snapped, ends: list[_End], u: int,
 
 
 def exact_pairs(solver: SurfaceSolver, pts: _Snapped, ends: list[_End], pairs: NDArray[np.int64],
-                token: CancelToken, *, partial: bool = False) -> NDArray[np.float64]:
+                token: CancelToken, *, partial: bool = False,
+                on_done: Callable[[], None] | None = None) -> NDArray[np.float64]:
     """Exact distance of each pair of points (one A* search each, from its better end).
 
     With ``partial``, a set ``token`` ends the work early and the pairs not
@@ -118,7 +141,7 @@ def exact_pairs(solver: SurfaceSolver, pts: _Snapped, ends: list[_End], pairs: N
     if not partial:  # farthest first: a pair's cost grows with its length squared
         span = np.linalg.norm(pts.xyz[a] - pts.xyz[b], axis=1)
         order = np.argsort(-span, kind="stable").tolist()
-    values = run_tasks(solver.threads, order, solve, token, partial=partial)
+    values = run_tasks(solver.threads, order, solve, token, partial=partial, on_done=on_done)
     out = np.full(len(pairs), np.nan)
     for k, value in zip(order, values, strict=True):
         if value is not None:
@@ -127,7 +150,7 @@ def exact_pairs(solver: SurfaceSolver, pts: _Snapped, ends: list[_End], pairs: N
 
 
 def fast_pairs(solver: SurfaceSolver, pts: _Snapped, pairs: NDArray[np.int64],
-               token: CancelToken) -> NDArray[np.float64]:
+               token: CancelToken, tick: Ticker | None = None) -> NDArray[np.float64]:
     """``effort="fast"``: the refined Steiner seeds of each pair (a true path length)."""
     n = len(pts.face)
     full = np.full((n, n), np.inf)
@@ -139,14 +162,17 @@ def fast_pairs(solver: SurfaceSolver, pts: _Snapped, pairs: NDArray[np.int64],
                                            int(pairs[k, 1]), full=False)
         return np.inf if route is None else route.length
 
-    values = run_tasks(solver.threads, list(range(len(pairs))), solve, token)
+    if tick is not None:
+        tick.total = len(pairs)
+    values = run_tasks(solver.threads, list(range(len(pairs))), solve, token, on_done=tick)
     for (i, j), value in zip(pairs.tolist(), values, strict=True):
         full[i, j] = full[j, i] = value
     return full
 
 
 def run_tasks(threads: int, tasks: list[_Task], solve: Callable[[_Task], _Result],
-              token: CancelToken, *, partial: bool = False) -> list[_Result | None]:
+              token: CancelToken, *, partial: bool = False,
+              on_done: Callable[[], None] | None = None) -> list[_Result | None]:
     """``solve`` each task on ``threads`` threads, in the order given.
 
     The kernels release the GIL, so tasks run side by side, taken from a shared
@@ -174,6 +200,8 @@ def run_tasks(threads: int, tasks: list[_Task], solve: Callable[[_Task], _Result
                 if not partial:
                     raise
                 return
+            if on_done is not None:
+                on_done()
 
     n_run = max(1, min(threads, len(tasks)))
     if n_run == 1:

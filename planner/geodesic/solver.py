@@ -26,7 +26,7 @@ follows Chen and Han (1990) with the filter of Xin and Wang (2009).
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
@@ -396,7 +396,8 @@ class SurfaceSolver:
 
     def matrix(self, sources: ArrayLike, destinations: ArrayLike | None = None, *,
                method: str = "extended", deadline: float | None = None,
-               effort: str = "exact") -> NDArray[np.float64]:
+               effort: str = "exact", progress: Callable[[float], None] | None = None
+               ) -> NDArray[np.float64]:
         """Surface distances from every source to every destination.
 
         Parameters
@@ -411,6 +412,9 @@ class SurfaceSolver:
             ``"fast"`` refines only the two Steiner seeds of each pair (no via
             seeds, no side flips): a true surface path length, never shorter than
             the geodesic and usually equal to it, several times cheaper.
+        progress : callable, optional
+            Called with the share of the searches done after each one, from the
+            threads that run them; an exception it raises stops the matrix.
 
         Returns
         -------
@@ -449,10 +453,11 @@ class SurfaceSolver:
         want = np.triu(want | want.T, 1)  # each unordered distinct pair once
         token = cancel.current().child(deadline)
         try:
+            tick = matrix.Ticker(progress)
             if effort == "fast":
-                full = matrix.fast_pairs(self, pts, np.argwhere(want), token)
+                full = matrix.fast_pairs(self, pts, np.argwhere(want), token, tick)
             else:
-                full = matrix.exact_matrix(self, pts, want, token)
+                full = matrix.exact_matrix(self, pts, want, token, tick)
         finally:
             token.close()
         np.fill_diagonal(full, 0.0)

@@ -16,6 +16,7 @@ from planner.terrain.mesh import (
     terrain_from_points,
 )
 from planner.terrain.profile import Profile, profile_surface
+from planner.terrain.shade import hillshade
 from planner.terrain.topology import MeshTopology, build_topology
 from planner.terrain.validation import (
     check_grid,
@@ -39,6 +40,7 @@ __all__ = [
     "check_query_points",
     "face_slopes_deg",
     "grid_faces",
+    "hillshade",
     "profile_surface",
     "terrain_from_heightmap",
     "terrain_from_mesh",
