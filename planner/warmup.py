@@ -2,14 +2,46 @@
 
 numba caches the compiled kernels on disk (``cache=True``); a fresh install or
 checkout compiles them on the first call.  ``python -m planner.warmup`` (or
-:func:`warmup`) does that call on a tiny terrain.
+:func:`warmup`) does that call on a tiny terrain; ``--parent PID`` makes the process
+exit when process PID is gone (the service compiles in such a child process).
 """
 
 from __future__ import annotations
 
+import hashlib
 import time
+from typing import Any
 
-__all__ = ["warmup"]
+__all__ = ["kernels_cached", "warmup"]
+
+
+def kernels_cached() -> bool:
+    """Whether numba's on-disk cache holds every path kernel, compiled for this machine.
+
+    Then :func:`warmup` only loads them (seconds); otherwise it compiles them (one to
+    two minutes on two cores, holding the GIL for long stretches).  Reads numba's
+    cache index (an internal of numba): any doubt answers ``False``.
+    """
+    try:
+        from numba.core.registry import CPUDispatcher
+
+        from planner.geodesic import channel, exact
+
+        for module in (exact, channel):
+            for kernel in vars(module).values():
+                if not isinstance(kernel, CPUDispatcher) or kernel.__module__ != module.__name__:
+                    continue
+                if kernel.targetoptions.get("inline") == "always":
+                    continue  # compiled into its callers only
+                internals: Any = kernel  # numba's cache and codegen are not typed
+                magic = internals.targetctx.codegen().magic_tuple()
+                code = hashlib.sha256(kernel.py_func.__code__.co_code).hexdigest()
+                index = internals._cache._cache_file._load_index()
+                if not any(key[1] == magic and key[2][0] == code for key in index):
+                    return False
+        return True
+    except Exception:
+        return False
 
 
 def warmup() -> float:
@@ -32,5 +64,20 @@ def warmup() -> float:
     return time.perf_counter() - began
 
 
-if __name__ == "__main__":
+def _main(argv: list[str]) -> None:
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m planner.warmup")
+    parser.add_argument("--parent", type=int, help="exit when this process is gone")
+    args = parser.parse_args(argv)
+    if args.parent is not None:
+        from planner.parallel import exit_with_parent
+
+        exit_with_parent(args.parent)
     print(f"planner kernels ready in {warmup():.1f} s")
+
+
+if __name__ == "__main__":
+    import sys
+
+    _main(sys.argv[1:])

@@ -16,9 +16,11 @@ from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.openapi.utils import get_openapi
 from fastapi.security import APIKeyHeader
+from fastapi_offline import FastAPIOffline
 
 from schemas.maps import MapCreate
 from service.errors import install_error_handlers
+from service.kernels import KernelGate
 from service.metrics import Metrics
 from service.middleware import GuardMiddleware, ObserveMiddleware
 from service.routes import maps_router, ops_router, paths_router, plan_router
@@ -53,26 +55,36 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     store = MapStore(settings.data_dir, on_corrupt=lambda _id: metrics.corrupt.inc())
     store.open()
     solvers = SolverCache(store, settings.solver_cache_size, metrics)
+    kernels = KernelGate()
     pool = WorkerPool(settings.workers, settings.queue_size,
                       retry_after_s=settings.retry_after_s,
-                      on_reject=metrics.rejected.inc, on_timeout=metrics.timeouts.inc)
+                      on_reject=metrics.rejected.inc, on_timeout=metrics.timeouts.inc,
+                      kernels=kernels)
     metrics.bind(maps=store.count, cached_solvers=lambda: len(solvers),
                  cached_bytes=lambda: solvers.nbytes, in_flight=lambda: pool.in_flight)
 
     @asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:
         pool.start()
-        log.info("surfplan ready", extra={"data_dir": str(settings.data_dir),
-                                          "workers": settings.workers})
+        # the path kernels compile (first start) or load in the background: the server
+        # answers /healthz at once, /readyz once they are ready
+        kernels.start()
+        log.info("surfplan serving", extra={"data_dir": str(settings.data_dir),
+                                            "workers": settings.workers,
+                                            "kernels_ready": kernels.ready})
         yield
         pool.shutdown()
 
-    api = FastAPI(title="Surfplan", version="0.1.0", description=_DESCRIPTION,
-                  lifespan=lifespan)
+    # /docs and /redoc load Swagger UI, ReDoc and the favicon from the pinned
+    # fastapi-offline package, served under /static-offline-docs: no CDN, so the docs
+    # work on a site network without internet.  No online validator badge either.
+    api = FastAPIOffline(title="Surfplan", version="0.1.0", description=_DESCRIPTION,
+                         lifespan=lifespan, swagger_ui_parameters={"validatorUrl": None})
     api.state.settings = settings
     api.state.store = store
     api.state.solvers = solvers
     api.state.pool = pool
+    api.state.kernels = kernels
     api.state.metrics = metrics
 
     v1_deps: list[Any] = []

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import logging
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -48,12 +47,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"surfplan: invalid settings:\n{exc}", file=sys.stderr)
         return 2
     configure_logging(settings.log_level)
-    from planner.warmup import warmup
-
-    # compile (first run after an install, about a minute) or load the path kernels now,
-    # so the first request does not pay for it
-    seconds = warmup()
-    logging.getLogger("surfplan").info("path kernels ready", extra={"seconds": round(seconds, 2)})
+    # the path kernels are compiled or loaded in the background once the server runs
+    # (service.kernels): /healthz answers at once, /readyz when they are ready
     app = create_app(settings)
     uvicorn.run(app, host=settings.host, port=settings.port, log_config=None,
                 access_log=False, server_header=False, timeout_graceful_shutdown=10)

@@ -10,13 +10,14 @@ from typing import Annotated
 
 from fastapi import Depends, Request
 
+from service.kernels import KernelGate
 from service.metrics import Metrics
 from service.settings import Settings
 from service.solvers import SolverCache
 from service.store import MapStore
 from service.workers import WorkerPool
 
-__all__ = ["MetricsDep", "PoolDep", "SettingsDep", "SolversDep", "StoreDep"]
+__all__ = ["KernelsDep", "MetricsDep", "PoolDep", "SettingsDep", "SolversDep", "StoreDep"]
 
 
 def get_settings(request: Request) -> Settings:
@@ -43,6 +44,12 @@ def get_pool(request: Request) -> WorkerPool:
     return pool
 
 
+def get_kernels(request: Request) -> KernelGate:
+    """The app's path-kernel readiness gate."""
+    kernels: KernelGate = request.app.state.kernels
+    return kernels
+
+
 def get_metrics(request: Request) -> Metrics:
     """The app's metrics."""
     metrics: Metrics = request.app.state.metrics
@@ -54,3 +61,4 @@ StoreDep = Annotated[MapStore, Depends(get_store)]
 SolversDep = Annotated[SolverCache, Depends(get_solvers)]
 PoolDep = Annotated[WorkerPool, Depends(get_pool)]
 MetricsDep = Annotated[Metrics, Depends(get_metrics)]
+KernelsDep = Annotated[KernelGate, Depends(get_kernels)]

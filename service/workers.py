@@ -26,6 +26,7 @@ from typing import Any, ParamSpec, TypeVar
 
 from planner.parallel import exit_with_parent
 from service.errors import Timeout
+from service.kernels import KernelGate
 
 __all__ = ["WorkerPool"]
 
@@ -46,11 +47,15 @@ class WorkerPool:
         Value of ``Retry-After`` on a refusal.
     on_reject, on_timeout : callable, optional
         Hooks for metrics.
+    kernels : KernelGate, optional
+        What :meth:`compute` waits for (default: ready at once).
     """
 
     def __init__(self, workers: int, queue_size: int, *, retry_after_s: int = 2,
                  on_reject: Callable[[], None] | None = None,
-                 on_timeout: Callable[[], None] | None = None) -> None:
+                 on_timeout: Callable[[], None] | None = None,
+                 kernels: KernelGate | None = None) -> None:
+        self.kernels = kernels or KernelGate(ready=True)
         self.workers = workers
         self.capacity = workers + queue_size
         self.retry_after_s = retry_after_s
@@ -104,6 +109,26 @@ class WorkerPool:
                 {"reason": "time_bound", "timeout_s": timeout_s},
                 headers={"Retry-After": str(self.retry_after_s)},
             ) from None
+
+    async def compute(self, timeout_s: float, fn: Callable[P, T], /,
+                      *args: P.args, **kwargs: P.kwargs) -> T:
+        """:meth:`run` for work that needs the path kernels: wait for them first.
+
+        The wait counts within ``timeout_s``; when the kernels are not ready by then
+        the answer is :class:`Timeout` with ``Retry-After``.
+        """
+        began = time.monotonic()
+        if not await self.kernels.wait(timeout_s):
+            if self._on_timeout is not None:
+                self._on_timeout()
+            raise Timeout(
+                "the path kernels are still being prepared (first start after an install); "
+                "retry in a moment",
+                {"reason": "not_ready", "timeout_s": timeout_s},
+                headers={"Retry-After": str(self.retry_after_s)},
+            )
+        remaining = timeout_s - (time.monotonic() - began)
+        return await self.run(max(remaining, 0.001), fn, *args, **kwargs)
 
     def _release(self, _future: Future[Any] | None) -> None:
         with self._lock:

@@ -55,7 +55,9 @@ class Server:
     def log_path(self) -> Path:
         return self.log_dir / f"server-{self.starts}.log"
 
-    def start(self, timeout_s: float = 60.0) -> None:
+    def start(self, timeout_s: float = 60.0, wait_kernels: bool = True) -> None:
+        """Start the server; return once it answers ``/healthz`` (and, with
+        ``wait_kernels``, once its path kernels are ready)."""
         self.starts += 1
         self.port = free_port()
         env = {k: v for k, v in os.environ.items() if not k.startswith("SURFPLAN_")}
@@ -81,12 +83,21 @@ class Server:
             if self.proc.poll() is not None:
                 raise AssertionError(f"server exited: {self.log_path.read_text()}")
             try:
-                if httpx.get(f"{self.url}/healthz", timeout=1.0).status_code == 200:
+                if httpx.get(f"{self.url}/healthz", timeout=1.0).status_code == 200 and (
+                        not wait_kernels or self.kernels_ready()):
                     return
             except httpx.TransportError:
                 pass
             time.sleep(0.1)
         raise AssertionError(f"server did not come up: {self.log_path.read_text()}")
+
+    def kernels_ready(self) -> bool:
+        """Whether ``/readyz`` no longer says that the path kernels are being prepared."""
+        ready = httpx.get(f"{self.url}/readyz", timeout=1.0)
+        if ready.status_code == 200:
+            return True
+        detail = ready.json().get("detail")
+        return not (isinstance(detail, dict) and detail.get("reason") == "kernels")
 
     def stop(self) -> None:
         if self.proc is not None and self.proc.poll() is None:

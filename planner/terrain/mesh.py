@@ -73,8 +73,10 @@ class TerrainMesh:
 
     def bounds(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Return ``(min, max)``, each ``(3,)``, over the vertices used by faces."""
-        used = self.vertices[np.unique(self.faces)]
-        return used.min(axis=0), used.max(axis=0)
+        used = np.zeros(self.n_vertices, dtype=bool)
+        used[self.faces.reshape(-1)] = True
+        picked = self.vertices[used] if not used.all() else self.vertices
+        return picked.min(axis=0), picked.max(axis=0)
 
     def to_arrays(self) -> dict[str, NDArray[Any]]:
         """Plain numeric arrays for storage (``np.savez``, no object arrays)."""

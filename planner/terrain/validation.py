@@ -154,7 +154,11 @@ def check_mesh(vertices: ArrayLike, faces: ArrayLike) -> tuple[NDArray[np.float6
 
 def _check_faces_geometry(verts: NDArray[np.float64], tris: NDArray[np.int64],
                           what: str) -> None:
-    """Zero-area faces, duplicate faces and non-manifold edges/vertices."""
+    """Zero-area faces, duplicate faces and non-manifold edges/vertices.
+
+    Faces and edges are compared through one int64 key each (sorted corner indices
+    packed together), so a million-vertex mesh is checked with 1-D sorts.
+    """
     p0, p1, p2 = verts[tris[:, 0]], verts[tris[:, 1]], verts[tris[:, 2]]
     area2 = np.linalg.norm(np.cross(p1 - p0, p2 - p0), axis=1)
     scale = float(np.ptp(verts, axis=0).max()) or 1.0
@@ -163,21 +167,32 @@ def _check_faces_geometry(verts: NDArray[np.float64], tris: NDArray[np.int64],
         f = int(np.argmax(tiny))
         raise InvalidMesh(f"{what}[{f}] has zero area (its corners are collinear or coincide)",
                           {"field": what, "index": f})
+    n = np.int64(len(verts))
     sorted_faces = np.sort(tris, axis=1)
-    _, first, counts = np.unique(sorted_faces, axis=0, return_index=True, return_counts=True)
-    if (counts > 1).any():
-        f = int(first[np.argmax(counts > 1)])
+    # faces: order by (a*n + b, c); equal neighbours are repeats
+    ab = sorted_faces[:, 0] * n + sorted_faces[:, 1]
+    order = np.lexsort((sorted_faces[:, 2], ab))
+    same = (ab[order][1:] == ab[order][:-1]) & \
+        (sorted_faces[order, 2][1:] == sorted_faces[order, 2][:-1])
+    if same.any():
+        k = int(np.argmax(same))
+        f = int(min(order[k], order[k + 1]))
         raise InvalidMesh(f"{what}[{f}] is repeated", {"field": what, "index": f})
-    edges = np.sort(np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]]), axis=1)
-    uniq, inverse, counts = np.unique(edges, axis=0, return_inverse=True, return_counts=True)
+    pairs = np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])
+    edge_keys = pairs.min(axis=1) * n + pairs.max(axis=1)
+    keys = np.sort(edge_keys)
+    starts = np.flatnonzero(np.concatenate([[True], keys[1:] != keys[:-1]]))
+    counts = np.diff(np.append(starts, len(keys)))
+    uniq = keys[starts]
     if (counts > 2).any():
-        e = int(np.argmax(counts > 2))
-        f = int(np.argmax(inverse.reshape(-1) == e) % len(tris))
-        raise InvalidMesh(f"{what}: edge {uniq[e].tolist()} is shared by more than two faces "
+        key = int(uniq[int(np.argmax(counts > 2))])
+        edge = [key // int(n), key % int(n)]
+        f = int(np.argmax(edge_keys == key) % len(tris))
+        raise InvalidMesh(f"{what}: edge {edge} is shared by more than two faces "
                           f"(non-manifold, e.g. face {f})",
-                          {"field": what, "edge": uniq[e].tolist(), "index": f})
+                          {"field": what, "edge": edge, "index": f})
     rim = uniq[counts == 1]
-    rim_degree = np.bincount(rim.reshape(-1), minlength=len(verts))
+    rim_degree = np.bincount(np.concatenate([rim // n, rim % n]), minlength=len(verts))
     if (rim_degree > 2).any():
         v = int(np.argmax(rim_degree > 2))
         raise InvalidMesh(f"{what}: vertex {v} joins separate pieces of surface (non-manifold "

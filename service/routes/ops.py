@@ -9,7 +9,7 @@ from prometheus_client import CONTENT_TYPE_LATEST
 from pydantic import BaseModel, Field
 
 from schemas.common import ErrorBody
-from service.deps import MetricsDep, StoreDep
+from service.deps import KernelsDep, MetricsDep, StoreDep
 from service.errors import error_response
 
 __all__ = ["Health", "Readiness", "router"]
@@ -37,10 +37,13 @@ async def healthz() -> Health:
 
 
 @router.get("/readyz", response_model=Readiness,
-            responses={503: {"model": ErrorBody, "description": "`NotReady`: the map store is "
-                             "not usable."}})
-async def readyz(store: StoreDep) -> Readiness | Response:
-    """200 only when the map store can be read and written."""
+            responses={503: {"model": ErrorBody, "description": "`NotReady`: the path kernels "
+                             "are still being prepared (compiled on the first start after an "
+                             "install), or the map store is not usable."}})
+async def readyz(store: StoreDep, kernels: KernelsDep) -> Readiness | Response:
+    """200 only when the path kernels are ready and the map store can be read and written."""
+    if not kernels.ready:
+        return error_response("NotReady", kernels.status(), {"reason": "kernels"})
     problem = store.ready()
     if problem is not None:
         return error_response("NotReady", problem)

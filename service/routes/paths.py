@@ -20,7 +20,7 @@ router = APIRouter(prefix="/v1/maps/{map_id}", tags=["paths"])
 async def route(map_id: str, body: RouteRequest, solvers: SolversDep, settings: SettingsDep,
                 pool: PoolDep) -> RouteResponse:
     """Shortest passable path on the surface between two points."""
-    return await pool.run(settings.compute_timeout_s, queries.compute_route, solvers, map_id,
+    return await pool.compute(settings.compute_timeout_s, queries.compute_route, solvers, map_id,
                           body)
 
 
@@ -31,5 +31,5 @@ async def matrix(map_id: str, body: MatrixRequest, solvers: SolversDep, settings
     """Surface distances from every source to every destination (null: unreachable)."""
     queries.check_matrix_size(body, settings.max_matrix_cells)
     deadline = time.monotonic() + settings.compute_timeout_s
-    return await pool.run(settings.compute_timeout_s, queries.compute_matrix, solvers, map_id,
-                          body, deadline=deadline)
+    return await pool.compute(settings.compute_timeout_s, queries.compute_matrix, solvers,
+                              map_id, body, deadline=deadline)

@@ -22,7 +22,7 @@ async def plan(body: PlanRequest, solvers: SolversDep, settings: SettingsDep,
     """Allocate targets to robots and order each route within `time_limit_ms`."""
     started = time.monotonic()
     planning.check_plan_size(body, settings)
-    return await pool.run(body.time_limit_ms / 1000.0 + settings.compute_timeout_s,
-                          planning.compute_plan, solvers, body, started=started,
-                          geometry_timeout_s=settings.compute_timeout_s, pool=pool,
-                          plan_workers=settings.plan_workers)
+    return await pool.compute(body.time_limit_ms / 1000.0 + settings.compute_timeout_s,
+                              planning.compute_plan, solvers, body, started=started,
+                              geometry_timeout_s=settings.compute_timeout_s, pool=pool,
+                              plan_workers=settings.plan_workers)

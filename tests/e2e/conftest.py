@@ -48,9 +48,6 @@ def terrain() -> dict:
 def _compiled_kernels() -> None:
     """Compile the planner's numba kernels into numba's on-disk cache before any server
     starts, so the servers load them instead of each compiling them again."""
-    from planner.geodesic import SurfaceSolver
-    from planner.terrain import terrain_from_heightmap
+    from service.kernels import load_kernels
 
-    solver = SurfaceSolver(terrain_from_heightmap([[0.0, 1.0, 0.0]] * 3, 1.0))
-    solver.matrix([[0.0, 0.0], [2.0, 2.0]], method="extended")
-    solver.route([0.0, 0.0], [2.0, 1.5])
+    load_kernels()

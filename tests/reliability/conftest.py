@@ -17,12 +17,9 @@ from server_process import Server
 @pytest.fixture(scope="session", autouse=True)
 def _compiled_kernels() -> None:
     """Fill numba's on-disk cache once so server processes do not each compile."""
-    from planner.geodesic import SurfaceSolver
-    from planner.terrain import terrain_from_heightmap
+    from service.kernels import load_kernels
 
-    solver = SurfaceSolver(terrain_from_heightmap([[0.0, 1.0, 0.0]] * 3, 1.0))
-    solver.matrix([[0.0, 0.0], [2.0, 2.0]], method="extended")
-    solver.route([0.0, 0.0], [2.0, 1.5])
+    load_kernels()
 
 
 @pytest.fixture

@@ -103,9 +103,6 @@ def _compiled_kernels() -> None:
 
     Otherwise the first matrix of a process pays the JIT and eats a plan's time limit.
     """
-    from planner.geodesic import SurfaceSolver
-    from planner.terrain import terrain_from_heightmap
+    from service.kernels import load_kernels
 
-    solver = SurfaceSolver(terrain_from_heightmap([[0.0, 1.0, 0.0]] * 3, 1.0))
-    solver.matrix([[0.0, 0.0], [2.0, 2.0]], method="extended")
-    solver.route([0.0, 0.0], [2.0, 1.5])
+    load_kernels()
