@@ -8,7 +8,8 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from schemas.common import FiniteFloat, Point, Point3, StrictModel
 
-__all__ = ["Bounds", "Heightmap", "MapCreate", "MapList", "MapMeta", "Obstacle", "TriangleMesh"]
+__all__ = ["Bounds", "Heightmap", "ImportOptions", "MapCreate", "MapList", "MapMeta", "Obstacle",
+           "TriangleMesh"]
 
 PositiveFloat = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0)]
 VertexIndex = Annotated[int, Field(strict=True, ge=0)]
@@ -134,6 +135,29 @@ class MapCreate(StrictModel):
         if self.heightmap is not None:
             return "heightmap"
         return "points" if self.points is not None else "mesh"
+
+
+class ImportOptions(StrictModel):
+    """The `options` part of `POST /v1/maps/import`: what a terrain file does not hold."""
+
+    name: str | None = Field(
+        default=None, max_length=200, description="Human-readable label.", examples=["quarry-north"]
+    )
+    obstacles: list[Obstacle] = Field(
+        default_factory=list, description="Polygons the robots may not enter."
+    )
+    max_slope_deg: Annotated[float, Field(strict=True, gt=0, le=90)] | None = Field(
+        default=None,
+        description="Faces steeper than this are impassable.",
+        examples=[35.0],
+    )
+
+    @model_validator(mode="after")
+    def _unique_obstacle_ids(self) -> Self:
+        ids = [o.id for o in self.obstacles if o.id is not None]
+        if len(ids) != len(set(ids)):
+            raise ValueError("obstacle ids must be unique")
+        return self
 
 
 class Bounds(BaseModel):

@@ -24,6 +24,7 @@ from service.kernels import KernelGate
 from service.metrics import Metrics
 from service.middleware import GuardMiddleware, ObserveMiddleware
 from service.routes import maps_router, ops_router, paths_router, plan_router
+from service.routes.maps import IMPORT_PATH
 from service.settings import Settings
 from service.solvers import SolverCache
 from service.store import MapStore
@@ -37,13 +38,15 @@ _DESCRIPTION = """\
 Surface-optimal paths and fleet plans on terrain meshes.
 
 Upload a terrain to `/v1/maps` (a heightmap, scattered points or a triangle mesh, with
-obstacle polygons and an optional slope limit), then ask for a path (`/route`), a
+obstacle polygons and an optional slope limit) or a terrain file to `/v1/maps/import`
+(GeoTIFF, PLY/OBJ/STL, LAS/LAZ), then ask for a path (`/route`), a
 distance matrix (`/matrix`) or a fleet plan (`/v1/plan`).  Coordinates are in the map's
 own metric frame; a request point is `[x, y]` or `[x, y, z]` (z ignored), an answer
 point is `[x, y, z]` on the surface.
 
 Every error is `{"code", "message", "detail"}`.  A `/v1` write must be sent as
-`Content-Type: application/json` (anything else: 422 `InvalidInput`).  A plan
+`Content-Type: application/json` (the file import: `multipart/form-data`; anything
+else: 422 `InvalidInput`).  A plan
 `time_limit_ms` above the configured maximum is refused with 413 `TooBig`.
 """
 
@@ -100,7 +103,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     install_error_handlers(api)
 
     api.add_middleware(GuardMiddleware, router=api.router, max_body_bytes=settings.max_body_bytes,
-                       api_key=settings.api_key)
+                       api_key=settings.api_key, form_paths=frozenset({IMPORT_PATH}))
     if settings.cors_origins:
         api.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins,
                            allow_methods=["GET", "POST", "DELETE"],

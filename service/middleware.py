@@ -2,9 +2,9 @@
 
 :class:`GuardMiddleware` runs before any body byte is read: it checks the API key on
 ``/v1``, refuses a declared ``Content-Length`` above the limit, requires a JSON
-``Content-Type`` on ``/v1`` writes, and counts the streamed body so a chunked or
-lying upload stops at the limit too.  :class:`ObserveMiddleware` records metrics and
-writes one JSON log line per request.
+``Content-Type`` on ``/v1`` writes (``multipart/form-data`` on the file import), and
+counts the streamed body so a chunked or lying upload stops at the limit too.
+:class:`ObserveMiddleware` records metrics and writes one JSON log line per request.
 """
 
 from __future__ import annotations
@@ -32,20 +32,28 @@ def _is_api(path: str) -> bool:
     return path == "/v1" or path.startswith("/v1/")
 
 
-def _is_json(content_type: str) -> bool:
+def _media_type(content_type: str) -> tuple[str, str]:
     message = EmailMessage()
     message["content-type"] = content_type
-    subtype = message.get_content_subtype()
-    return message.get_content_maintype() == "application" and (
-        subtype == "json" or subtype.endswith("+json"))
+    return message.get_content_maintype(), message.get_content_subtype()
+
+
+def _is_json(content_type: str) -> bool:
+    main, subtype = _media_type(content_type)
+    return main == "application" and (subtype == "json" or subtype.endswith("+json"))
+
+
+def _is_form(content_type: str) -> bool:
+    return _media_type(content_type) == ("multipart", "form-data")
 
 
 class GuardMiddleware:
     """API key, body size and content type checks (see the module docstring)."""
 
     def __init__(self, app: ASGIApp, *, router: Router, max_body_bytes: int,
-                 api_key: str | None) -> None:
+                 api_key: str | None, form_paths: frozenset[str] = frozenset()) -> None:
         self.app = app
+        self.form_paths = form_paths  # writes that take multipart/form-data instead
         self.router = router
         self.max_body_bytes = max_body_bytes
         self._key = api_key.encode() if api_key else None
@@ -79,9 +87,12 @@ class GuardMiddleware:
         if (scope["method"] in _WRITE_METHODS and _is_api(path)
                 and match_route(self.router, scope)[1]):
             content_type = headers.get("content-type")
-            if content_type is None or not _is_json(content_type):
+            form = path in self.form_paths
+            accepted = _is_form if form else _is_json
+            if content_type is None or not accepted(content_type):
+                wanted = "multipart/form-data" if form else "application/json"
                 await error_response(
-                    "InvalidInput", "Content-Type must be application/json",
+                    "InvalidInput", f"Content-Type must be {wanted}",
                     {"content_type": content_type},
                 )(scope, receive, send)
                 return

@@ -155,22 +155,75 @@ def terrain_from_heightmap(z: ArrayLike, spacing: float | Sequence[float],
                            origin: Sequence[float] = (0.0, 0.0), *,
                            obstacles: Sequence[ArrayLike] = (),
                            max_slope_deg: float | None = None,
-                           robot_radius: float = 0.0) -> TerrainMesh:
+                           robot_radius: float = 0.0,
+                           valid: ArrayLike | None = None) -> TerrainMesh:
     """Mesh a height grid: ``z[row][col]`` at ``origin + (col*dx, row*dy)``.
+
+    Parameters
+    ----------
+    z : (rows, cols) array_like
+    spacing : float or (dx, dy)
+    origin : (x, y) of ``z[0][0]``
+    obstacles, max_slope_deg, robot_radius
+        As for every terrain (see :func:`terrain_from_mesh`).
+    valid : (rows, cols) bool array_like, optional
+        ``False`` marks a grid node without data (a DEM's nodata cell).  Every face
+        touching such a node is impassable; its height, which may be anything
+        (NaN included), is replaced by the height of the nearest node with data so
+        the mesh stays a valid surface.  At least one face must keep data on all
+        three corners.
 
     Examples
     --------
     >>> t = terrain_from_heightmap([[0, 0], [0, 1]], 1.0)
     >>> t.n_vertices, t.n_faces, t.n_passable
     (4, 2, 2)
+    >>> nodata = terrain_from_heightmap([[0, 0, 0], [0, 1, 0], [0, 0, float("nan")]], 1.0,
+    ...                                 valid=[[1, 1, 1], [1, 1, 1], [1, 1, 0]])
+    >>> nodata.n_faces, nodata.n_passable
+    (8, 7)
     """
+    mask = None
+    if valid is not None:
+        z, mask = _fill_nodata(z, valid)
     grid, dx, dy, org = check_grid(z, spacing, origin)
     rows, cols = grid.shape
     yy, xx = np.meshgrid(org[1] + dy * np.arange(rows), org[0] + dx * np.arange(cols),
                          indexing="ij")
     vertices = np.column_stack([xx.reshape(-1), yy.reshape(-1), grid.reshape(-1)])
     faces = grid_faces(rows, cols, grid, dx, dy)
-    return _finish(vertices, faces, obstacles, max_slope_deg, robot_radius)
+    data: NDArray[np.bool_] | None = None
+    if mask is not None:
+        data = np.asarray(mask.reshape(-1)[faces].all(axis=1), dtype=bool)
+    if data is not None and not data.any():
+        raise InvalidInput("the height grid has no cell with data on all its corners",
+                           {"field": "heightmap.z"})
+    return _finish(vertices, faces, obstacles, max_slope_deg, robot_radius, base=data)
+
+
+def _fill_nodata(z: ArrayLike, valid: ArrayLike) -> tuple[NDArray[np.float64],
+                                                          NDArray[np.bool_]]:
+    """Heights with every nodata node set to its nearest data node's height.
+
+    Returns
+    -------
+    z : (rows, cols) float64
+    valid : (rows, cols) bool
+    """
+    from scipy.ndimage import distance_transform_edt
+
+    grid = np.array(z, dtype=np.float64)
+    mask = np.asarray(valid, dtype=bool)
+    if mask.shape != grid.shape:
+        raise InvalidInput(f"the nodata mask has shape {list(mask.shape)}, the heights "
+                           f"{list(grid.shape)}", {"field": "heightmap.valid"})
+    if not mask.any():
+        raise InvalidInput("the height grid has no cell with data", {"field": "heightmap.z"})
+    if mask.all():
+        return grid, mask
+    nearest = distance_transform_edt(~mask, return_distances=False, return_indices=True)
+    grid = grid[nearest[0], nearest[1]]
+    return grid, mask
 
 
 def terrain_from_points(points: ArrayLike, *, obstacles: Sequence[ArrayLike] = (),
@@ -201,7 +254,10 @@ def terrain_from_mesh(vertices: ArrayLike, faces: ArrayLike, *,
 
 def _finish(vertices: NDArray[np.float64], faces: NDArray[np.int64],
             obstacles: Sequence[ArrayLike], max_slope_deg: float | None,
-            robot_radius: float, validated: bool = False) -> TerrainMesh:
+            robot_radius: float, validated: bool = False,
+            base: NDArray[np.bool_] | None = None) -> TerrainMesh:
+    """Validate, cut the obstacles in and mark passability (``base``: faces passable
+    before obstacles and slope, default all)."""
     if max_slope_deg is not None:
         slope = float(max_slope_deg)
         if not np.isfinite(slope) or not 0.0 < slope <= 90.0:
@@ -212,12 +268,12 @@ def _finish(vertices: NDArray[np.float64], faces: NDArray[np.int64],
         vertices, faces = check_mesh(vertices, faces)
     polys = check_polygons(obstacles)
     rings = tuple(np.asarray(p.exterior.coords[:-1], dtype=np.float64) for p in polys)
-    passable = np.ones(len(faces), dtype=bool)
+    passable = np.ones(len(faces), dtype=bool) if base is None else base.copy()
     if polys:
         blocked = shapely.union_all(polys)
         if robot_radius > 0:
             blocked = blocked.buffer(robot_radius)
-        vertices, faces, passable = _cut_obstacles(vertices, faces, blocked)
+        vertices, faces, passable = _cut_obstacles(vertices, faces, blocked, passable)
     if max_slope_deg is not None:
         passable &= face_slopes_deg(vertices, faces) <= float(max_slope_deg) + 1e-9
     return TerrainMesh(vertices=vertices, faces=faces, passable=passable, obstacles=rings,
@@ -225,15 +281,16 @@ def _finish(vertices: NDArray[np.float64], faces: NDArray[np.int64],
 
 
 def _cut_obstacles(vertices: NDArray[np.float64], faces: NDArray[np.int64],
-                   blocked: shapely.Geometry) -> tuple[NDArray[np.float64], NDArray[np.int64],
-                                                       NDArray[np.bool_]]:
+                   blocked: shapely.Geometry, base: NDArray[np.bool_]
+                   ) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.bool_]]:
     """Split the faces that an obstacle rim crosses; mark the inside impassable.
 
     The rim-crossing faces are re-triangulated (constrained Delaunay of their
     pieces inside and outside the obstacle, z from the face's own plane), then
     vertices that coincide are merged so the mesh stays conforming.  Should the
     cut leave a crack (a numerical corner case), the crossing faces are made
-    impassable instead, which is conservative.
+    impassable instead, which is conservative.  A piece of a face that ``base``
+    marks impassable stays impassable.
     """
     tri_xy = vertices[faces][:, :, :2]
     rings = np.concatenate([tri_xy, tri_xy[:, :1]], axis=1)
@@ -244,7 +301,7 @@ def _cut_obstacles(vertices: NDArray[np.float64], faces: NDArray[np.int64],
     # faces the rim crosses or touches: a face that only touches the obstacle at a
     # point of its edge still gets that point as a vertex, so the cut stays conforming
     crossing_idx = np.flatnonzero(touches & ~inside)
-    passable = ~inside
+    passable = base & ~inside
     if len(crossing_idx) == 0:
         return vertices, faces, passable
 
@@ -292,7 +349,7 @@ def _cut_obstacles(vertices: NDArray[np.float64], faces: NDArray[np.int64],
     flip = np.sign(cross) != np.sign(owner_cross)
     new_faces = np.where(flip[:, None], new_faces[:, [0, 2, 1]], new_faces)
     out_faces = np.concatenate([faces[keep], new_faces])
-    out_pass = np.concatenate([passable[keep], ~piece_inside])
+    out_pass = np.concatenate([passable[keep], ~piece_inside & base[owner[good]]])
     used, remap = np.unique(out_faces, return_inverse=True)
     out_vertices = all_vertices[used]
     out_faces = remap.reshape(-1, 3).astype(np.int64)

@@ -2,16 +2,21 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Request, Response, status
+from typing import Annotated
+
+from fastapi import APIRouter, File, Form, Request, Response, UploadFile, status
 
 from schemas.maps import MapList, MapMeta
-from service import maps
+from service import imports, maps
 from service.deps import PoolDep, SettingsDep, SolversDep, StoreDep
 from service.routes._docs import errors
 
-__all__ = ["MAP_CREATE_BODY", "router"]
+__all__ = ["IMPORT_PATH", "MAP_CREATE_BODY", "router"]
 
 router = APIRouter(prefix="/v1/maps", tags=["maps"])
+
+IMPORT_PATH = "/v1/maps/import"
+"""The one ``/v1`` write that takes ``multipart/form-data`` instead of JSON."""
 
 # The upload body is parsed and validated in a worker thread (a 256 MiB JSON body would
 # otherwise block the event loop), so its schema is declared here for the docs page;
@@ -34,6 +39,26 @@ async def create_map(request: Request, response: Response, store: StoreDep,
     body = await request.body()
     meta, created = await pool.run(settings.compute_timeout_s, maps.create_map, store, settings,
                                    body)
+    if not created:
+        response.status_code = status.HTTP_200_OK
+    return meta
+
+
+@router.post("/import", response_model=MapMeta, status_code=status.HTTP_201_CREATED,
+             responses={200: {"model": MapMeta, "description": "The same content was already "
+                              "stored; its metadata."}, **errors(401, 413, 422, 503)})
+async def import_map(
+    response: Response, store: StoreDep, settings: SettingsDep, pool: PoolDep,
+    file: Annotated[UploadFile, File(description="A GeoTIFF DEM (`.tif`, `.tiff`), a mesh "
+                                     "(`.ply`, `.obj`, `.stl`) or a point cloud (`.las`, "
+                                     "`.laz`); the name's extension tells which.")],
+    options: Annotated[str | None, Form(description='JSON `{"name", "obstacles", '
+                                        '"max_slope_deg"}`, as in `POST /v1/maps`.')] = None,
+) -> MapMeta:
+    """Store a terrain file (DEM, mesh or point cloud): same answer and ids as `POST /v1/maps`."""
+    data = await file.read()
+    meta, created = await pool.run(settings.compute_timeout_s, imports.import_map, store,
+                                   settings, file.filename, data, options)
     if not created:
         response.status_code = status.HTTP_200_OK
     return meta
