@@ -38,11 +38,13 @@ class KernelGate:
 
     Parameters
     ----------
-    ready : bool
-        Start ready (the kernels are known to be loaded, e.g. in tests).
+    ready : bool, optional
+        ``True``: start ready; ``False``: not ready until :meth:`mark_ready`, whatever
+        this process has loaded; default: ready when this process already loaded the
+        kernels (:func:`load_kernels`).
     """
 
-    def __init__(self, ready: bool = False) -> None:
+    def __init__(self, ready: bool | None = None) -> None:
         self._event = threading.Event()
         self._lock = threading.Lock()
         self._waiters: list[tuple[asyncio.AbstractEventLoop, asyncio.Future[None]]] = []
@@ -50,7 +52,7 @@ class KernelGate:
         self.started_at = time.monotonic()
         self.seconds: float | None = None
         self.problem: str | None = None
-        if ready or _loaded_in_process:
+        if ready or (ready is None and _loaded_in_process):
             self.mark_ready()
 
     @property

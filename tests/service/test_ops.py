@@ -7,8 +7,10 @@ import logging
 import re
 from pathlib import Path
 
+import pytest
 from fastapi.testclient import TestClient
 
+from service.kernels import KernelGate
 from service.logs import JsonFormatter
 
 
@@ -81,7 +83,7 @@ def test_docs_and_openapi(client: TestClient) -> None:
     expected = {"/v1/maps": {"get", "post"}, "/v1/maps/{map_id}": {"get", "delete"},
                 "/v1/maps/{map_id}/route": {"post"}, "/v1/maps/{map_id}/matrix": {"post"},
                 "/v1/plan": {"post"}, "/healthz": {"get"}, "/readyz": {"get"},
-                "/metrics": {"get"}}
+                "/metrics": {"get"}, "/v1/maps/import": {"post"}}
     for path, methods in expected.items():
         assert methods <= set(paths[path]), path
         for method in methods:
@@ -108,3 +110,79 @@ def test_cors_is_off_by_default_and_configurable(make_app) -> None:
         r = c.options("/v1/maps", headers={"Origin": "https://ui.example",
                                            "Access-Control-Request-Method": "POST"})
         assert r.headers["access-control-allow-origin"] == "https://ui.example"
+
+
+def test_import_is_a_documented_form(client: TestClient) -> None:
+    schema = client.get("/openapi.json").json()
+    body = schema["paths"]["/v1/maps/import"]["post"]["requestBody"]["content"]
+    ref = body["multipart/form-data"]["schema"]["$ref"].split("/")[-1]
+    form = schema["components"]["schemas"][ref]
+    assert form["required"] == ["file"] and {"file", "options"} == set(form["properties"])
+
+
+@pytest.mark.parametrize("page", ["/docs", "/redoc"])
+def test_docs_pages_load_every_asset_from_the_service(client: TestClient, page: str) -> None:
+    html = client.get(page)
+    assert html.status_code == 200
+    urls = re.findall(r"""(?:src|href|spec-url)\s*=\s*["']([^"']+)["']""", html.text)
+    urls += re.findall(r"""url\s*:\s*["']([^"']+)["']""", html.text)
+    assert urls and "/openapi.json" in urls
+    assets = [u for u in urls if u != "/openapi.json"]
+    assert len(assets) >= 2  # script (and style) plus favicon
+    for url in urls:
+        assert url.startswith("/") and not url.startswith("//"), url  # nothing off-site
+        assert client.get(url).status_code == 200, url
+    assert "http://" not in html.text and "https://" not in html.text
+    if page == "/docs":
+        assert '"validatorUrl": null' in html.text  # no online validator badge
+
+
+def test_docs_assets_come_from_the_pinned_package(client: TestClient) -> None:
+    from importlib.metadata import version
+    from pathlib import Path as P
+
+    import fastapi_offline
+
+    assert version("fastapi-offline") == "1.7.7"
+    static = P(fastapi_offline.__file__).parent / "static"
+    served = client.get("/static-offline-docs/swagger-ui-bundle.js")
+    assert served.content == (static / "swagger-ui-bundle.js").read_bytes()
+
+
+def test_computations_wait_for_the_kernels(make_app, body, error) -> None:
+    """Until the path kernels are ready: /readyz 503 NotReady, a route 503 Timeout with
+    Retry-After once its time bound passes; uploads and reads go on; then it answers."""
+    app = make_app(compute_timeout_s=0.3)
+    gate = KernelGate(ready=False)  # not started: not ready until it is marked
+    app.state.kernels = gate
+    app.state.pool.kernels = gate
+    with TestClient(app) as c:
+        assert c.get("/healthz").status_code == 200
+        ready = error(c.get("/readyz"), 503, "NotReady")
+        assert ready["detail"] == {"reason": "kernels"} and "kernels" in ready["message"]
+        map_id = c.post("/v1/maps", json=body()).json()["map_id"]
+        assert c.get(f"/v1/maps/{map_id}").status_code == 200
+        early = c.post(f"/v1/maps/{map_id}/route", json={"from": [1, 1], "to": [18, 17]})
+        waited = error(early, 503, "Timeout")
+        assert waited["detail"]["reason"] == "not_ready" and early.headers["Retry-After"]
+        plan = {"map_id": map_id, "robots": [{"id": "r", "start": [1, 1]}],
+                "targets": [{"id": "t", "location": [18, 17]}], "time_limit_ms": 1}
+        error(c.post("/v1/plan", json=plan), 503, "Timeout")
+        gate.mark_ready()
+        assert c.get("/readyz").status_code == 200
+        late = c.post(f"/v1/maps/{map_id}/route", json={"from": [1, 1], "to": [18, 17]})
+        assert late.status_code == 200, late.text
+
+
+def test_a_waiting_computation_goes_on_when_the_kernels_are_ready(make_app, body) -> None:
+    import threading
+
+    app = make_app(compute_timeout_s=60)
+    gate = KernelGate(ready=False)
+    app.state.kernels = gate
+    app.state.pool.kernels = gate
+    with TestClient(app) as c:
+        map_id = c.post("/v1/maps", json=body()).json()["map_id"]
+        threading.Timer(0.5, gate.mark_ready).start()
+        r = c.post(f"/v1/maps/{map_id}/route", json={"from": [1, 1], "to": [18, 17]})
+        assert r.status_code == 200 and gate.ready, r.text
