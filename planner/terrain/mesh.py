@@ -293,11 +293,19 @@ def _cut_obstacles(vertices: NDArray[np.float64], faces: NDArray[np.int64],
     marks impassable stays impassable.
     """
     tri_xy = vertices[faces][:, :, :2]
-    rings = np.concatenate([tri_xy, tri_xy[:, :1]], axis=1)
-    triangles = shapely.polygons(rings)
+    # only faces whose bounding box meets the obstacles' can touch them
+    lo, hi = tri_xy.min(axis=1), tri_xy.max(axis=1)
+    bx0, by0, bx1, by1 = blocked.bounds
+    near = np.flatnonzero((hi[:, 0] >= bx0) & (lo[:, 0] <= bx1) &
+                          (hi[:, 1] >= by0) & (lo[:, 1] <= by1))
+    triangles = np.empty(len(faces), dtype=object)
+    near_xy = tri_xy[near]
+    triangles[near] = shapely.polygons(np.concatenate([near_xy, near_xy[:, :1]], axis=1))
     shapely.prepare(blocked)
-    inside = shapely.covered_by(triangles, blocked)
-    touches = shapely.intersects(triangles, blocked)
+    inside = np.zeros(len(faces), dtype=bool)
+    touches = np.zeros(len(faces), dtype=bool)
+    inside[near] = shapely.covered_by(triangles[near], blocked)
+    touches[near] = shapely.intersects(triangles[near], blocked)
     # faces the rim crosses or touches: a face that only touches the obstacle at a
     # point of its edge still gets that point as a vertex, so the cut stays conforming
     crossing_idx = np.flatnonzero(touches & ~inside)
@@ -350,9 +358,11 @@ def _cut_obstacles(vertices: NDArray[np.float64], faces: NDArray[np.int64],
     new_faces = np.where(flip[:, None], new_faces[:, [0, 2, 1]], new_faces)
     out_faces = np.concatenate([faces[keep], new_faces])
     out_pass = np.concatenate([passable[keep], ~piece_inside & base[owner[good]]])
-    used, remap = np.unique(out_faces, return_inverse=True)
+    used = np.zeros(len(all_vertices), dtype=bool)
+    used[out_faces.reshape(-1)] = True
+    rank = np.cumsum(used) - 1  # new index of each used vertex, order kept
     out_vertices = all_vertices[used]
-    out_faces = remap.reshape(-1, 3).astype(np.int64)
+    out_faces = rank[out_faces].astype(np.int64)
     try:
         _check_conforming(vertices, faces, out_vertices, out_faces)
     except InvalidMesh:
@@ -369,10 +379,13 @@ def _check_conforming(old_vertices: NDArray[np.float64], old_faces: NDArray[np.i
     edges may only be split), so any crack shows as extra rim length.
     """
     def rim_length(v: NDArray[np.float64], f: NDArray[np.int64]) -> tuple[float, int]:
-        e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
-        uniq, counts = np.unique(e, axis=0, return_counts=True)
-        rim = uniq[counts == 1]
-        length = float(np.linalg.norm(v[rim[:, 0]] - v[rim[:, 1]], axis=1).sum())
+        n = np.int64(len(v))
+        e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+        keys = np.sort(e.min(axis=1) * n + e.max(axis=1))  # one int64 per edge
+        starts = np.flatnonzero(np.concatenate([[True], keys[1:] != keys[:-1]]))
+        counts = np.diff(np.append(starts, len(keys)))
+        rim = keys[starts][counts == 1]
+        length = float(np.linalg.norm(v[rim // n] - v[rim % n], axis=1).sum())
         return length, int(np.count_nonzero(counts > 2))
 
     old_len, _ = rim_length(old_vertices, old_faces)
