@@ -31,6 +31,7 @@ from pydantic import ValidationError
 
 from planner.errors import InvalidInput
 from schemas.maps import ImportOptions, MapMeta
+from service.errors import TooBig
 from service.maps import Upload, store_map
 from service.settings import Settings
 from service.store import MapStore
@@ -47,7 +48,8 @@ FORMATS: dict[str, str] = {
 def import_map(store: MapStore, settings: Settings, filename: str | None, data: bytes,
                options: str | bytes | None) -> tuple[MapMeta, bool]:
     """Read, mesh and store a terrain file; ``(metadata, created)`` as ``POST /v1/maps``."""
-    upload = read_terrain_file(filename, data, parse_options(options))
+    upload = read_terrain_file(filename, data, parse_options(options),
+                               max_vertices=settings.max_map_vertices)
     return store_map(store, settings, upload)
 
 
@@ -64,8 +66,13 @@ def parse_options(text: str | bytes | None) -> ImportOptions:
         ) from None
 
 
-def read_terrain_file(filename: str | None, data: bytes, options: ImportOptions) -> Upload:
-    """The :class:`Upload` of a terrain file, by its extension (raises InvalidInput)."""
+def read_terrain_file(filename: str | None, data: bytes, options: ImportOptions, *,
+                      max_vertices: int | None = None) -> Upload:
+    """The :class:`Upload` of a terrain file, by its extension (raises InvalidInput).
+
+    A raster or point cloud declaring more than ``max_vertices`` samples is refused
+    with :class:`TooBig` before it is read.
+    """
     suffix = PurePath(filename or "").suffix.lower()
     kind = FORMATS.get(suffix)
     if kind is None:
@@ -80,11 +87,13 @@ def read_terrain_file(filename: str | None, data: bytes, options: ImportOptions)
                               "max_slope_deg": options.max_slope_deg}
     try:
         if kind == "GeoTIFF":
-            return Upload("heightmap", **_read_geotiff(data), **common)
+            return Upload("heightmap", **_read_geotiff(data, max_vertices), **common)
         if kind in ("LAS", "LAZ"):
-            return Upload("points", points=_read_las(data), **common)
+            return Upload("points", points=_read_las(data, max_vertices), **common)
         vertices, faces = _read_mesh(data, suffix[1:])
         return Upload("mesh", vertices=vertices, faces=faces, **common)
+    except TooBig:
+        raise
     except InvalidInput as exc:
         raise InvalidInput(f"the {kind} file {filename!r} cannot be used: {exc.message}",
                            {"field": "file", "filename": filename, "format": kind}) from None
@@ -94,7 +103,13 @@ def read_terrain_file(filename: str | None, data: bytes, options: ImportOptions)
                            {"field": "file", "filename": filename, "format": kind}) from None
 
 
-def _read_geotiff(data: bytes) -> dict[str, Any]:
+def _too_big(n: int, limit: int | None) -> None:
+    if limit is not None and n > limit:
+        raise TooBig(f"the file holds {n} samples; the limit is {limit}",
+                     {"limit": "max_map_vertices", "max": limit, "got": n})
+
+
+def _read_geotiff(data: bytes, max_vertices: int | None) -> dict[str, Any]:
     """``z`` (rows, cols), ``spacing``, ``origin`` and ``valid`` of a GeoTIFF's band 1."""
     from rasterio.errors import NotGeoreferencedWarning
     from rasterio.io import MemoryFile
@@ -108,6 +123,7 @@ def _read_geotiff(data: bytes) -> dict[str, Any]:
                 raise InvalidInput("it has no raster band")
             if np.dtype(ds.dtypes[0]).kind not in "uif":
                 raise InvalidInput(f"band 1 holds {ds.dtypes[0]} values, not heights")
+            _too_big(ds.width * ds.height, max_vertices)
             t = ds.transform
             if t.b != 0 or t.d != 0:
                 raise InvalidInput("its geotransform is rotated or sheared; only north-up "
@@ -161,11 +177,13 @@ def _merge_corners(vertices: NDArray[np.float64], faces: NDArray[np.int64]
     return corners[first[order]], rank[inverse.reshape(-1)].reshape(-1, 3).astype(np.int64)
 
 
-def _read_las(data: bytes) -> NDArray[np.float64]:
+def _read_las(data: bytes, max_vertices: int | None) -> NDArray[np.float64]:
     """``(K, 3)`` float64 scaled ``x, y, z`` of a LAS or LAZ point cloud."""
     import laspy
 
-    cloud = laspy.read(io.BytesIO(data))
+    with laspy.open(io.BytesIO(data)) as reader:
+        _too_big(int(reader.header.point_count), max_vertices)
+        cloud = reader.read()
     points = np.column_stack([np.asarray(cloud.x, dtype=np.float64),
                               np.asarray(cloud.y, dtype=np.float64),
                               np.asarray(cloud.z, dtype=np.float64)])

@@ -20,6 +20,7 @@ import subprocess
 import sys
 import threading
 import time
+import weakref
 
 __all__ = ["KernelGate", "load_kernels"]
 
@@ -31,6 +32,7 @@ USUAL = ("usually 1-2 minutes on the first start after an install (numba compile
 
 _loaded_in_process = False
 _loaded_lock = threading.Lock()
+_gates: weakref.WeakSet[KernelGate] = weakref.WeakSet()  # opened when this process loads them
 
 
 class KernelGate:
@@ -40,8 +42,13 @@ class KernelGate:
     ----------
     ready : bool, optional
         ``True``: start ready; ``False``: not ready until :meth:`mark_ready`, whatever
-        this process has loaded; default: ready when this process already loaded the
-        kernels (:func:`load_kernels`).
+        this process has loaded; default: ready as soon as this process has loaded the
+        kernels (:func:`load_kernels`, from this gate or any other).
+
+    Notes
+    -----
+    An app's lifespan calls :meth:`start`; without one (an app driven by a bare ASGI
+    server or test client), the first computation or ``/readyz`` call starts it.
     """
 
     def __init__(self, ready: bool | None = None) -> None:
@@ -52,8 +59,11 @@ class KernelGate:
         self.started_at = time.monotonic()
         self.seconds: float | None = None
         self.problem: str | None = None
+        self._follows_process = ready is None
         if ready or (ready is None and _loaded_in_process):
             self.mark_ready()
+        elif self._follows_process:
+            _gates.add(self)
 
     @property
     def ready(self) -> bool:
@@ -61,12 +71,15 @@ class KernelGate:
         return self._event.is_set()
 
     def status(self) -> str:
-        """A sentence for ``/readyz`` while the kernels are not ready."""
+        """A sentence for ``/readyz`` while the kernels are not ready (starts the gate)."""
+        self.start()
         waited = time.monotonic() - self.started_at
         return (f"the path kernels are being prepared (for {waited:.0f} s so far; {USUAL})")
 
     def start(self) -> None:
         """Prepare the kernels in the background (once; returns at once)."""
+        if not self._follows_process:
+            return
         if _loaded_in_process:
             self.mark_ready()
         with self._lock:
@@ -91,6 +104,7 @@ class KernelGate:
         """Wait up to ``timeout_s`` for the kernels; ``True`` when they are ready."""
         if self._event.is_set():
             return True
+        self.start()
         loop = asyncio.get_running_loop()
         future: asyncio.Future[None] = loop.create_future()
         with self._lock:
@@ -141,7 +155,9 @@ def load_kernels() -> float:
 
         seconds = warmup()
         _loaded_in_process = True
-        return seconds
+    for gate in list(_gates):
+        gate.mark_ready()
+    return seconds
 
 
 def _compile_in_child() -> str | None:

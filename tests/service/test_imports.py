@@ -253,3 +253,19 @@ def test_a_real_dem_equals_its_json_heightmap(client: TestClient) -> None:
         "z": elevation[::-1].astype(float).tolist(), "spacing": [dx, dy],
         "origin": [dx / 2, rows * dy - dy * (rows - 0.5)]}}
     assert_same_as_json(client, r, body)
+
+
+@pytest.mark.parametrize("name", ["dem.tif", "scan.las"])
+def test_too_many_samples_is_too_big(make_app, error, name: str) -> None:
+    if name.endswith(".tif"):
+        data = geotiff(heights())
+    else:
+        cloud = laspy.LasData(laspy.LasHeader(point_format=3, version="1.2"))
+        xy = np.random.default_rng(1).uniform(0, 5, size=(200, 2))
+        cloud.x, cloud.y, cloud.z = xy[:, 0], xy[:, 1], xy[:, 0] * 0.1
+        buffer = io.BytesIO()
+        cloud.write(buffer)
+        data = buffer.getvalue()
+    with TestClient(make_app(max_map_vertices=100)) as c:
+        error(post_file(c, name, data), 413, "TooBig")
+        assert c.get("/v1/maps").json() == {"maps": []}
