@@ -16,13 +16,15 @@ from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.openapi.utils import get_openapi
 from fastapi.security import APIKeyHeader
+from fastapi_offline import FastAPIOffline
 
 from schemas.jobs import JobCreate
 from schemas.maps import MapCreate
 from service.errors import install_error_handlers
 from service.jobs import JobRegistry
+from service.kernels import KernelGate
 from service.metrics import Metrics
-from service.middleware import GuardMiddleware, ObserveMiddleware
+from service.middleware import GuardMiddleware, HeaderMiddleware, ObserveMiddleware
 from service.pictures import HillshadeCache
 from service.routes import (
     jobs_router,
@@ -33,6 +35,7 @@ from service.routes import (
     plan_router,
     viewer_router,
 )
+from service.routes.maps import IMPORT_PATH
 from service.settings import Settings
 from service.solvers import SolverCache
 from service.store import MapStore
@@ -46,13 +49,15 @@ _DESCRIPTION = """\
 Surface-optimal paths and fleet plans on terrain meshes.
 
 Upload a terrain to `/v1/maps` (a heightmap, scattered points or a triangle mesh, with
-obstacle polygons and an optional slope limit), then ask for a path (`/route`), a
+obstacle polygons and an optional slope limit) or a terrain file to `/v1/maps/import`
+(GeoTIFF, PLY/OBJ/STL, LAS/LAZ), then ask for a path (`/route`), a
 distance matrix (`/matrix`) or a fleet plan (`/v1/plan`).  Coordinates are in the map's
 own metric frame; a request point is `[x, y]` or `[x, y, z]` (z ignored), an answer
 point is `[x, y, z]` on the surface.
 
 Every error is `{"code", "message", "detail"}`.  A `/v1` write must be sent as
-`Content-Type: application/json` (anything else: 422 `InvalidInput`).  A plan
+`Content-Type: application/json` (the file import: `multipart/form-data`; anything
+else: 422 `InvalidInput`).  A plan
 `time_limit_ms` above the configured maximum is refused with 413 `TooBig`.
 """
 
@@ -65,9 +70,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     store.open()
     solvers = SolverCache(store, settings.solver_cache_size, metrics,
                           max_bytes=settings.solver_cache_bytes)
+    kernels = KernelGate()
     pool = WorkerPool(settings.workers, settings.queue_size,
                       retry_after_s=settings.retry_after_s,
-                      on_reject=metrics.rejected.inc, on_timeout=metrics.timeouts.inc)
+                      on_reject=metrics.rejected.inc, on_timeout=metrics.timeouts.inc,
+                      kernels=kernels)
     jobs = JobRegistry(store, solvers, pool, settings)
     metrics.bind(maps=store.count, cached_solvers=lambda: len(solvers),
                  cached_bytes=lambda: solvers.nbytes, in_flight=lambda: pool.in_flight)
@@ -75,18 +82,26 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(_: FastAPI) -> AsyncIterator[None]:
         pool.start()
-        log.info("surfplan ready", extra={"data_dir": str(settings.data_dir),
-                                          "workers": settings.workers})
+        # the path kernels compile (first start) or load in the background: the server
+        # answers /healthz at once, /readyz once they are ready
+        kernels.start()
+        log.info("surfplan serving", extra={"data_dir": str(settings.data_dir),
+                                            "workers": settings.workers,
+                                            "kernels_ready": kernels.ready})
         yield
         jobs.shutdown()
         pool.shutdown()
 
-    api = FastAPI(title="Surfplan", version="0.1.0", description=_DESCRIPTION,
-                  lifespan=lifespan)
+    # /docs and /redoc load Swagger UI, ReDoc and the favicon from the pinned
+    # fastapi-offline package, served under /static-offline-docs: no CDN, so the docs
+    # work on a site network without internet.  No online validator badge either.
+    api = FastAPIOffline(title="Surfplan", version="0.1.0", description=_DESCRIPTION,
+                         lifespan=lifespan, swagger_ui_parameters={"validatorUrl": None})
     api.state.settings = settings
     api.state.store = store
     api.state.solvers = solvers
     api.state.pool = pool
+    api.state.kernels = kernels
     api.state.metrics = metrics
     api.state.jobs = jobs
     api.state.hillshades = HillshadeCache(store)
@@ -105,12 +120,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     install_error_handlers(api)
 
     api.add_middleware(GuardMiddleware, router=api.router, max_body_bytes=settings.max_body_bytes,
-                       api_key=settings.api_key)
+                       api_key=settings.api_key, form_paths=frozenset({IMPORT_PATH}))
     if settings.cors_origins:
         api.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins,
                            allow_methods=["GET", "POST", "DELETE"],
                            allow_headers=["Content-Type", "X-API-Key"])
     api.add_middleware(ObserveMiddleware, metrics=metrics, router=api.router)
+    # ReDoc's bundle shows its maker's logo from their CDN: the docs pages' policy keeps
+    # every image on the service, so the browser never sends that request
+    api.add_middleware(HeaderMiddleware, paths=("/docs", "/redoc"),
+                       headers={"content-security-policy": "img-src 'self' data: blob:"})
     _declare_raw_bodies(api)
     return api
 

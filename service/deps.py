@@ -11,13 +11,15 @@ from typing import Annotated
 from fastapi import Depends, Request
 
 from service.jobs import JobRegistry
+from service.kernels import KernelGate
 from service.metrics import Metrics
 from service.settings import Settings
 from service.solvers import SolverCache
 from service.store import MapStore
 from service.workers import WorkerPool
 
-__all__ = ["JobsDep", "MetricsDep", "PoolDep", "SettingsDep", "SolversDep", "StoreDep"]
+__all__ = ["JobsDep", "KernelsDep", "MetricsDep", "PoolDep", "SettingsDep", "SolversDep",
+           "StoreDep"]
 
 
 def get_settings(request: Request) -> Settings:
@@ -48,6 +50,10 @@ def get_jobs(request: Request) -> JobRegistry:
     """The app's job registry."""
     jobs: JobRegistry = request.app.state.jobs
     return jobs
+def get_kernels(request: Request) -> KernelGate:
+    """The app's path-kernel readiness gate."""
+    kernels: KernelGate = request.app.state.kernels
+    return kernels
 
 
 def get_metrics(request: Request) -> Metrics:
@@ -62,3 +68,4 @@ SolversDep = Annotated[SolverCache, Depends(get_solvers)]
 PoolDep = Annotated[WorkerPool, Depends(get_pool)]
 MetricsDep = Annotated[Metrics, Depends(get_metrics)]
 JobsDep = Annotated[JobRegistry, Depends(get_jobs)]
+KernelsDep = Annotated[KernelGate, Depends(get_kernels)]

@@ -322,7 +322,8 @@ class JobRegistry:
         request = spec.request
         if isinstance(request, MapCreate):
             def store() -> BaseModel:
-                return maps.store_map(self._store, settings, request, progress)[0]
+                return maps.store_map(self._store, settings, maps.Upload.from_request(request),
+                                      progress)[0]
 
             return settings.compute_timeout_s, store
         if isinstance(request, MatrixRequest):

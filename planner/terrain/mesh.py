@@ -73,8 +73,10 @@ class TerrainMesh:
 
     def bounds(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Return ``(min, max)``, each ``(3,)``, over the vertices used by faces."""
-        used = self.vertices[np.unique(self.faces)]
-        return used.min(axis=0), used.max(axis=0)
+        used = np.zeros(self.n_vertices, dtype=bool)
+        used[self.faces.reshape(-1)] = True
+        picked = self.vertices[used] if not used.all() else self.vertices
+        return picked.min(axis=0), picked.max(axis=0)
 
     def to_arrays(self) -> dict[str, NDArray[Any]]:
         """Plain numeric arrays for storage (``np.savez``, no object arrays)."""
@@ -153,22 +155,75 @@ def terrain_from_heightmap(z: ArrayLike, spacing: float | Sequence[float],
                            origin: Sequence[float] = (0.0, 0.0), *,
                            obstacles: Sequence[ArrayLike] = (),
                            max_slope_deg: float | None = None,
-                           robot_radius: float = 0.0) -> TerrainMesh:
+                           robot_radius: float = 0.0,
+                           valid: ArrayLike | None = None) -> TerrainMesh:
     """Mesh a height grid: ``z[row][col]`` at ``origin + (col*dx, row*dy)``.
+
+    Parameters
+    ----------
+    z : (rows, cols) array_like
+    spacing : float or (dx, dy)
+    origin : (x, y) of ``z[0][0]``
+    obstacles, max_slope_deg, robot_radius
+        As for every terrain (see :func:`terrain_from_mesh`).
+    valid : (rows, cols) bool array_like, optional
+        ``False`` marks a grid node without data (a DEM's nodata cell).  Every face
+        touching such a node is impassable; its height, which may be anything
+        (NaN included), is replaced by the height of the nearest node with data so
+        the mesh stays a valid surface.  At least one face must keep data on all
+        three corners.
 
     Examples
     --------
     >>> t = terrain_from_heightmap([[0, 0], [0, 1]], 1.0)
     >>> t.n_vertices, t.n_faces, t.n_passable
     (4, 2, 2)
+    >>> nodata = terrain_from_heightmap([[0, 0, 0], [0, 1, 0], [0, 0, float("nan")]], 1.0,
+    ...                                 valid=[[1, 1, 1], [1, 1, 1], [1, 1, 0]])
+    >>> nodata.n_faces, nodata.n_passable
+    (8, 7)
     """
+    mask = None
+    if valid is not None:
+        z, mask = _fill_nodata(z, valid)
     grid, dx, dy, org = check_grid(z, spacing, origin)
     rows, cols = grid.shape
     yy, xx = np.meshgrid(org[1] + dy * np.arange(rows), org[0] + dx * np.arange(cols),
                          indexing="ij")
     vertices = np.column_stack([xx.reshape(-1), yy.reshape(-1), grid.reshape(-1)])
     faces = grid_faces(rows, cols, grid, dx, dy)
-    return _finish(vertices, faces, obstacles, max_slope_deg, robot_radius)
+    data: NDArray[np.bool_] | None = None
+    if mask is not None:
+        data = np.asarray(mask.reshape(-1)[faces].all(axis=1), dtype=bool)
+    if data is not None and not data.any():
+        raise InvalidInput("the height grid has no cell with data on all its corners",
+                           {"field": "heightmap.z"})
+    return _finish(vertices, faces, obstacles, max_slope_deg, robot_radius, base=data)
+
+
+def _fill_nodata(z: ArrayLike, valid: ArrayLike) -> tuple[NDArray[np.float64],
+                                                          NDArray[np.bool_]]:
+    """Heights with every nodata node set to its nearest data node's height.
+
+    Returns
+    -------
+    z : (rows, cols) float64
+    valid : (rows, cols) bool
+    """
+    from scipy.ndimage import distance_transform_edt
+
+    grid = np.array(z, dtype=np.float64)
+    mask = np.asarray(valid, dtype=bool)
+    if mask.shape != grid.shape:
+        raise InvalidInput(f"the nodata mask has shape {list(mask.shape)}, the heights "
+                           f"{list(grid.shape)}", {"field": "heightmap.valid"})
+    if not mask.any():
+        raise InvalidInput("the height grid has no cell with data", {"field": "heightmap.z"})
+    if mask.all():
+        return grid, mask
+    nearest = distance_transform_edt(~mask, return_distances=False, return_indices=True)
+    grid = grid[nearest[0], nearest[1]]
+    return grid, mask
 
 
 def terrain_from_points(points: ArrayLike, *, obstacles: Sequence[ArrayLike] = (),
@@ -199,7 +254,10 @@ def terrain_from_mesh(vertices: ArrayLike, faces: ArrayLike, *,
 
 def _finish(vertices: NDArray[np.float64], faces: NDArray[np.int64],
             obstacles: Sequence[ArrayLike], max_slope_deg: float | None,
-            robot_radius: float, validated: bool = False) -> TerrainMesh:
+            robot_radius: float, validated: bool = False,
+            base: NDArray[np.bool_] | None = None) -> TerrainMesh:
+    """Validate, cut the obstacles in and mark passability (``base``: faces passable
+    before obstacles and slope, default all)."""
     if max_slope_deg is not None:
         slope = float(max_slope_deg)
         if not np.isfinite(slope) or not 0.0 < slope <= 90.0:
@@ -210,12 +268,13 @@ def _finish(vertices: NDArray[np.float64], faces: NDArray[np.int64],
         vertices, faces = check_mesh(vertices, faces)
     polys = check_polygons(obstacles)
     rings = tuple(np.asarray(p.exterior.coords[:-1], dtype=np.float64) for p in polys)
-    passable = np.ones(len(faces), dtype=bool)
+    passable = np.ones(len(faces), dtype=bool) if base is None else base.copy()
     if polys:
         blocked = shapely.union_all(polys)
         if robot_radius > 0:
             blocked = blocked.buffer(robot_radius)
-        vertices, faces, passable, _ = _cut_obstacles(vertices, faces, blocked)
+        vertices, faces, cut, owner = _cut_obstacles(vertices, faces, blocked)
+        passable = cut & passable[owner]  # a piece keeps its face's passability
     if max_slope_deg is not None:
         passable &= face_slopes_deg(vertices, faces) <= float(max_slope_deg) + 1e-9
     return TerrainMesh(vertices=vertices, faces=faces, passable=passable, obstacles=rings,
@@ -329,16 +388,32 @@ def _check_conforming(old_vertices: NDArray[np.float64], old_faces: NDArray[np.i
     edges may only be split), so any crack shows as extra rim length.
     """
     def rim_length(v: NDArray[np.float64], f: NDArray[np.int64]) -> tuple[float, int]:
-        e = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
-        key, counts = np.unique(e[:, 0] * len(v) + e[:, 1], return_counts=True)  # one int each
-        rim = key[counts == 1]
-        length = float(np.linalg.norm(v[rim // len(v)] - v[rim % len(v)], axis=1).sum())
+        n = np.int64(len(v))
+        e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+        keys = np.sort(e.min(axis=1) * n + e.max(axis=1))  # one int64 per edge
+        starts = np.flatnonzero(np.concatenate([[True], keys[1:] != keys[:-1]]))
+        counts = np.diff(np.append(starts, len(keys)))
+        rim = keys[starts][counts == 1]
+        length = float(np.linalg.norm(v[rim // n] - v[rim % n], axis=1).sum())
         return length, int(np.count_nonzero(counts > 2))
 
     old_len, _ = rim_length(old_vertices, old_faces)
     new_len, nonmanifold = rim_length(new_vertices, new_faces)
     if nonmanifold or abs(new_len - old_len) > 1e-7 * max(old_len, 1.0):
         raise InvalidMesh("obstacle cut is not conforming")
+
+
+def _polygons_of(geom: shapely.Geometry) -> list[shapely.Polygon]:
+    if geom.is_empty:
+        return []
+    if isinstance(geom, shapely.Polygon):
+        return [geom]
+    if hasattr(geom, "geoms"):
+        out: list[shapely.Polygon] = []
+        for g in geom.geoms:
+            out.extend(_polygons_of(g))
+        return out
+    return []
 
 
 def _near_boxes(tri_xy: NDArray[np.float64], boxes: NDArray[np.float64]) -> NDArray[np.int64]:

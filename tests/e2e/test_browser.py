@@ -45,8 +45,12 @@ def page(browser: Any, server: Server) -> Iterator[Any]:
     page = context.new_page()
     page.set_default_timeout(TIMEOUT_MS)
     requests: list[str] = []
+    blocked: list[str] = []  # refused by the page's own policy: never sent
     page.on("request", lambda request: requests.append(request.url))
+    page.on("requestfailed", lambda request: blocked.append(request.url)
+            if "csp" in (request.failure or "").lower() else None)
     page.requests = requests
+    page.blocked = blocked
     yield page
     context.close()
 
@@ -56,7 +60,7 @@ def assert_stayed_home(page: Any, server: Server) -> None:
     assert page.requests, "no request was logged"
     strays = [url for url in page.requests
               if not (url.startswith(server.url + "/") or url.startswith("blob:" + server.url)
-                      or url.startswith("data:"))]
+                      or url.startswith("data:")) and url not in page.blocked]
     assert strays == [], strays
 
 
@@ -136,19 +140,16 @@ def _docs_assets_local(server: Server, path: str) -> bool:
     return not any(re.match(r"https?://", s) and not s.startswith(server.url) for s in sources)
 
 
-# The offline /docs and /redoc pages come with the start-up work (served from a pinned
-# package); until that is merged, these pages load their assets from a CDN and the
-# tests skip.
+# The /docs and /redoc pages load their assets from the service (a pinned package).
 @pytest.mark.parametrize("path", ["/docs", "/redoc"])
 def test_docs_pages_load_offline_and_list_the_operations(page: Any, server: Server,
                                                          path: str) -> None:
-    if not _docs_assets_local(server, path):
-        pytest.skip(f"{path} loads its assets from a CDN on this build")
+    assert _docs_assets_local(server, path), f"{path} names an asset outside the service"
     page.goto(server.url + path)
     if path == "/docs":
         page.wait_for_selector(".opblock")
     else:
-        page.wait_for_selector("text=/v1/plan")
+        page.wait_for_function("document.body.innerText.includes('/v1/plan')")
     text = page.inner_text("body")
     for operation in ("/v1/maps", "/v1/plan", "/v1/jobs"):
         assert operation in text, operation
