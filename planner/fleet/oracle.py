@@ -5,7 +5,7 @@ from __future__ import annotations
 import itertools
 
 from planner.errors import InvalidProblem
-from planner.fleet.problem import _fits, _Problem, _route_distance
+from planner.fleet.problem import _Problem, _route_distance, _route_duration, _violations
 
 __all__ = []
 
@@ -14,6 +14,11 @@ _BRUTE_FORCE_MAX_TARGETS = 9
 
 
 _BRUTE_FORCE_MAX_ASSIGNMENTS = 2_000_000
+
+
+# (duration, distance, order): the orders of one subset that no other order beats on
+# both duration and distance, by increasing duration
+_Front = list[tuple[float, float, tuple[int, ...]]]
 
 
 def _check_brute_force_size(prob: _Problem) -> None:
@@ -25,51 +30,83 @@ def _check_brute_force_size(prob: _Problem) -> None:
                              f"and {prob.n_robots} robots", {"field": "method"})
 
 
+def _orders(prob: _Problem, r: int, subset: tuple[int, ...], objective: str) -> _Front:
+    """Feasible orders of ``subset`` for robot ``r`` (after its fixed prefix)."""
+    prefix = prob.fixed[r]
+    free = [t for t in subset if t not in prefix]
+    candidates = sorted((_route_distance(prob, r, route), route) for route in
+                        (prefix + p for p in itertools.permutations(free)))
+    front: _Front = []
+    for distance, route in candidates:
+        if _violations(prob, r, route):
+            continue
+        if objective != "makespan" or not prob.timed:
+            return [(_route_duration(prob, r, route, distance), distance, route)]
+        duration = _route_duration(prob, r, route, distance)
+        if not front or duration < min(d for d, _, _ in front):
+            front.append((duration, distance, route))
+    return sorted(front)
+
+
 def _solve_brute_force(prob: _Problem, objective: str) -> list[list[int]]:
     """Exact optimum by enumeration (the test oracle).
 
-    Every subset of targets a robot may serve gets its shortest order from all
-    permutations; then every assignment of targets to a robot or to nobody is
-    scored by (served priority, then the objective, then total distance), the
-    priorities compared level by level from the highest.
+    Every subset of targets a robot may serve (with its fixed prefix, with both
+    or neither end of each shipment) gets its feasible orders from all
+    permutations: the shortest one, or for ``makespan`` on a timed problem every
+    order no other beats on both duration and distance.  Then every assignment
+    of targets to a robot or to nobody is scored by (served priority, then the
+    objective, then total distance), the priorities compared level by level from
+    the highest.
     """
     n_r, n_t = prob.n_robots, prob.n_targets
-    best_order: list[dict[int, tuple[float, tuple[int, ...]]]] = []
+    owner = prob.fixed_owner
+    tables: list[dict[int, _Front]] = []
     for r in range(n_r):
-        table: dict[int, tuple[float, tuple[int, ...]]] = {0: (0.0, ())}
-        pool = [t for t in range(n_t) if prob.reachable[r, t]]
+        table: dict[int, _Front] = {}
+        pool = [t for t in range(n_t) if prob.reachable[r, t] and owner[t] in (-1, r)]
         mt = prob.max_targets[r]
         limit = len(pool) if mt is None else min(len(pool), mt)
-        for size in range(1, limit + 1):
+        must = set(prob.fixed[r])
+        for size in range(len(must), limit + 1):
             for subset in itertools.combinations(pool, size):
-                cost, order = min((_route_distance(prob, r, p), p)
-                                  for p in itertools.permutations(subset))
-                if _fits(prob, r, size, cost):
-                    table[sum(1 << t for t in subset)] = (cost, order)
-        best_order.append(table)
+                chosen = set(subset)
+                if not must <= chosen or any(prob.partner[t] >= 0 and prob.partner[t]
+                                             not in chosen for t in subset):
+                    continue
+                front = _orders(prob, r, subset, objective)
+                if front:
+                    table[sum(1 << t for t in subset)] = front
+        tables.append(table)
 
     levels = sorted(set(prob.priority.tolist()), reverse=True)
     best_key: tuple[object, ...] | None = None
-    best_routes: list[list[int]] = [[] for _ in range(n_r)]
-    choices = [[-1, *(r for r in range(n_r) if prob.reachable[r, t])] for t in range(n_t)]
+    best_routes: list[list[int]] = [list(prob.fixed[r]) for r in range(n_r)]
+    choices = []
+    for t in range(n_t):
+        if owner[t] >= 0:
+            choices.append([int(owner[t])])
+        else:
+            choices.append([-1, *(r for r in range(n_r) if prob.reachable[r, t])])
     for assignment in itertools.product(*choices):
         masks = [0] * n_r
         for t, r in enumerate(assignment):
             if r >= 0:
                 masks[r] |= 1 << t
-        if any(m not in best_order[r] for r, m in enumerate(masks)):
+        if any(m not in tables[r] for r, m in enumerate(masks)):
             continue
         served = tuple(-sum(1 for t, r in enumerate(assignment)
                             if r >= 0 and prob.priority[t] == level) for level in levels)
-        legs = [best_order[r][m] for r, m in enumerate(masks)]
-        total = sum(cost for cost, _ in legs)
+        fronts = [tables[r][m] for r, m in enumerate(masks)]
         if objective == "makespan":
-            span = max(cost / prob.speed[r] + prob.service[list(order)].sum()
-                       for r, (cost, order) in enumerate(legs))
-            key: tuple[object, ...] = (served, span, total)
+            span = max(front[0][0] for front in fronts)
+            picks = [min((item for item in front if item[0] <= span), key=lambda x: x[1])
+                     for front in fronts]
+            key: tuple[object, ...] = (served, span, sum(p[1] for p in picks))
         else:
-            key = (served, total)
+            picks = [front[0] for front in fronts]
+            key = (served, sum(p[1] for p in picks))
         if best_key is None or key < best_key:
             best_key = key
-            best_routes = [list(order) for _, order in legs]
+            best_routes = [list(p[2]) for p in picks]
     return best_routes

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from dataclasses import dataclass
@@ -134,10 +135,13 @@ def _solve_ortools(prob: _Problem, objective: str, *, deadline: float, first_sol
     n_r = prob.n_robots
     trip, alone = _single_trip(prob)
     capable = prob.reachable & np.array([mt != 0 for mt in prob.max_targets])[:, None]
+    owner = prob.fixed_owner
+    capable[:, owner >= 0] = False
+    capable[owner[owner >= 0], np.flatnonzero(owner >= 0)] = True
     active = np.flatnonzero(capable.any(axis=0))
-    routes: list[list[int]] = [[] for _ in range(n_r)]
+    routes: list[list[int]] = [list(prefix) for prefix in prob.fixed]
     n = int(active.size)
-    if n <= 1:  # at most one target: its route is the single trip, no search needed
+    if n == 0 or (n == 1 and prob.plain):  # its route is the single trip, no search needed
         if n == 1 and alone[:, active[0]].any():
             t = int(active[0])
             duration = trip[:, t] / prob.speed + prob.service[t]
@@ -146,29 +150,33 @@ def _solve_ortools(prob: _Problem, objective: str, *, deadline: float, first_sol
             routes[int(order[0])].append(t)
         return routes
 
-    sub = prob.dist[np.ix_(active, active)]
+    profiles = sorted(set(prob.profile.tolist()))
+    sub = prob.dists[np.ix_(profiles, active, active)]  # (P', n, n)
     start = prob.start_dist[:, active]
     end = prob.end_dist[active, :]
     finite = [a[np.isfinite(a)] for a in (sub, start, end)]
-    longest = max(float(a.max()) for a in finite if a.size)
+    longest = max((float(a.max()) for a in finite if a.size), default=1.0)
     longest_time = float(longest / prob.speed.min() + prob.service[active].max())
     n_arcs = n + n_r
+    horizon = _horizon(prob, active, longest_time)
     for scheme in ("lexicographic", "rank", "count"):
         weights = _priority_weights(prob.priority, active, scheme)
-        scaling = _scaling(objective, n_arcs, sum(weights), longest, longest_time,
-                           _MIN_UNITS[scheme])
+        scaling = _scaling(objective, n_arcs, sum(weights), longest,
+                           max(longest_time, horizon / n_arcs), _MIN_UNITS[scheme])
         if scaling is not None:
             break
     else:
         raise InvalidProblem(f"{n} targets and {n_r} robots are too many to plan",
                              {"field": "targets"})
 
-    # Nodes: targets 0..n-1, starts n..n+R-1, ends n+R..n+2R-1.
+    # Nodes: targets 0..n-1, starts n..n+R-1, ends n+R..n+2R-1; one leg table per profile.
     n_nodes = n + 2 * n_r
-    legs = np.zeros((n_nodes, n_nodes))
-    legs[:n, :n] = sub
-    legs[n:n + n_r, :n] = start
-    legs[:n, n + n_r:] = end
+    legs = np.zeros((len(profiles), n_nodes, n_nodes))
+    legs[:, :n, :n] = sub
+    legs[:, n:n + n_r, :n] = start
+    legs[:, :n, n + n_r:] = end
+    row_of = {p: k for k, p in enumerate(profiles)}
+    vehicle_row = [row_of[int(p)] for p in prob.profile]
     manager = pywrapcp.RoutingIndexManager(n_nodes, n_r, list(range(n, n + n_r)),
                                            list(range(n + n_r, n_nodes)))
     model = pywrapcp.RoutingModel(manager)
@@ -178,13 +186,20 @@ def _solve_ortools(prob: _Problem, objective: str, *, deadline: float, first_sol
     inf_legs = ~np.isfinite(legs)
     with np.errstate(invalid="ignore"):
         dist_int = np.where(inf_legs, scaling.dist_units, np.ceil(legs * scaling.dist_scale))
-    dist_cb = model.RegisterTransitMatrix(dist_int.astype(np.int64).tolist())
-    model.SetArcCostEvaluatorOfAllVehicles(dist_cb)
-    for i in np.flatnonzero(inf_legs.any(axis=1)):  # no leg of infinite length
+    dist_cbs = [model.RegisterTransitMatrix(m.astype(np.int64).tolist()) for m in dist_int]
+    for r in range(n_r):
+        model.SetArcCostEvaluatorOfVehicle(dist_cbs[vehicle_row[r]], r)
+    vehicle_dist = [dist_cbs[vehicle_row[r]] for r in range(n_r)]
+    everywhere: NDArray[np.bool_] = np.asarray(inf_legs.all(axis=0))
+    for i in np.flatnonzero(everywhere.any(axis=1)):  # no leg of infinite length
         model.NextVar(index_of[i]).RemoveValues([index_of[j]
-                                                 for j in np.flatnonzero(inf_legs[i])])
+                                                 for j in np.flatnonzero(everywhere[i])])
+    if (inf_legs != everywhere[None]).any():  # infinite on some profiles only
+        gaps = [model.RegisterTransitMatrix(m.astype(np.int64).tolist()) for m in inf_legs]
+        model.AddDimensionWithVehicleTransitAndCapacity(
+            [gaps[vehicle_row[r]] for r in range(n_r)], 0, [0] * n_r, True, "finite")
 
-    if any(mt is not None for mt in prob.max_targets):
+    if any(mt is not None for mt in prob.max_targets) or prob.shipments:
         count_cb = model.RegisterUnaryTransitVector([1] * n + [0] * (2 * n_r))
         caps = [n if mt is None else min(mt, n) for mt in prob.max_targets]
         model.AddDimensionWithVehicleCapacity(count_cb, 0, caps, True, "count")
@@ -192,32 +207,53 @@ def _solve_ortools(prob: _Problem, objective: str, *, deadline: float, first_sol
         big = n_arcs * scaling.dist_units + 1
         caps = [big if md is None else math.floor(min(big, md * scaling.dist_scale))
                 for md in prob.max_distance]
-        model.AddDimensionWithVehicleCapacity(dist_cb, 0, caps, True, "distance")
+        model.AddDimensionWithVehicleTransitAndCapacity(vehicle_dist, 0, caps, True, "distance")
+    time_dim = None
     if objective == "makespan":
-        _add_time_dimension(model, manager, prob, legs, inf_legs, active, scaling.time_scale,
-                            longest_time).SetGlobalSpanCostCoefficient(scaling.span_coef)
-    elif duration_cap is not None:
-        _add_time_dimension(model, manager, prob, legs, inf_legs, active,
-                            _power_of_two_scale(_MAX_TIME_UNITS, longest_time), longest_time,
-                            cap=duration_cap)
+        time_dim = _add_time_dimension(model, manager, prob, legs, inf_legs, vehicle_row,
+                                       active, scaling.time_scale, longest_time, horizon)
+        time_dim.SetGlobalSpanCostCoefficient(scaling.span_coef)
+    elif duration_cap is not None or prob.timed:
+        time_dim = _add_time_dimension(model, manager, prob, legs, inf_legs, vehicle_row,
+                                       active, _power_of_two_scale(_MAX_TIME_UNITS * 2**14,
+                                                                   horizon) if prob.timed
+                                       else _power_of_two_scale(_MAX_TIME_UNITS, longest_time),
+                                       longest_time, horizon, cap=duration_cap)
+    if prob.loaded:
+        _add_loads(model, prob, active, n_r)
 
     # Without bounds and infinite legs every target fits somewhere: keep them all
     # mandatory (no disjunction), which keeps the huge drop penalties out of the
     # objective the local search compares.
     optional = (inf_legs.any() or any(mt is not None for mt in prob.max_targets)
-                or any(md is not None for md in prob.max_distance) or duration_cap is not None)
+                or any(md is not None for md in prob.max_distance) or duration_cap is not None
+                or not prob.plain)
     for k, t in enumerate(active.tolist()):
-        if optional:
+        if optional and owner[t] < 0:
             model.AddDisjunction([index_of[k]], scaling.penalty_unit * weights[t])
         barred = np.flatnonzero(~capable[:, t])
         if barred.size:  # skills, reachability, max_targets == 0 (-1, unperformed, stays)
             model.VehicleVar(index_of[k]).RemoveValues(barred.tolist())
+    local = {int(t): k for k, t in enumerate(active)}
+    solver = model.solver()
+    for s in prob.shipments:
+        if s.pickup not in local or s.delivery not in local:
+            continue
+        pi, di = index_of[local[s.pickup]], index_of[local[s.delivery]]
+        model.AddPickupAndDelivery(pi, di)
+        solver.Add(model.VehicleVar(pi) == model.VehicleVar(di))
+        solver.Add(model.ActiveVar(pi) == model.ActiveVar(di))
+        order = time_dim if time_dim is not None else model.GetDimensionOrDie("count")
+        solver.Add(order.CumulVar(pi) <= order.CumulVar(di))
+    for r, prefix in enumerate(prob.fixed):
+        chain = [model.Start(r), *(index_of[local[t]] for t in prefix)]
+        for a, b in itertools.pairwise(chain):
+            model.NextVar(a).SetValues([b])
 
     remaining = max(deadline - time.perf_counter() - _TIME_MARGIN_S, 0.001)
     params = _search_parameters(first_solution, metaheuristic, remaining, solution_limit)
     solution = None
     if warm_start is not None:
-        local = {int(t): k for k, t in enumerate(active)}
         model.CloseModelWithParameters(params)
         initial = model.ReadAssignmentFromRoutes(
             [[index_of[local[t]] for t in route if t in local] for route in warm_start], True)
@@ -227,6 +263,7 @@ def _solve_ortools(prob: _Problem, objective: str, *, deadline: float, first_sol
         solution = model.SolveWithParameters(params)
     if solution is None:
         return None
+    routes = [[] for _ in range(n_r)]
     for r in range(n_r):
         index = solution.Value(model.NextVar(model.Start(r)))
         while not model.IsEnd(index):
@@ -235,42 +272,122 @@ def _solve_ortools(prob: _Problem, objective: str, *, deadline: float, first_sol
     return routes
 
 
+def _horizon(prob: _Problem, active: NDArray[np.int64], longest_time: float) -> float:
+    """An upper bound of every time a route of ``active`` targets can reach."""
+    values = [prob.shift[np.isfinite(prob.shift)], prob.windows[active][
+        np.isfinite(prob.windows[active])]]
+    latest = max((float(np.abs(v).max()) for v in values if v.size), default=0.0)
+    return latest + (active.size + prob.n_robots) * longest_time
+
+
+def _add_loads(model: Any, prob: _Problem, active: NDArray[np.int64], n_r: int) -> None:
+    """One load dimension per capacity dimension that some target uses.
+
+    The load leaves the start with everything the route delivers: its start cumul
+    is free and tied to the route's total delivery (a second dimension that only
+    adds deliveries).  Amounts are scaled by a power of two and rounded.
+    """
+    solver = model.solver()
+    for d in range(prob.n_dims):
+        change = prob.change[active, d]
+        delivery = prob.delivery[active, d]
+        if not (change.any() or delivery.any()):
+            continue
+        top = max(float(np.abs(change).sum() + delivery.sum()), float(prob.capacity[:, d].max()),
+                  1e-300)
+        scale = _power_of_two_scale(2**40, top)
+        pad = [0] * (2 * n_r)
+        load_cb = model.RegisterUnaryTransitVector(
+            [round(x * scale) for x in change.tolist()] + pad)
+        caps = [math.floor(c * scale) for c in prob.capacity[:, d].tolist()]
+        model.AddDimensionWithVehicleCapacity(load_cb, 0, caps, False, f"load{d}")
+        load = model.GetDimensionOrDie(f"load{d}")
+        if not delivery.any():
+            for r in range(n_r):
+                load.CumulVar(model.Start(r)).SetValue(0)
+            continue
+        sent = [round(x * scale) for x in delivery.tolist()]
+        deliver_cb = model.RegisterUnaryTransitVector(sent + pad)
+        model.AddDimension(deliver_cb, 0, sum(sent) + 1, True, f"delivered{d}")
+        delivered = model.GetDimensionOrDie(f"delivered{d}")
+        for r in range(n_r):
+            solver.Add(load.CumulVar(model.Start(r)) == delivered.CumulVar(model.End(r)))
+
+
 def _add_time_dimension(model: Any, manager: Any, prob: _Problem, legs: NDArray[np.float64],
-                        inf_legs: NDArray[np.bool_], active: NDArray[np.int64],
-                        time_scale: float, longest_time: float,
-                        cap: float | None = None) -> Any:
+                        inf_legs: NDArray[np.bool_], vehicle_row: list[int],
+                        active: NDArray[np.int64], time_scale: float, longest_time: float,
+                        horizon: float, cap: float | None = None) -> Any:
     """The "time" dimension: leg / robot speed plus the service at the leg's start.
 
-    Every route may last as long as one made of its longest timed legs, or ``cap``
-    when that is shorter.
+    Untimed problems: every route starts at 0 and may last as long as one made of
+    its longest timed legs, or ``cap`` when that is shorter.  Timed problems: the
+    cumul is the service start, waiting is slack, routes start inside their shift
+    and end before its end, service starts inside a window; transit times are
+    rounded up and windows inwards, so a schedule the solver accepts holds in floats.
     """
-    n, n_nodes = int(active.size), legs.shape[0]
+    n, n_nodes = int(active.size), legs.shape[1]
+    timed = prob.timed
     capacity = (n + prob.n_robots) * (math.ceil(longest_time * time_scale) + 1)
-    if cap is not None:
+    if timed:
+        capacity = math.ceil(horizon * time_scale) + 1
+    elif cap is not None:
         capacity = min(math.floor(cap * time_scale), capacity)
     service = np.zeros(n_nodes)
     service[:n] = prob.service[active]
     finite_legs = np.where(inf_legs, 0.0, legs)
-    speeds = sorted(set(prob.speed.tolist()))
-    callbacks: dict[float, int] = {}
-    for s in speeds:
-        if len(speeds) * n_nodes**2 <= _MAX_MATRIX_ENTRIES:
-            timed = np.rint((finite_legs / s + service[:, None]) * time_scale)
-            callbacks[s] = model.RegisterTransitMatrix(timed.astype(np.int64).tolist())
+    kinds = sorted({(vehicle_row[r], float(prob.speed[r])) for r in range(prob.n_robots)})
+    callbacks: dict[tuple[int, float], int] = {}
+    for row, s in kinds:
+        if len(kinds) * n_nodes**2 <= _MAX_MATRIX_ENTRIES:
+            raw = (finite_legs[row] / s + service[:, None]) * time_scale
+            timed_m = np.ceil(raw) if timed else np.rint(raw)
+            callbacks[row, s] = model.RegisterTransitMatrix(timed_m.astype(np.int64).tolist())
         else:  # many speeds on a big problem: one matrix each would not fit in memory
-            callbacks[s] = model.RegisterTransitCallback(
-                _timed_leg(manager, finite_legs, service, s, time_scale))
-    model.AddDimensionWithVehicleTransits([callbacks[float(s)] for s in prob.speed], 0,
-                                          capacity, True, "time")
-    return model.GetDimensionOrDie("time")
+            callbacks[row, s] = model.RegisterTransitCallback(
+                _timed_leg(manager, finite_legs[row], service, s, time_scale, timed))
+    model.AddDimensionWithVehicleTransits(
+        [callbacks[vehicle_row[r], float(prob.speed[r])] for r in range(prob.n_robots)],
+        capacity if timed else 0, capacity, not timed, "time")
+    dim = model.GetDimensionOrDie("time")
+    if not timed:
+        return dim
+    for r in range(prob.n_robots):
+        lo, hi = prob.shift[r]
+        dim.CumulVar(model.Start(r)).SetMin(math.ceil(lo * time_scale))
+        if math.isfinite(hi):
+            dim.CumulVar(model.End(r)).SetMax(math.floor(hi * time_scale))
+        if cap is not None:
+            model.GetMutableDimension("time").SetSpanUpperBoundForVehicle(
+                max(0, math.floor(min(cap * time_scale, capacity))), r)
+    for k, t in enumerate(active.tolist()):
+        windows = prob.windows[t]
+        windows = windows[np.isfinite(windows).all(axis=1)]
+        if not windows.size:
+            continue
+        index = manager.NodeToIndex(k)
+        kept = [(math.ceil(o * time_scale), math.floor(c * time_scale)) for o, c in windows]
+        kept = [(o, c) for o, c in kept if o <= c]  # thinner than one time unit: left out
+        if not kept:
+            model.ActiveVar(index).SetValue(0)
+            continue
+        var = dim.CumulVar(index)
+        var.SetRange(kept[0][0], max(c for _, c in kept))
+        reach = kept[0][1]
+        for o, c in kept[1:]:
+            if o > reach + 1:
+                var.RemoveInterval(reach + 1, o - 1)
+            reach = max(reach, c)
+    return dim
 
 
 def _timed_leg(manager: Any, legs: NDArray[np.float64], service: NDArray[np.float64],
-               speed: float, time_scale: float) -> Any:
+               speed: float, time_scale: float, up: bool = False) -> Any:
     """Transit callback: integer time of the leg between two routing indices."""
     def timed(i: int, j: int) -> int:
         a, b = manager.IndexToNode(i), manager.IndexToNode(j)
-        return round((legs[a, b] / speed + service[a]) * time_scale)
+        raw = (legs[a, b] / speed + service[a]) * time_scale
+        return math.ceil(raw) if up else round(raw)
     return timed
 
 

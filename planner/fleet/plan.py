@@ -14,24 +14,37 @@ from planner.errors import InvalidProblem
 from planner.fleet.greedy import _solve_greedy
 from planner.fleet.oracle import _check_brute_force_size, _solve_brute_force
 from planner.fleet.ortools_model import _enum
-from planner.fleet.problem import OBJECTIVES, FleetPlan, Robot, Target, _plan_key, _validate
+from planner.fleet.problem import (
+    OBJECTIVES,
+    FleetPlan,
+    Robot,
+    Shipment,
+    Target,
+    _plan_key,
+    _Problem,
+    _repair,
+    _validate,
+)
+from planner.fleet.pyvrp_model import supports as _pyvrp_supports
 from planner.fleet.reasons import _assemble
 from planner.fleet.search import (
     _HELPER_MARGIN_S,
     _HELPER_SEARCH,
     _PORTFOLIO,
     _PORTFOLIO_MAX_TARGETS,
+    _helper_pyvrp,
     _helper_search,
     _Search,
     _search_budget,
     _solve_makespan,
     _solve_portfolio,
+    _solve_pyvrp_search,
 )
 
 __all__ = ["METHODS", "plan_fleet"]
 
 
-METHODS = ("ortools", "greedy", "brute_force")
+METHODS = ("auto", "pyvrp", "ortools", "greedy", "brute_force")
 
 
 def plan_fleet(
@@ -44,7 +57,8 @@ def plan_fleet(
     objective: str = "total_distance",
     time_limit_s: float = 2.0,
     seed: int = 0,
-    method: str = "ortools",
+    method: str = "auto",
+    shipments: Sequence[Shipment] = (),
     first_solution: str | None = None,
     metaheuristic: str | None = None,
     solution_limit: int | None = None,
@@ -210,9 +224,17 @@ def plan_fleet(
         _enum(routing_enums_pb2.FirstSolutionStrategy.Value, first_solution, "first_solution")
     if metaheuristic is not None:
         _enum(routing_enums_pb2.LocalSearchMetaheuristic.Value, metaheuristic, "metaheuristic")
-    prob = _validate(robot_to_target, target_to_target, target_to_end, robots, targets)
+    prob = _validate(robot_to_target, target_to_target, target_to_end, robots, targets,
+                     shipments)
     if method == "brute_force":
         _check_brute_force_size(prob)
+    if method == "pyvrp" and not _pyvrp_supports(prob, objective):
+        raise InvalidProblem("method 'pyvrp' plans total_distance without fixed targets (and "
+                             "without max_targets beside shipments); use 'ortools'",
+                             {"field": "method"})
+    tuned = first_solution is not None or metaheuristic is not None or solution_limit is not None
+    if method == "auto":
+        method = "pyvrp" if not tuned and _pyvrp_supports(prob, objective) else "ortools"
 
     used = method
     routes: list[list[int]] | None
@@ -220,6 +242,8 @@ def plan_fleet(
         routes = _solve_greedy(prob, objective)
     elif method == "brute_force":
         routes = _solve_brute_force(prob, objective)
+    elif method == "pyvrp":
+        routes, used = _plan_pyvrp(prob, t0, float(time_limit_s), seed, workers)
     else:
         if first_solution is None and metaheuristic is None:
             searches = _PORTFOLIO[objective]
@@ -253,4 +277,27 @@ def plan_fleet(
                 routes = other
         if routes is None:
             routes, used = _solve_greedy(prob, objective), "greedy"
-    return _assemble(prob, robots, targets, routes, t0, used)
+    return _assemble(prob, robots, targets, _repair(prob, routes), t0, used)
+
+
+def _plan_pyvrp(prob: _Problem, t0: float, time_limit_s: float, seed: int,
+                workers: int) -> tuple[list[list[int]], str]:
+    """PyVRP (and another seed in a helper process when there are workers for it), kept
+    only when it beats the greedy routes."""
+    budget = min(time_limit_s, _search_budget(prob.n_targets))
+    helper = None
+    if workers > 1 and prob.n_targets > _PORTFOLIO_MAX_TARGETS:
+        until = time.time() + budget - (time.perf_counter() - t0) - _HELPER_MARGIN_S
+        helper = parallel.submit(_helper_pyvrp, prob, until, seed + 1, helpers=workers - 1)
+    best, used = _solve_greedy(prob, "total_distance"), "greedy"
+    candidates = [_solve_pyvrp_search(prob, deadline=t0 + budget, seed=seed)]
+    if helper is not None:
+        candidates.append(parallel.result(helper, t0 + budget + _HELPER_MARGIN_S
+                                          - time.perf_counter()))
+    for routes in candidates:
+        if routes is None:
+            continue
+        routes = _repair(prob, routes)
+        if _plan_key(prob, routes, "total_distance") < _plan_key(prob, best, "total_distance"):
+            best, used = routes, "pyvrp"
+    return best, used

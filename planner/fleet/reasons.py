@@ -9,13 +9,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planner.fleet.problem import (
+    _RULES,
     FleetPlan,
     Robot,
     RoutePlan,
+    Stop,
     Target,
     _Problem,
     _route_distance,
-    _route_duration,
+    _schedule,
+    _violations,
 )
 
 __all__ = []
@@ -31,9 +34,10 @@ def _insertion_distances(prob: _Problem, routes: list[list[int]],
             continue
         stops = np.asarray(route)
         # Position p puts the target between prev[p] and the stop after it.
-        into = np.vstack([prob.start_dist[r, dropped], prob.dist[np.ix_(stops, dropped)]])
-        out_of = np.vstack([prob.dist[np.ix_(dropped, stops)].T, prob.end_dist[dropped, r]])
-        old = np.concatenate([[prob.start_dist[r, stops[0]]], prob.dist[stops[:-1], stops[1:]],
+        into = np.vstack([prob.start_dist[r, dropped], prob.dist_of(r)[np.ix_(stops, dropped)]])
+        dist = prob.dist_of(r)
+        out_of = np.vstack([dist[np.ix_(dropped, stops)].T, prob.end_dist[dropped, r]])
+        old = np.concatenate([[prob.start_dist[r, stops[0]]], dist[stops[:-1], stops[1:]],
                               [prob.end_dist[stops[-1], r]]])
         base = _route_distance(prob, r, route)
         best[r] = (base + into + out_of - old[:, None]).min(axis=0)
@@ -64,19 +68,87 @@ def _drop_reasons(prob: _Problem, routes: list[list[int]],
     return reasons
 
 
+def _constrained_reason(prob: _Problem, routes: list[list[int]], stops: list[int]) -> str:
+    """Why the dropped ``stops`` (one target, or a shipment's pickup and delivery) are in
+    no route, on a problem with windows, shifts, loads, shipments or fixed prefixes."""
+    if not all(prob.skilled[:, s].any() for s in stops):
+        return "skills"
+    candidates = np.flatnonzero(np.logical_and.reduce([prob.reachable[:, s] for s in stops]))
+    if not candidates.size:
+        return "unreachable"
+    best: tuple[float, int] | None = None
+    found: dict[int, list[tuple[float, tuple[str, ...]]]] = {}
+    for r in candidates.tolist():
+        route = routes[r]
+        base = _route_distance(prob, r, route)
+        tried = []
+        for new in _insertions(route, stops, len(prob.fixed[r])):
+            broken = _violations(prob, r, new)
+            if not broken:
+                return "time_limit"
+            if "unreachable" in broken:
+                continue
+            delta = _route_distance(prob, r, new) - base
+            tried.append((delta, broken))
+            if best is None or (delta, r) < best:
+                best = (delta, r)
+        found[r] = tried
+    if best is None:
+        return "unreachable"
+    tried = found[best[1]]
+    for rule in _RULES[1:]:
+        if all(rule in broken for _, broken in tried):
+            return rule
+    cheapest = min(tried, key=lambda item: item[0])[1]
+    return next((rule for rule in _RULES if rule in cheapest), cheapest[0])
+
+
+def _insertions(route: list[int], stops: list[int], keep: int) -> list[list[int]]:
+    """``route`` with ``stops`` inserted (in their order) after its first ``keep`` targets."""
+    n = len(route)
+    if len(stops) == 1:
+        return [[*route[:p], stops[0], *route[p:]] for p in range(keep, n + 1)]
+    a, b = stops
+    return [[*route[:p], a, *route[p:q], b, *route[q:]]
+            for p in range(keep, n + 1) for q in range(p, n + 1)]
+
+
+def _reasons(prob: _Problem, routes: list[list[int]], dropped: NDArray[np.int64]) -> list[str]:
+    """Reason of each dropped target; both targets of a shipment get the shipment's."""
+    if prob.plain:
+        return _drop_reasons(prob, routes, dropped)
+    out: dict[int, str] = {}
+    for t in dropped.tolist():
+        if t in out:
+            continue
+        other = int(prob.partner[t])
+        stops = [t] if other < 0 else sorted((t, other), key=lambda s: not prob.is_pickup[s])
+        reason = _constrained_reason(prob, routes, stops)
+        for s in stops:
+            out[s] = reason
+    return [out[t] for t in dropped.tolist()]
+
+
 def _assemble(prob: _Problem, robots: Sequence[Robot], targets: Sequence[Target],
               routes: list[list[int]], t0: float, method: str) -> FleetPlan:
     plans = []
     served: set[int] = set()
     for r, route in enumerate(routes):
         distance = _route_distance(prob, r, route)
+        sched = _schedule(prob, r, route)
+        stops = [Stop(arrival=float(sched.arrival[k]), waiting=float(sched.waiting[k]),
+                      load=tuple(float(x) for x in sched.load[k])) for k in range(len(route))]
         plans.append(RoutePlan(robot=robots[r].id, targets=[targets[t].id for t in route],
                                target_indices=[int(t) for t in route], distance=distance,
-                               duration=_route_duration(prob, r, route, distance)))
+                               duration=sched.end_time - sched.start_time if prob.timed
+                               else float(distance / prob.speed[r]
+                                          + prob.service[list(route)].sum()),
+                               start_time=sched.start_time, end_time=sched.end_time,
+                               stops=stops))
         served.update(route)
     dropped = np.array([t for t in range(prob.n_targets) if t not in served], dtype=np.int64)
     unassigned = [(targets[int(t)].id, reason)
-                  for t, reason in zip(dropped, _drop_reasons(prob, routes, dropped), strict=True)]
+                  for t, reason in zip(dropped, _reasons(prob, routes, dropped), strict=True)]
     return FleetPlan(routes=plans, unassigned=unassigned,
                      total_distance=float(sum(p.distance for p in plans)),
                      makespan=max((p.duration for p in plans), default=0.0),

@@ -1,4 +1,5 @@
-"""The default searches: the OR-Tools portfolio, makespan tightening and the helper search."""
+"""The default searches: PyVRP, the OR-Tools portfolio, makespan tightening and the helper
+searches."""
 
 from __future__ import annotations
 
@@ -11,9 +12,11 @@ from planner.fleet.problem import (
     _TIME_MARGIN_S,
     _plan_key,
     _Problem,
+    _repair,
     _route_distance,
     _route_duration,
 )
+from planner.fleet.pyvrp_model import _solve_pyvrp
 
 __all__ = []
 
@@ -139,6 +142,8 @@ def _solve_portfolio(prob: _Problem, objective: str, searches: tuple[_Search, ..
                                 first_solution=search.first_solution,
                                 metaheuristic=search.metaheuristic,
                                 solution_limit=solution_limit, warm_start=warm)
+        if routes is not None:
+            routes = _repair(prob, routes)
         if routes is not None and (best is None or _plan_key(prob, routes, objective)
                                    < _plan_key(prob, best, objective)):
             best = routes
@@ -173,6 +178,8 @@ def _tighten_makespan(prob: _Problem, routes: list[list[int]], *, deadline: floa
                                    solution_limit=solution_limit,
                                    warm_start=_cut_to(prob, best, cap) if k % 2 else None,
                                    duration_cap=cap)
+        if candidate is not None:
+            candidate = _repair(prob, candidate)
         key = None if candidate is None else _plan_key(prob, candidate, "makespan")
         if candidate is not None and key is not None and key < best_key:
             best, best_key = candidate, key
@@ -189,7 +196,29 @@ def _cut_to(prob: _Problem, routes: list[list[int]], cap: float) -> list[list[in
     out = []
     for r, route in enumerate(routes):
         kept = list(route)
-        while kept and _route_duration(prob, r, kept, _route_distance(prob, r, kept)) > cap:
+        while len(kept) > len(prob.fixed[r]) and \
+                _route_duration(prob, r, kept, _route_distance(prob, r, kept)) > cap:
             kept.pop()
         out.append(kept)
-    return out
+    return _repair(prob, out)
+
+
+def _solve_pyvrp_search(prob: _Problem, *, deadline: float, seed: int
+                        ) -> list[list[int]] | None:
+    """PyVRP until ``deadline`` (or convergence on a small problem)."""
+    seconds = deadline - time.perf_counter() - _TIME_MARGIN_S
+    return _solve_pyvrp(prob, seconds=seconds, seed=seed,
+                        no_improvement=_pyvrp_patience(prob.n_targets))
+
+
+def _pyvrp_patience(n_targets: int) -> int | None:
+    """Iterations without improvement after which a small problem is taken as solved."""
+    return None if n_targets > _PORTFOLIO_MAX_TARGETS else 2000 + 200 * n_targets
+
+
+def _helper_pyvrp(prob: _Problem, until: float, seed: int) -> list[list[int]] | None:
+    """PyVRP with another seed in a helper process, ending at wall-clock time ``until``."""
+    seconds = until - time.time()
+    if seconds < 2 * _TIME_MARGIN_S:
+        return None
+    return _solve_pyvrp(prob, seconds=seconds, seed=seed)
