@@ -6,15 +6,18 @@ from typing import Annotated, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from schemas.common import Id, LineString, Method, Point, StrictModel
+from schemas.common import Id, LineString, Method, Point, RobotProfile, StrictModel
 
 __all__ = [
     "Leg",
+    "PlanProfile",
     "PlanRequest",
     "PlanResponse",
     "PlanSummary",
     "RobotIn",
     "RoutePlan",
+    "ShipmentIn",
+    "ShipmentStop",
     "TargetIn",
     "Timings",
     "Unassigned",
@@ -22,12 +25,19 @@ __all__ = [
 ]
 
 NonNegFloat = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0)]
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+# closing before opening and negative amounts are the planner's to refuse (InvalidInput)
+Window = Annotated[list[FiniteFloat], Field(min_length=2, max_length=2)]
+Amounts = list[FiniteFloat]
 UnassignedReason = Literal[
     "unreachable",
     "outside_map",
     "in_obstacle",
     "skills",
     "max_targets",
+    "capacity",
+    "time_window",
+    "shift",
     "max_distance",
     "time_limit",
 ]
@@ -50,6 +60,20 @@ class RobotIn(StrictModel):
     skills: list[str] = Field(
         default_factory=list, examples=[["lift"]], description="Skills the robot has."
     )
+    profile: Id | None = Field(
+        default=None, description="Id of one of the request's `profiles`; null: the map as "
+        "stored."
+    )
+    shift: Window | None = Field(
+        default=None, description="`[earliest_start, latest_end]`, seconds from the plan's start."
+    )
+    capacity: Amounts = Field(
+        default_factory=list, description="Capacity per dimension (missing dimensions are 0)."
+    )
+    fixed: list[str] = Field(
+        default_factory=list, description="Target ids (or `<shipment>:pickup` / "
+        "`<shipment>:delivery`) the robot is committed to, visited first and in this order."
+    )
 
     @model_validator(mode="after")
     def _one_end(self) -> Self:
@@ -70,6 +94,38 @@ class TargetIn(StrictModel):
     skills: list[str] = Field(
         default_factory=list, description="Skills a robot needs to take this target."
     )
+    time_windows: list[Window] = Field(
+        default_factory=list, description="`[[open, close], ...]`: service starts inside one."
+    )
+    delivery: Amounts = Field(
+        default_factory=list, description="Loaded at the start, dropped here (per dimension)."
+    )
+    pickup: Amounts = Field(default_factory=list, description="Loaded here (per dimension).")
+
+
+class ShipmentStop(StrictModel):
+    """Where a shipment is picked up or delivered."""
+
+    location: Point
+    service_time: NonNegFloat = 0.0
+    time_windows: list[Window] = Field(default_factory=list)
+
+
+class ShipmentIn(StrictModel):
+    """A load one robot carries from its pickup to its delivery."""
+
+    id: Id
+    pickup: ShipmentStop
+    delivery: ShipmentStop
+    amount: Amounts = Field(default_factory=list, description="Amount per dimension.")
+    priority: Annotated[int, Field(strict=True)] = 0
+    skills: list[str] = Field(default_factory=list)
+
+
+class PlanProfile(RobotProfile):
+    """A robot type of the plan: its passable surface (see `RobotProfile`), by id."""
+
+    id: Id
 
 
 class PlanRequest(StrictModel):
@@ -89,18 +145,31 @@ class PlanRequest(StrictModel):
         "above the configured maximum the request is rejected with `TooBig`.",
     )
     geometry: bool = Field(default=True, description="Include each leg's surface polyline.")
+    profiles: list[PlanProfile] = Field(
+        default_factory=list, description="Robot types, each a passable surface of the map."
+    )
+    shipments: list[ShipmentIn] = Field(default_factory=list)
 
     @model_validator(mode="after")
     def _unique_ids(self) -> Self:
+        stops = [t.id for t in self.targets]
+        stops += [f"{s.id}:{end}" for s in self.shipments for end in ("pickup", "delivery")]
         for kind, ids in (
             ("robot", [r.id for r in self.robots]),
-            ("target", [t.id for t in self.targets]),
+            ("target", stops),
+            ("target or shipment", [t.id for t in self.targets] + [s.id for s in self.shipments]),
+            ("profile", [p.id for p in self.profiles]),
         ):
             seen: set[str] = set()
             for i in ids:
                 if i in seen:
                     raise ValueError(f"duplicate {kind} id {i!r}")
                 seen.add(i)
+        known = {p.id for p in self.profiles}
+        for r in self.robots:
+            if r.profile is not None and r.profile not in known:
+                raise ValueError(f"robot {r.id!r}: profile {r.profile!r} is not one of the "
+                                 "request's profiles")
         return self
 
 
@@ -120,6 +189,10 @@ class Leg(BaseModel):
     )
     distance: float = Field(examples=[8.952])
     geometry: LineString | None = Field(default=None, description="Null when `geometry` is false.")
+    arrival: float = Field(description="Service start at `to` (arrival at the end for the end "
+                           "leg), seconds from the plan's start.")
+    waiting: float = Field(description="Seconds waited at `to` before its service.")
+    load: list[float] = Field(description="Load after the service at `to`, per dimension.")
 
 
 class RoutePlan(BaseModel):
@@ -128,14 +201,18 @@ class RoutePlan(BaseModel):
     robot: str
     targets: list[str]
     distance: float
-    duration: float
+    duration: float = Field(description="`end_time - start_time`: distance / speed, service "
+                            "and waiting.")
     legs: list[Leg]
+    start_time: float = Field(description="Departure, seconds from the plan's start.")
+    end_time: float = Field(description="Arrival at the end point, or the last service end.")
+    profile: str | None = Field(description="The robot's profile id (null: the map as stored).")
 
 
 class Unassigned(BaseModel):
     """A target no robot takes, and why."""
 
-    target: str
+    target: str = Field(description="Target id, or shipment id.")
     reason: UnassignedReason
 
 

@@ -2,14 +2,24 @@
 
 :func:`plan_fleet` (:mod:`planner.fleet.plan`) is the one entry point.  The package is
 a ladder: the problem and its validation at the bottom (``problem``), the engine
-model (``ortools_model``), the baseline and the oracle (``greedy``, ``oracle``), the
+models (``ortools_model``, ``pyvrp_model``), the baseline and the oracle (``greedy``, ``oracle``), the
 reasons of unassigned targets (``reasons``), the default searches (``search``), and
 ``plan`` on top.  The planner knows nothing about meshes or HTTP: it turns distance
 arrays into routes.
 """
 
 from planner.fleet.plan import METHODS, plan_fleet
-from planner.fleet.problem import OBJECTIVES, REASONS, FleetPlan, Robot, RoutePlan, Target
+from planner.fleet.problem import (
+    OBJECTIVES,
+    REASONS,
+    FleetPlan,
+    Robot,
+    RoutePlan,
+    Shipment,
+    Stop,
+    Target,
+    timeline,
+)
 
 __all__ = [
     "METHODS",
@@ -18,6 +28,9 @@ __all__ = [
     "FleetPlan",
     "Robot",
     "RoutePlan",
+    "Shipment",
+    "Stop",
     "Target",
     "plan_fleet",
+    "timeline",
 ]

@@ -49,7 +49,7 @@ from numpy.typing import ArrayLike, NDArray
 from planner.errors import InvalidProblem
 
 __all__ = ["OBJECTIVES", "REASONS", "FleetPlan", "Robot", "RoutePlan", "Shipment", "Stop",
-           "Target"]
+           "Target", "timeline"]
 
 
 OBJECTIVES = ("total_distance", "makespan")
@@ -677,40 +677,100 @@ class _Schedule:
 def _schedule(prob: _Problem, r: int, route: Sequence[int]) -> _Schedule:
     """The schedule of ``route`` for robot ``r`` (windows may be missed: ``late``)."""
     n = len(route)
-    dist = prob.dist_of(r)
-    speed = float(prob.speed[r])
-    arrival, waiting = np.zeros(n), np.zeros(n)
-    now = float(prob.shift[r, 0])
-    late = False
-    prev = -1
-    for k, t in enumerate(route):
-        leg = prob.start_dist[r, t] if prev < 0 else dist[prev, t]
-        come = now + leg / speed
-        if not math.isfinite(come):
-            arrival[k:], late = np.inf, True
-            break
-        opens, closes = prob.windows[t, :, 0], prob.windows[t, :, 1]
-        ok = np.flatnonzero(closes * (1 + _TOL) + _TOL >= come)
-        if ok.size:
-            begin = max(come, float(opens[ok[0]]))
-        else:
-            begin, late = come, True
-        arrival[k], waiting[k] = begin, begin - come
-        now = begin + float(prob.service[t])
-        prev = t
-    start = float(prob.shift[r, 0])
-    if n:
-        start += float(waiting[0])
-        waiting[0] = 0.0
-        if prob.has_end[r]:
-            now += prob.end_dist[route[-1], r] / speed
-    else:
-        now = start
     idx = list(route)
+    dist = prob.dist_of(r)
+    legs = [prob.start_dist[r, idx[0]]] if n else []
+    legs += [dist[a, b] for a, b in itertools.pairwise(idx)]
+    if n and prob.has_end[r]:
+        legs.append(prob.end_dist[idx[-1], r])
+    start, end, arrival, waiting, late = _timeline(
+        np.asarray(legs, dtype=np.float64), float(prob.speed[r]), prob.service[idx],
+        prob.windows[idx], float(prob.shift[r, 0]))
     departure = prob.delivery[idx].sum(axis=0) if n else np.zeros(prob.n_dims)
     load = departure[None, :] + np.cumsum(prob.change[idx], axis=0) if n \
         else np.zeros((0, prob.n_dims))
-    return _Schedule(start, float(now), arrival, waiting, load, departure, late)
+    return _Schedule(start, end, arrival, waiting, load, departure, late)
+
+
+def _timeline(legs: NDArray[np.float64], speed: float, service: NDArray[np.float64],
+              windows: NDArray[np.float64], shift_start: float
+              ) -> tuple[float, float, NDArray[np.float64], NDArray[np.float64], bool]:
+    """Start, end, service starts (n,), waiting (n,) and whether a window is missed.
+
+    ``legs`` has ``n`` entries (open route) or ``n + 1`` (the last one to the end);
+    ``windows`` is ``(n, K, 2)`` in the padded layout of :class:`_Problem`.
+    """
+    n = service.size
+    arrival, waiting = np.zeros(n), np.zeros(n)
+    now, late = shift_start, False
+    for k in range(n):
+        come = now + legs[k] / speed
+        if not math.isfinite(come):
+            arrival[k:], late = np.inf, True
+            return shift_start, math.inf, arrival, waiting, late
+        ok = np.flatnonzero(windows[k, :, 1] * (1 + _TOL) + _TOL >= come)
+        if ok.size:
+            begin = max(come, float(windows[k, ok[0], 0]))
+        else:
+            begin, late = come, True
+        arrival[k], waiting[k] = begin, begin - come
+        now = begin + float(service[k])
+    start = shift_start
+    if n:
+        start += float(waiting[0])
+        waiting[0] = 0.0
+        if legs.size > n:
+            now += float(legs[n]) / speed
+    else:
+        now = start
+    return start, float(now), arrival, waiting, late
+
+
+def timeline(leg_distances: ArrayLike, speed: float, service_times: ArrayLike,
+             time_windows: Sequence[Sequence[Sequence[float]]], shift_start: float = 0.0
+             ) -> tuple[float, float, NDArray[np.float64], NDArray[np.float64]]:
+    """The schedule of one route from its leg distances (the rule of the module docstring).
+
+    Parameters
+    ----------
+    leg_distances : (n,) or (n + 1,) array_like of float
+        start -> first target, ..., and the leg to the end point if the route has one.
+    speed : float
+        Distance units per second.
+    service_times : (n,) array_like of float
+        Seconds at each target.
+    time_windows : sequence of n lists of (open, close)
+        Each target's windows (empty: any time).
+    shift_start : float
+        Earliest departure.
+
+    Returns
+    -------
+    start_time, end_time : float
+    arrival : (n,) ndarray of float
+        Service start at each target.
+    waiting : (n,) ndarray of float
+
+    Examples
+    --------
+    >>> start, end, arrival, waiting = timeline([10.0, 5.0], 1.0, [2.0, 0.0],
+    ...                                         [[], [[20.0, 30.0]]])
+    >>> start, end, arrival.tolist(), waiting.tolist()
+    (0.0, 20.0, [10.0, 20.0], [0.0, 3.0])
+    """
+    service = np.asarray(service_times, dtype=np.float64).reshape(-1)
+    k_max = max((len(w) for w in time_windows), default=0)
+    windows = np.empty((service.size, max(k_max, 1), 2))
+    windows[..., 0], windows[..., 1] = np.inf, -np.inf
+    for i, wl in enumerate(time_windows):
+        if len(wl):
+            windows[i, :len(wl)] = sorted((float(o), float(c)) for o, c in wl)
+        else:
+            windows[i, 0] = (-np.inf, np.inf)
+    start, end, arrival, waiting, _ = _timeline(np.asarray(leg_distances, dtype=np.float64),
+                                                float(speed), service, windows,
+                                                float(shift_start))
+    return start, end, arrival, waiting
 
 
 def _violations(prob: _Problem, r: int, route: Sequence[int], *,
