@@ -350,9 +350,9 @@ def _routes(surfaces: list[SurfaceSolver], robot_profile: list[int],
         built = _legs(surfaces[p], points, dists, request, deadline) if order else []
         service = [stops[pts.valid[t]].service_time for t in order]
         windows = [stops[pts.valid[t]].time_windows for t in order]
-        shift_start = 0.0 if robot.shift is None else robot.shift[0]
+        shift = (0.0, float("inf")) if robot.shift is None else robot.shift
         start, finish, arrival, waiting = timeline([d for d, _ in built], robot.speed, service,
-                                                   windows, shift_start)
+                                                   windows, shift[0], shift[1])
         loads = [list(s.load) for s in plan.stops]
         final = loads[-1] if loads else []
         legs = [Leg(from_=names[k], to=names[k + 1], distance=d, geometry=g,

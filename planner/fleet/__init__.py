@@ -2,10 +2,10 @@
 
 :func:`plan_fleet` (:mod:`planner.fleet.plan`) is the one entry point.  The package is
 a ladder: the problem and its validation at the bottom (``problem``), the engine
-models (``ortools_model``, ``pyvrp_model``), the baseline and the oracle (``greedy``, ``oracle``), the
-reasons of unassigned targets (``reasons``), the default searches (``search``), and
-``plan`` on top.  The planner knows nothing about meshes or HTTP: it turns distance
-arrays into routes.
+models (``ortools_model``, ``pyvrp_model``), the baseline and the oracle
+(``greedy``, ``oracle``), the reasons of unassigned targets (``reasons``), the
+default searches (``search``), and ``plan`` on top.  The planner knows nothing about
+meshes or HTTP: it turns distance arrays into routes.
 """
 
 from planner.fleet.plan import METHODS, plan_fleet

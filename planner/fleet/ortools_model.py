@@ -13,7 +13,7 @@ from numpy.typing import NDArray
 from ortools.constraint_solver import pywrapcp, routing_enums_pb2
 
 from planner.errors import InvalidProblem
-from planner.fleet.problem import _TIME_MARGIN_S, _Problem
+from planner.fleet.problem import _TIME_MARGIN_S, _Problem, _schedule
 
 __all__ = []
 
@@ -29,6 +29,9 @@ _MAX_UNITS = 2**30  # resolution of the longest arc (total_distance)
 
 
 _MAX_TIME_UNITS = 2**26  # resolution of the longest timed arc (makespan)
+
+
+_MAX_HORIZON_UNITS = 2**31  # resolution of the time horizon (time windows and shifts)
 
 
 _MAX_SECONDARY_UNITS = 2**14  # resolution of the tie-breaking distance (makespan)
@@ -150,10 +153,13 @@ def _solve_ortools(prob: _Problem, objective: str, *, deadline: float, first_sol
             routes[int(order[0])].append(t)
         return routes
 
+    # Nodes: one per target and time window (copies in one disjunction), then starts, ends.
+    nodes, node_window = _window_copies(prob, active)
+    n = int(nodes.size)
     profiles = sorted(set(prob.profile.tolist()))
-    sub = prob.dists[np.ix_(profiles, active, active)]  # (P', n, n)
-    start = prob.start_dist[:, active]
-    end = prob.end_dist[active, :]
+    sub = prob.dists[np.ix_(profiles, nodes, nodes)]  # (P', n, n)
+    start = prob.start_dist[:, nodes]
+    end = prob.end_dist[nodes, :]
     finite = [a[np.isfinite(a)] for a in (sub, start, end)]
     longest = max((float(a.max()) for a in finite if a.size), default=1.0)
     longest_time = float(longest / prob.speed.min() + prob.service[active].max())
@@ -199,7 +205,7 @@ def _solve_ortools(prob: _Problem, objective: str, *, deadline: float, first_sol
         model.AddDimensionWithVehicleTransitAndCapacity(
             [gaps[vehicle_row[r]] for r in range(n_r)], 0, [0] * n_r, True, "finite")
 
-    if any(mt is not None for mt in prob.max_targets) or prob.shipments:
+    if any(mt is not None for mt in prob.max_targets):
         count_cb = model.RegisterUnaryTransitVector([1] * n + [0] * (2 * n_r))
         caps = [n if mt is None else min(mt, n) for mt in prob.max_targets]
         model.AddDimensionWithVehicleCapacity(count_cb, 0, caps, True, "count")
@@ -211,16 +217,18 @@ def _solve_ortools(prob: _Problem, objective: str, *, deadline: float, first_sol
     time_dim = None
     if objective == "makespan":
         time_dim = _add_time_dimension(model, manager, prob, legs, inf_legs, vehicle_row,
-                                       active, scaling.time_scale, longest_time, horizon)
+                                       nodes, node_window, scaling.time_scale, longest_time,
+                                       horizon)
         time_dim.SetGlobalSpanCostCoefficient(scaling.span_coef)
     elif duration_cap is not None or prob.timed:
         time_dim = _add_time_dimension(model, manager, prob, legs, inf_legs, vehicle_row,
-                                       active, _power_of_two_scale(_MAX_TIME_UNITS * 2**14,
+                                       nodes, node_window,
+                                       _power_of_two_scale(_MAX_HORIZON_UNITS,
                                                                    horizon) if prob.timed
                                        else _power_of_two_scale(_MAX_TIME_UNITS, longest_time),
                                        longest_time, horizon, cap=duration_cap)
     if prob.loaded:
-        _add_loads(model, prob, active, n_r)
+        _add_loads(model, prob, nodes, n_r)
 
     # Without bounds and infinite legs every target fits somewhere: keep them all
     # mandatory (no disjunction), which keeps the huge drop penalties out of the
@@ -228,27 +236,27 @@ def _solve_ortools(prob: _Problem, objective: str, *, deadline: float, first_sol
     optional = (inf_legs.any() or any(mt is not None for mt in prob.max_targets)
                 or any(md is not None for md in prob.max_distance) or duration_cap is not None
                 or not prob.plain)
-    for k, t in enumerate(active.tolist()):
-        if optional and owner[t] < 0:
-            model.AddDisjunction([index_of[k]], scaling.penalty_unit * weights[t])
+    copies: dict[int, list[int]] = {}
+    for k, t in enumerate(nodes.tolist()):
+        copies.setdefault(t, []).append(index_of[k])
         barred = np.flatnonzero(~capable[:, t])
         if barred.size:  # skills, reachability, max_targets == 0 (-1, unperformed, stays)
             model.VehicleVar(index_of[k]).RemoveValues(barred.tolist())
-    local = {int(t): k for k, t in enumerate(active)}
-    solver = model.solver()
-    for s in prob.shipments:
-        if s.pickup not in local or s.delivery not in local:
-            continue
-        pi, di = index_of[local[s.pickup]], index_of[local[s.delivery]]
-        model.AddPickupAndDelivery(pi, di)
-        solver.Add(model.VehicleVar(pi) == model.VehicleVar(di))
-        solver.Add(model.ActiveVar(pi) == model.ActiveVar(di))
-        order = time_dim if time_dim is not None else model.GetDimensionOrDie("count")
-        solver.Add(order.CumulVar(pi) <= order.CumulVar(di))
+    disjunction: dict[int, int] = {}
+    in_shipment = {t for sh in prob.shipments for t in (sh.pickup, sh.delivery)}
+    for t, indices in copies.items():
+        if optional and owner[t] < 0:
+            disjunction[t] = model.AddDisjunction(indices, scaling.penalty_unit * weights[t])
+        elif len(indices) > 1 or t in in_shipment:
+            disjunction[t] = model.AddDisjunction(indices)  # exactly one of them
+    for sh in prob.shipments:
+        if sh.pickup in disjunction and sh.delivery in disjunction:
+            model.AddPickupAndDeliverySets(disjunction[sh.pickup], disjunction[sh.delivery])
     for r, prefix in enumerate(prob.fixed):
-        chain = [model.Start(r), *(index_of[local[t]] for t in prefix)]
-        for a, b in itertools.pairwise(chain):
-            model.NextVar(a).SetValues([b])
+        chain = [[model.Start(r)], *(copies[t] for t in prefix)]
+        for before, after in itertools.pairwise(chain):
+            for i in before:
+                model.NextVar(i).SetValues(after if i == model.Start(r) else [*after, i])
 
     remaining = max(deadline - time.perf_counter() - _TIME_MARGIN_S, 0.001)
     params = _search_parameters(first_solution, metaheuristic, remaining, solution_limit)
@@ -256,7 +264,7 @@ def _solve_ortools(prob: _Problem, objective: str, *, deadline: float, first_sol
     if warm_start is not None:
         model.CloseModelWithParameters(params)
         initial = model.ReadAssignmentFromRoutes(
-            [[index_of[local[t]] for t in route if t in local] for route in warm_start], True)
+            _warm_nodes(prob, warm_start, copies, nodes, node_window, index_of), True)
         if initial is not None:
             solution = model.SolveFromAssignmentWithParameters(initial, params)
     if solution is None:
@@ -267,9 +275,53 @@ def _solve_ortools(prob: _Problem, objective: str, *, deadline: float, first_sol
     for r in range(n_r):
         index = solution.Value(model.NextVar(model.Start(r)))
         while not model.IsEnd(index):
-            routes[r].append(int(active[manager.IndexToNode(index)]))
+            routes[r].append(int(nodes[manager.IndexToNode(index)]))
             index = solution.Value(model.NextVar(index))
     return routes
+
+
+def _window_copies(prob: _Problem, active: NDArray[np.int64]
+                   ) -> tuple[NDArray[np.int64], list[tuple[float, float] | None]]:
+    """The target of each routing node and the one window it stands for (None: any time).
+
+    A target with several windows becomes one node per window, the copies in one
+    disjunction: OR-Tools then sees contiguous cumul domains only.
+    """
+    nodes: list[int] = []
+    node_window: list[tuple[float, float] | None] = []
+    for t in active.tolist():
+        windows = prob.windows[t]
+        windows = windows[np.isfinite(windows).all(axis=1)]
+        if not windows.size:
+            nodes.append(t)
+            node_window.append(None)
+        for o, c in windows.tolist():
+            nodes.append(t)
+            node_window.append((o, c))
+    return np.asarray(nodes, dtype=np.int64), node_window
+
+
+def _warm_nodes(prob: _Problem, routes: list[list[int]], copies: dict[int, list[int]],
+                nodes: NDArray[np.int64], node_window: list[tuple[float, float] | None],
+                index_of: list[int]) -> list[list[int]]:
+    """Routing indices of ``routes``: for each stop the copy whose window holds its
+    service start in the float schedule."""
+    window_at = {index_of[k]: w for k, w in enumerate(node_window)}
+    out = []
+    for r, route in enumerate(routes):
+        kept = [t for t in route if t in copies]
+        arrival = _schedule(prob, r, kept).arrival
+        row = []
+        for t, at in zip(kept, arrival.tolist(), strict=True):
+            pick = copies[t][0]
+            for i in copies[t]:
+                w = window_at[i]
+                if w is None or w[0] - 1e-9 <= at <= w[1] + 1e-9:
+                    pick = i
+                    break
+            row.append(pick)
+        out.append(row)
+    return out
 
 
 def _horizon(prob: _Problem, active: NDArray[np.int64], longest_time: float) -> float:
@@ -316,8 +368,9 @@ def _add_loads(model: Any, prob: _Problem, active: NDArray[np.int64], n_r: int) 
 
 def _add_time_dimension(model: Any, manager: Any, prob: _Problem, legs: NDArray[np.float64],
                         inf_legs: NDArray[np.bool_], vehicle_row: list[int],
-                        active: NDArray[np.int64], time_scale: float, longest_time: float,
-                        horizon: float, cap: float | None = None) -> Any:
+                        nodes: NDArray[np.int64], node_window: list[tuple[float, float] | None],
+                        time_scale: float, longest_time: float, horizon: float,
+                        cap: float | None = None) -> Any:
     """The "time" dimension: leg / robot speed plus the service at the leg's start.
 
     Untimed problems: every route starts at 0 and may last as long as one made of
@@ -326,15 +379,18 @@ def _add_time_dimension(model: Any, manager: Any, prob: _Problem, legs: NDArray[
     and end before its end, service starts inside a window; transit times are
     rounded up and windows inwards, so a schedule the solver accepts holds in floats.
     """
-    n, n_nodes = int(active.size), legs.shape[1]
+    n, n_nodes = int(nodes.size), legs.shape[1]
     timed = prob.timed
+    if timed:  # a window gap is a hole in the cumul's domain: OR-Tools keeps a bitset of
+        # the domain, at most 2**32 values wide
+        time_scale = min(time_scale, _power_of_two_scale(_MAX_HORIZON_UNITS, horizon))
     capacity = (n + prob.n_robots) * (math.ceil(longest_time * time_scale) + 1)
     if timed:
         capacity = math.ceil(horizon * time_scale) + 1
     elif cap is not None:
         capacity = min(math.floor(cap * time_scale), capacity)
     service = np.zeros(n_nodes)
-    service[:n] = prob.service[active]
+    service[:n] = prob.service[nodes]
     finite_legs = np.where(inf_legs, 0.0, legs)
     kinds = sorted({(vehicle_row[r], float(prob.speed[r])) for r in range(prob.n_robots)})
     callbacks: dict[tuple[int, float], int] = {}
@@ -360,24 +416,15 @@ def _add_time_dimension(model: Any, manager: Any, prob: _Problem, legs: NDArray[
         if cap is not None:
             model.GetMutableDimension("time").SetSpanUpperBoundForVehicle(
                 max(0, math.floor(min(cap * time_scale, capacity))), r)
-    for k, t in enumerate(active.tolist()):
-        windows = prob.windows[t]
-        windows = windows[np.isfinite(windows).all(axis=1)]
-        if not windows.size:
+    for k, window in enumerate(node_window):
+        if window is None:
             continue
         index = manager.NodeToIndex(k)
-        kept = [(math.ceil(o * time_scale), math.floor(c * time_scale)) for o, c in windows]
-        kept = [(o, c) for o, c in kept if o <= c]  # thinner than one time unit: left out
-        if not kept:
+        lo, hi = math.ceil(window[0] * time_scale), math.floor(window[1] * time_scale)
+        if hi < lo:  # thinner than one time unit: left out
             model.ActiveVar(index).SetValue(0)
             continue
-        var = dim.CumulVar(index)
-        var.SetRange(kept[0][0], max(c for _, c in kept))
-        reach = kept[0][1]
-        for o, c in kept[1:]:
-            if o > reach + 1:
-                var.RemoveInterval(reach + 1, o - 1)
-            reach = max(reach, c)
+        dim.CumulVar(index).SetRange(lo, hi)
     return dim
 
 

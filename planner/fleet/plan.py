@@ -262,7 +262,9 @@ def plan_fleet(
             helper = parallel.submit(_helper_search, prob, objective,
                                      _PORTFOLIO[objective][_HELPER_SEARCH], until,
                                      solution_limit, helpers=workers - 1)
-        if large and objective == "makespan":
+        # the span objective alone misleads on a timed problem (waiting counts): the
+        # capped rounds measure each route's own span
+        if objective == "makespan" and (large or (prob.timed and not tuned)):
             routes = _solve_makespan(prob, searches[0], start=t0, budget=budget,
                                      solution_limit=solution_limit)
         else:

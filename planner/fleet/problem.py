@@ -21,10 +21,11 @@ Time is seconds from the plan's start, speed distance units per second.  A route
 leaves at its shift start (0 without a shift); at each target the robot arrives,
 waits for the first time window that is still open, and serves for the target's
 service time; service must start inside a window.  The route ends on arrival at
-its end point, or at the last service end when it is open.  The reported start is
-the departure delayed by the waiting at the first target (that changes no service
-start), and the duration is end minus start: ``distance / speed`` plus service
-plus waiting.
+its end point, or at the last service end when it is open.  The departure is then
+delayed as far as the waiting allows without pushing a service start out of its
+window or the end past the shift (that keeps the end and removes as much waiting
+as can be removed); the duration is end minus start: ``distance / speed`` plus
+service plus waiting.
 
 Loads: what a route delivers is on board when it leaves; each target drops its
 ``delivery`` and loads its ``pickup``; a shipment's ``amount`` is loaded at its
@@ -685,7 +686,7 @@ def _schedule(prob: _Problem, r: int, route: Sequence[int]) -> _Schedule:
         legs.append(prob.end_dist[idx[-1], r])
     start, end, arrival, waiting, late = _timeline(
         np.asarray(legs, dtype=np.float64), float(prob.speed[r]), prob.service[idx],
-        prob.windows[idx], float(prob.shift[r, 0]))
+        prob.windows[idx], float(prob.shift[r, 0]), float(prob.shift[r, 1]))
     departure = prob.delivery[idx].sum(axis=0) if n else np.zeros(prob.n_dims)
     load = departure[None, :] + np.cumsum(prob.change[idx], axis=0) if n \
         else np.zeros((0, prob.n_dims))
@@ -693,15 +694,18 @@ def _schedule(prob: _Problem, r: int, route: Sequence[int]) -> _Schedule:
 
 
 def _timeline(legs: NDArray[np.float64], speed: float, service: NDArray[np.float64],
-              windows: NDArray[np.float64], shift_start: float
+              windows: NDArray[np.float64], shift_start: float, shift_end: float = math.inf
               ) -> tuple[float, float, NDArray[np.float64], NDArray[np.float64], bool]:
     """Start, end, service starts (n,), waiting (n,) and whether a window is missed.
 
     ``legs`` has ``n`` entries (open route) or ``n + 1`` (the last one to the end);
-    ``windows`` is ``(n, K, 2)`` in the padded layout of :class:`_Problem`.
+    ``windows`` is ``(n, K, 2)`` in the padded layout of :class:`_Problem`.  The
+    earliest schedule is computed first; the departure is then delayed as far as the
+    waiting allows without pushing any service start out of its window (nor the end
+    past ``shift_end``), which removes that much waiting and leaves the end as it was.
     """
     n = service.size
-    arrival, waiting = np.zeros(n), np.zeros(n)
+    arrival, waiting, close = np.zeros(n), np.zeros(n), np.full(n, np.inf)
     now, late = shift_start, False
     for k in range(n):
         come = now + legs[k] / speed
@@ -711,23 +715,33 @@ def _timeline(legs: NDArray[np.float64], speed: float, service: NDArray[np.float
         ok = np.flatnonzero(windows[k, :, 1] * (1 + _TOL) + _TOL >= come)
         if ok.size:
             begin = max(come, float(windows[k, ok[0], 0]))
+            close[k] = float(windows[k, ok[0], 1])
         else:
             begin, late = come, True
         arrival[k], waiting[k] = begin, begin - come
         now = begin + float(service[k])
-    start = shift_start
-    if n:
-        start += float(waiting[0])
-        waiting[0] = 0.0
-        if legs.size > n:
-            now += float(legs[n]) / speed
-    else:
-        now = start
-    return start, float(now), arrival, waiting, late
+    if n and legs.size > n:
+        now += float(legs[n]) / speed
+    if not n:
+        return shift_start, shift_start, arrival, waiting, late
+    # delaying the departure by d moves service k by max(0, d - W_k), W_k the waiting
+    # up to and including k: d <= W_k + (close_k - start_k) keeps every window
+    before = np.cumsum(waiting)
+    delay = float(before[-1])
+    if not late:
+        delay = min(delay, float(np.min(before + np.maximum(close - arrival, 0.0))),
+                    float(before[-1]) + max(shift_end - now, 0.0))
+    delay = max(delay, 0.0)
+    shift = np.maximum(delay - before, 0.0)
+    came = np.concatenate([[delay], shift[:-1]])  # delay of each arrival
+    waiting = waiting - (came - shift)
+    arrival = arrival + shift
+    return shift_start + delay, float(now), arrival, np.maximum(waiting, 0.0), late
 
 
 def timeline(leg_distances: ArrayLike, speed: float, service_times: ArrayLike,
-             time_windows: Sequence[Sequence[Sequence[float]]], shift_start: float = 0.0
+             time_windows: Sequence[Sequence[Sequence[float]]], shift_start: float = 0.0,
+             shift_end: float = math.inf
              ) -> tuple[float, float, NDArray[np.float64], NDArray[np.float64]]:
     """The schedule of one route from its leg distances (the rule of the module docstring).
 
@@ -741,8 +755,8 @@ def timeline(leg_distances: ArrayLike, speed: float, service_times: ArrayLike,
         Seconds at each target.
     time_windows : sequence of n lists of (open, close)
         Each target's windows (empty: any time).
-    shift_start : float
-        Earliest departure.
+    shift_start, shift_end : float
+        Earliest departure, latest end.
 
     Returns
     -------
@@ -755,8 +769,8 @@ def timeline(leg_distances: ArrayLike, speed: float, service_times: ArrayLike,
     --------
     >>> start, end, arrival, waiting = timeline([10.0, 5.0], 1.0, [2.0, 0.0],
     ...                                         [[], [[20.0, 30.0]]])
-    >>> start, end, arrival.tolist(), waiting.tolist()
-    (0.0, 20.0, [10.0, 20.0], [0.0, 3.0])
+    >>> start, end, arrival.tolist(), waiting.tolist()  # leaves at 3 instead of waiting
+    (3.0, 20.0, [13.0, 20.0], [0.0, 0.0])
     """
     service = np.asarray(service_times, dtype=np.float64).reshape(-1)
     k_max = max((len(w) for w in time_windows), default=0)
@@ -769,7 +783,7 @@ def timeline(leg_distances: ArrayLike, speed: float, service_times: ArrayLike,
             windows[i, 0] = (-np.inf, np.inf)
     start, end, arrival, waiting, _ = _timeline(np.asarray(leg_distances, dtype=np.float64),
                                                 float(speed), service, windows,
-                                                float(shift_start))
+                                                float(shift_start), float(shift_end))
     return start, end, arrival, waiting
 
 
