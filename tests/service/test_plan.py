@@ -19,7 +19,10 @@ def plan(client: TestClient, map_id: str, **fields: Any) -> Any:
 
 
 def check_plan(answer: dict[str, Any], robots: list[dict], targets: list[dict]) -> None:
-    """Invariants of every plan answer."""
+    """Invariants of every plan answer (and every v1.1 rule of the shared checker)."""
+    from plan_checker import check_plan_answer
+
+    check_plan_answer({"robots": robots, "targets": targets}, answer)
     assert [r["robot"] for r in answer["routes"]] == [r["id"] for r in robots]
     seen = [t for r in answer["routes"] for t in r["targets"]]
     seen += [u["target"] for u in answer["unassigned"]]
@@ -165,3 +168,109 @@ def test_time_limit_too_short_is_a_timeout(client: TestClient, map_id: str, erro
     body = error(plan(client, map_id, robots=[{"id": "a", "start": [1, 1]}], targets=targets,
                       time_limit_ms=1), 503, "Timeout")
     assert body["detail"]["reason"] == "time_limit"
+
+
+# ------------------------------------------------------------------- v1.1
+
+
+def plan_checked(client: TestClient, map_id: str, **fields: Any) -> dict[str, Any]:
+    """A plan answer (200) that passes every v1.1 rule of the checker."""
+    from plan_checker import check_plan_answer
+
+    body = {"map_id": map_id, "time_limit_ms": FAST, **fields}
+    r = client.post("/v1/plan", json=body)
+    assert r.status_code == 200, r.text
+    answer = r.json()
+    check_plan_answer(body, answer)
+    return answer
+
+
+def test_plan_v1_answers_pass_the_checker(client: TestClient, map_id: str) -> None:
+    robots = [{"id": "a", "start": [1.0, 1.0]}, {"id": "b", "start": [18.0, 18.0],
+                                                  "return_to_start": True}]
+    answer = plan_checked(client, map_id, robots=robots, targets=TARGETS)
+    assert all(r["profile"] is None for r in answer["routes"])
+    for route in answer["routes"]:
+        for leg in route["legs"]:
+            assert leg["waiting"] == 0.0 and leg["load"] == []
+
+
+def test_plan_with_windows_capacities_and_a_shipment(client: TestClient, map_id: str) -> None:
+    robots = [{"id": "a", "start": [1.0, 1.0], "capacity": [3], "shift": [5.0, 400.0]},
+              {"id": "b", "start": [18.0, 18.0], "capacity": [2], "speed": 2.0,
+               "return_to_start": True}]
+    targets = [
+        {"id": "t1", "location": [3.0, 16.0], "time_windows": [[30.0, 60.0], [100.0, 140.0]],
+         "delivery": [1]},
+        {"id": "t2", "location": [16.0, 3.0], "service_time": 2.0, "delivery": [2]},
+        {"id": "t3", "location": [15.0, 15.0], "pickup": [1], "time_windows": [[0.0, 200.0]]},
+        {"id": "t4", "location": [5.0, 5.0], "delivery": [1]},
+    ]
+    shipments = [{"id": "box", "pickup": {"location": [2.0, 9.0], "service_time": 1.0},
+                  "delivery": {"location": [17.0, 9.0], "time_windows": [[0.0, 300.0]]},
+                  "amount": [1]}]
+    answer = plan_checked(client, map_id, robots=robots, targets=targets,
+                          shipments=shipments)
+    placed = [t for r in answer["routes"] for t in r["targets"]]
+    assert "box:pickup" in placed and "box:delivery" in placed
+    assert answer["summary"]["unassigned"] == len(answer["unassigned"])
+    # re-plan: robot a is committed to the pickup, then t4
+    robots[0]["fixed"] = ["box:pickup", "t4"]
+    again = plan_checked(client, map_id, robots=robots, targets=targets, shipments=shipments)
+    assert again["routes"][0]["targets"][:2] == ["box:pickup", "t4"]
+
+
+def test_plan_capacity_and_window_reasons(client: TestClient, map_id: str) -> None:
+    robots = [{"id": "a", "start": [1.0, 1.0], "capacity": [1], "shift": [0.0, 100.0]}]
+    targets = [{"id": "heavy", "location": [3.0, 3.0], "delivery": [2]},
+               {"id": "late", "location": [4.0, 1.0], "time_windows": [[150.0, 160.0]]},
+               {"id": "gone", "location": [5.0, 1.0], "time_windows": [[0.0, 0.5]]},
+               {"id": "far", "location": [18.0, 18.0], "service_time": 90.0}]
+    shipments = [{"id": "off", "pickup": {"location": [2.0, 2.0]},
+                  "delivery": {"location": [50.0, 2.0]}}]
+    answer = plan_checked(client, map_id, robots=robots, targets=targets, shipments=shipments)
+    assert {u["target"]: u["reason"] for u in answer["unassigned"]} == {
+        "heavy": "capacity", "late": "shift", "gone": "time_window", "far": "shift",
+        "off": "outside_map"}
+
+
+def test_plan_with_robot_profiles(client: TestClient, map_id: str) -> None:
+    robots = [{"id": "wide", "start": [1.0, 1.0], "profile": "wide"},
+              {"id": "plain", "start": [18.0, 1.0]}]
+    targets = [{"id": "near-rock", "location": [12.0, 9.5]},
+               {"id": "open", "location": [3.0, 16.0]}]
+    profiles = [{"id": "wide", "clearance": 1.5}, {"id": "unused", "max_slope_deg": 5}]
+    answer = plan_checked(client, map_id, robots=robots, targets=targets, profiles=profiles)
+    assert [r["profile"] for r in answer["routes"]] == ["wide", None]
+    # the target within the clearance of the rock can only go to the plain robot
+    assert "near-rock" in answer["routes"][1]["targets"]
+    only_wide = plan_checked(client, map_id, robots=robots[:1], targets=targets,
+                             profiles=profiles)
+    assert only_wide["unassigned"] == [{"target": "near-rock", "reason": "unreachable"}]
+
+
+def test_plan_start_closed_by_the_profile(client: TestClient, map_id: str, error) -> None:
+    robots = [{"id": "wide", "start": [12.0, 9.5], "profile": "wide"}]
+    body = error(plan(client, map_id, robots=robots, targets=TARGETS,
+                      profiles=[{"id": "wide", "clearance": 1.5}]), 422, "InObstacle")
+    assert body["detail"]["robot"] == "wide" and body["detail"]["profile"] is True
+
+
+@pytest.mark.parametrize(("change", "words"), [
+    ({"targets": [{"id": "t", "location": [3, 3], "time_windows": [[5, 4]]}]},
+     "closes before it opens"),
+    ({"targets": [{"id": "t", "location": [3, 3], "delivery": [-1]}]}, ">= 0"),
+    ({"robots": [{"id": "a", "start": [1, 1], "fixed": ["nope"]}]}, "not a target"),
+    ({"robots": [{"id": "a", "start": [1, 1], "fixed": ["t", "t"]}]}, "already fixed"),
+    ({"robots": [{"id": "a", "start": [1, 1], "profile": "ghost"}]}, "profile"),
+    ({"shipments": [{"id": "s", "pickup": {"location": [2, 2]}, "delivery": {"location": [3, 2]},
+                     "amount": [5]}]}, "no robot"),
+    ({"shipments": [{"id": "t", "pickup": {"location": [2, 2]},
+                     "delivery": {"location": [3, 2]}}]}, "duplicate"),
+])
+def test_plan_degenerate_v1_1_inputs(client: TestClient, map_id: str, error,
+                                     change: dict[str, Any], words: str) -> None:
+    fields = {"robots": [{"id": "a", "start": [1, 1]}],
+              "targets": [{"id": "t", "location": [3, 3]}], **change}
+    body = error(plan(client, map_id, **fields), 422, "InvalidInput")
+    assert words in body["message"] or words in str(body.get("detail"))

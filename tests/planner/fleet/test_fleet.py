@@ -15,6 +15,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
+from plan_checker import Case, check_fleet_plan
 
 import planner.fleet.ortools_model as ortools_model
 from planner.errors import InvalidProblem
@@ -160,6 +161,7 @@ def expected_reason(inst: Instance, routes: list[list[int]], t: int) -> str:
 def check_plan(plan: FleetPlan, inst: Instance) -> tuple[tuple[int, ...], float, float]:
     """Assert every invariant of ``plan``; return (served per level, total, makespan)."""
     _, _, _, robots, targets = inst
+    check_fleet_plan(plan, Case(*inst))  # the shared checker of every v1.1 rule
     assert [route.robot for route in plan.routes] == [r.id for r in robots]
     seen: list[int] = []
     durations = []
