@@ -71,9 +71,10 @@ def plan_fleet(
     robot_to_target : (R, T) array_like of float
         Distance from the start of each robot to each target; ``np.inf`` where
         no path exists.
-    target_to_target : (T, T) array_like of float
+    target_to_target : (T, T) or (P, T, T) array_like of float
         Distance between targets (diagonal ignored); ``np.inf`` where no path
-        exists.  May be asymmetric.
+        exists.  May be asymmetric.  With a profile axis robot ``r`` uses
+        ``target_to_target[robots[r].profile]``.
     target_to_end : (T, R) array_like of float or None
         Distance from each target to each robot's end point, read only in the
         columns of robots with ``has_end``; None when no robot has an end.
@@ -94,9 +95,14 @@ def plan_fleet(
         deterministic given the same amount of search (OR-Tools' routing
         search has no random seed; greedy and brute force break ties by
         index), so the seed changes nothing yet.
-    method : {"ortools", "greedy", "brute_force"}
-        OR-Tools routing (the default), a nearest-target greedy baseline, or
-        exact enumeration (at most 9 targets; the test oracle).
+    method : {"auto", "pyvrp", "ortools", "greedy", "brute_force"}
+        ``"auto"`` (the default): PyVRP for ``total_distance`` when it models
+        the problem (no fixed prefixes; no ``max_targets`` beside shipments) and
+        no OR-Tools option is given, OR-Tools otherwise.  Or one engine: PyVRP,
+        OR-Tools routing, a nearest-target greedy baseline, or exact enumeration
+        (at most 9 targets; the test oracle).
+    shipments : sequence of Shipment
+        Pairs of targets one robot serves, pickup first; both or neither.
     first_solution : str, optional
         OR-Tools ``FirstSolutionStrategy`` name, e.g. ``"SAVINGS"``.  Giving
         this or ``metaheuristic`` runs that one search for the whole time
@@ -134,18 +140,39 @@ def plan_fleet(
     dropped to make room for any number of lower priority ones, and among
     plans serving the same targets the objective decides.
 
-    Reasons, decided in this order:
+    Fixed targets are never dropped: each robot's route starts with its
+    ``fixed`` targets in order (a prefix that breaks a rule on its own is
+    InvalidProblem).  A shipment's two targets are served by one robot, pickup
+    first, or both are unassigned with one reason.
+
+    Reasons, decided in this order (:data:`REASONS`):
 
     - ``skills``: no robot holds all of the target's skills;
-    - ``unreachable``: no skilled robot has a finite route through it
-      (start -> ... -> target -> ... -> end, over finite legs), or no finite
-      insertion into the final routes exists;
-    - otherwise the target was dropped from the final routes.  If inserting it
-      at its cheapest place in some skilled robot's route would break neither
-      ``max_targets`` nor ``max_distance``, the reason is ``time_limit`` (the
-      engine did not find the place; never the case for an optimal plan).
-      Else the robot with the cheapest finite insertion decides: ``max_targets``
-      if its route is full, ``max_distance`` otherwise.
+    - ``unreachable``: no skilled robot has a finite route through it over
+      its own profile (start -> ... -> target -> ... -> end, over finite
+      legs), or no finite insertion into the final routes exists;
+    - otherwise the target (a shipment: both of its targets, in order) was
+      dropped from the final routes.  If inserting it at some place after the
+      fixed prefix of some candidate robot's route breaks no rule, the reason
+      is ``time_limit`` (the engine did not find the place; never the case
+      for an optimal plan).  Else the robot with the cheapest finite
+      insertion decides: the first of ``max_targets``, ``capacity``,
+      ``time_window``, ``shift``, ``max_distance`` that every insertion into
+      its route breaks, or else the first that its cheapest insertion breaks.
+      On a problem without windows, shifts and loads this is ``max_targets``
+      when its route is full and ``max_distance`` otherwise.
+
+    Time (:mod:`planner.fleet.problem`): a route leaves at its shift start,
+    waits at a target for the first of its windows still open on arrival, and
+    its departure is then delayed as far as the waiting allows; duration is
+    end minus start.
+
+    PyVRP (Wouda, Lan and Kool, 2024) models total distance with every rule
+    but fixed prefixes: one vehicle type per robot, a routing profile per
+    (surface, speed, skill set), client groups for several windows, prize
+    collecting when not everything may fit.  With ``workers`` > 1 a helper
+    process runs it with another seed; the better plan, and never worse than
+    the greedy routes, is kept.
 
     The default OR-Tools search, tuned on bench/planning.py: for
     ``total_distance`` the cheapest-arc first solution improved by guided

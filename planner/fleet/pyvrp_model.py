@@ -30,7 +30,7 @@ __all__ = []
 _DIST_UNITS = 2**24  # resolution of the longest finite leg
 
 
-_TIME_UNITS = 2**32  # resolution of the time horizon
+_TIME_UNITS = 2**26  # resolution of the time horizon
 
 
 _AMOUNT_UNITS = 2**30  # resolution of the largest capacity or total amount
@@ -140,7 +140,11 @@ def _solve_pyvrp(prob: _Problem, *, seconds: float, seed: int = 0,
     time_mats: list[Any] = []
     for (p, speed, _), _k in sorted(kinds.items(), key=lambda kv: kv[1]):
         members = [r for r in range(n_r) if vehicle_kind[r] == _k]
-        raw = np.full((n_loc, n_loc), np.inf)
+        # arcs no route can take (between depots, into another robot's end, out of
+        # another robot's start) cost 0 and nothing leaves the dummy end: no huge
+        # values that would skew PyVRP's penalty and neighbourhood scales
+        raw = np.zeros((n_loc, n_loc))
+        raw[dummy, :] = 10.0 * longest
         raw[2 * n_r + 1:, 2 * n_r + 1:] = prob.dists[p][np.ix_(stop_arr, stop_arr)]
         for r in members:
             raw[r, 2 * n_r + 1:] = prob.start_dist[r, stop_arr]
@@ -152,6 +156,9 @@ def _solve_pyvrp(prob: _Problem, *, seconds: float, seed: int = 0,
         raw[2 * n_r + 1:][barred] = np.inf
         np.fill_diagonal(raw, 0.0)
         dist_mats.append(to_dist(raw))
+        if not prob.timed:  # durations only matter against windows and shifts
+            time_mats.append(np.zeros((n_loc, n_loc), dtype=np.int64))
+            continue
         with np.errstate(invalid="ignore", over="ignore"):
             timed = np.where(np.isfinite(raw), np.ceil(raw / speed * t_scale), _BARRED)
         time_mats.append(np.minimum(timed, _BARRED).astype(np.int64))
