@@ -491,6 +491,9 @@ def test_second_search_in_a_helper_process(feature: str, helper_wins: bool) -> N
     # call waits for the helper, so the plan is reproducible and no worse than the
     # default search alone (on the plain instance the helper's plan is shorter).
     inst = make_instance(3, feature, size=(4, 30))
+    # a warm helper: its process started and the planner imported in it (a cold one
+    # may miss the search budget on a loaded machine, as documented)
+    _plan(inst, solution_limit=1, time_limit_s=30.0, workers=2)
     alone = check_plan(_plan(inst, solution_limit=40, time_limit_s=30.0), inst)
     runs = [_plan(inst, solution_limit=40, time_limit_s=30.0, workers=2) for _ in range(2)]
     assert runs[0].routes == runs[1].routes
