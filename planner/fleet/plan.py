@@ -86,10 +86,11 @@ def plan_fleet(
         Minimise the sum of route distances, or the longest route duration
         (ties broken by the smaller total distance).
     time_limit_s : float
-        Wall-time budget of the call, ``> 0``.  OR-Tools searches until it is
-        spent or until ``0.25 + 0.02 * len(targets)`` seconds have passed,
-        whichever comes first (small problems converge long before); the other
-        methods ignore it.
+        Wall-time budget of the call, ``> 0``.  The engines search until it is
+        spent or until ``0.25 + 0.02 * len(targets)`` seconds have passed
+        (PyVRP on a problem with windows, shifts, loads or shipments:
+        ``0.25 + 0.05 * len(targets)``), whichever comes first (small problems
+        converge long before); greedy and brute force ignore it.
     seed : int
         Accepted for the pluggable interface.  Every engine here is
         deterministic given the same amount of search (OR-Tools' routing
@@ -309,11 +310,18 @@ def plan_fleet(
     return _assemble(prob, robots, targets, _repair(prob, routes), t0, used)
 
 
+def _constrained_budget(n_targets: int) -> float:
+    """Seconds of PyVRP search on a problem with windows, shifts, loads or shipments at
+    most: they converge more slowly than plain routing (5.25 s at 100 targets)."""
+    return 0.25 + 0.05 * n_targets
+
+
 def _plan_pyvrp(prob: _Problem, t0: float, time_limit_s: float, seed: int,
                 workers: int) -> tuple[list[list[int]], str]:
     """PyVRP (and another seed in a helper process when there are workers for it), kept
     only when it beats the greedy routes."""
-    budget = min(time_limit_s, _search_budget(prob.n_targets))
+    budget = min(time_limit_s, _search_budget(prob.n_targets) if prob.plain
+                 else _constrained_budget(prob.n_targets))
     helper = None
     if workers > 1 and prob.n_targets > _PORTFOLIO_MAX_TARGETS:
         until = time.time() + budget - (time.perf_counter() - t0) - _HELPER_MARGIN_S
