@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from dataclasses import dataclass
@@ -12,7 +13,7 @@ from numpy.typing import NDArray
 from ortools.constraint_solver import pywrapcp, routing_enums_pb2
 
 from planner.errors import InvalidProblem
-from planner.fleet.problem import _TIME_MARGIN_S, _Problem
+from planner.fleet.problem import _TIME_MARGIN_S, _Problem, _schedule
 
 __all__ = []
 
@@ -28,6 +29,9 @@ _MAX_UNITS = 2**30  # resolution of the longest arc (total_distance)
 
 
 _MAX_TIME_UNITS = 2**26  # resolution of the longest timed arc (makespan)
+
+
+_MAX_HORIZON_UNITS = 2**31  # resolution of the time horizon (time windows and shifts)
 
 
 _MAX_SECONDARY_UNITS = 2**14  # resolution of the tie-breaking distance (makespan)
@@ -134,10 +138,13 @@ def _solve_ortools(prob: _Problem, objective: str, *, deadline: float, first_sol
     n_r = prob.n_robots
     trip, alone = _single_trip(prob)
     capable = prob.reachable & np.array([mt != 0 for mt in prob.max_targets])[:, None]
+    owner = prob.fixed_owner
+    capable[:, owner >= 0] = False
+    capable[owner[owner >= 0], np.flatnonzero(owner >= 0)] = True
     active = np.flatnonzero(capable.any(axis=0))
-    routes: list[list[int]] = [[] for _ in range(n_r)]
+    routes: list[list[int]] = [list(prefix) for prefix in prob.fixed]
     n = int(active.size)
-    if n <= 1:  # at most one target: its route is the single trip, no search needed
+    if n == 0 or (n == 1 and prob.plain):  # its route is the single trip, no search needed
         if n == 1 and alone[:, active[0]].any():
             t = int(active[0])
             duration = trip[:, t] / prob.speed + prob.service[t]
@@ -146,29 +153,36 @@ def _solve_ortools(prob: _Problem, objective: str, *, deadline: float, first_sol
             routes[int(order[0])].append(t)
         return routes
 
-    sub = prob.dist[np.ix_(active, active)]
-    start = prob.start_dist[:, active]
-    end = prob.end_dist[active, :]
+    # Nodes: one per target and time window (copies in one disjunction), then starts, ends.
+    nodes, node_window = _window_copies(prob, active)
+    n = int(nodes.size)
+    profiles = sorted(set(prob.profile.tolist()))
+    sub = prob.dists[np.ix_(profiles, nodes, nodes)]  # (P', n, n)
+    start = prob.start_dist[:, nodes]
+    end = prob.end_dist[nodes, :]
     finite = [a[np.isfinite(a)] for a in (sub, start, end)]
-    longest = max(float(a.max()) for a in finite if a.size)
+    longest = max((float(a.max()) for a in finite if a.size), default=1.0)
     longest_time = float(longest / prob.speed.min() + prob.service[active].max())
     n_arcs = n + n_r
+    horizon = _horizon(prob, active, longest_time)
     for scheme in ("lexicographic", "rank", "count"):
         weights = _priority_weights(prob.priority, active, scheme)
-        scaling = _scaling(objective, n_arcs, sum(weights), longest, longest_time,
-                           _MIN_UNITS[scheme])
+        scaling = _scaling(objective, n_arcs, sum(weights), longest,
+                           max(longest_time, horizon / n_arcs), _MIN_UNITS[scheme])
         if scaling is not None:
             break
     else:
         raise InvalidProblem(f"{n} targets and {n_r} robots are too many to plan",
                              {"field": "targets"})
 
-    # Nodes: targets 0..n-1, starts n..n+R-1, ends n+R..n+2R-1.
+    # Nodes: targets 0..n-1, starts n..n+R-1, ends n+R..n+2R-1; one leg table per profile.
     n_nodes = n + 2 * n_r
-    legs = np.zeros((n_nodes, n_nodes))
-    legs[:n, :n] = sub
-    legs[n:n + n_r, :n] = start
-    legs[:n, n + n_r:] = end
+    legs = np.zeros((len(profiles), n_nodes, n_nodes))
+    legs[:, :n, :n] = sub
+    legs[:, n:n + n_r, :n] = start
+    legs[:, :n, n + n_r:] = end
+    row_of = {p: k for k, p in enumerate(profiles)}
+    vehicle_row = [row_of[int(p)] for p in prob.profile]
     manager = pywrapcp.RoutingIndexManager(n_nodes, n_r, list(range(n, n + n_r)),
                                            list(range(n + n_r, n_nodes)))
     model = pywrapcp.RoutingModel(manager)
@@ -178,11 +192,18 @@ def _solve_ortools(prob: _Problem, objective: str, *, deadline: float, first_sol
     inf_legs = ~np.isfinite(legs)
     with np.errstate(invalid="ignore"):
         dist_int = np.where(inf_legs, scaling.dist_units, np.ceil(legs * scaling.dist_scale))
-    dist_cb = model.RegisterTransitMatrix(dist_int.astype(np.int64).tolist())
-    model.SetArcCostEvaluatorOfAllVehicles(dist_cb)
-    for i in np.flatnonzero(inf_legs.any(axis=1)):  # no leg of infinite length
+    dist_cbs = [model.RegisterTransitMatrix(m.astype(np.int64).tolist()) for m in dist_int]
+    for r in range(n_r):
+        model.SetArcCostEvaluatorOfVehicle(dist_cbs[vehicle_row[r]], r)
+    vehicle_dist = [dist_cbs[vehicle_row[r]] for r in range(n_r)]
+    everywhere: NDArray[np.bool_] = np.asarray(inf_legs.all(axis=0))
+    for i in np.flatnonzero(everywhere.any(axis=1)):  # no leg of infinite length
         model.NextVar(index_of[i]).RemoveValues([index_of[j]
-                                                 for j in np.flatnonzero(inf_legs[i])])
+                                                 for j in np.flatnonzero(everywhere[i])])
+    if (inf_legs != everywhere[None]).any():  # infinite on some profiles only
+        gaps = [model.RegisterTransitMatrix(m.astype(np.int64).tolist()) for m in inf_legs]
+        model.AddDimensionWithVehicleTransitAndCapacity(
+            [gaps[vehicle_row[r]] for r in range(n_r)], 0, [0] * n_r, True, "finite")
 
     if any(mt is not None for mt in prob.max_targets):
         count_cb = model.RegisterUnaryTransitVector([1] * n + [0] * (2 * n_r))
@@ -192,85 +213,228 @@ def _solve_ortools(prob: _Problem, objective: str, *, deadline: float, first_sol
         big = n_arcs * scaling.dist_units + 1
         caps = [big if md is None else math.floor(min(big, md * scaling.dist_scale))
                 for md in prob.max_distance]
-        model.AddDimensionWithVehicleCapacity(dist_cb, 0, caps, True, "distance")
+        model.AddDimensionWithVehicleTransitAndCapacity(vehicle_dist, 0, caps, True, "distance")
+    time_dim = None
     if objective == "makespan":
-        _add_time_dimension(model, manager, prob, legs, inf_legs, active, scaling.time_scale,
-                            longest_time).SetGlobalSpanCostCoefficient(scaling.span_coef)
-    elif duration_cap is not None:
-        _add_time_dimension(model, manager, prob, legs, inf_legs, active,
-                            _power_of_two_scale(_MAX_TIME_UNITS, longest_time), longest_time,
-                            cap=duration_cap)
+        time_dim = _add_time_dimension(model, manager, prob, legs, inf_legs, vehicle_row,
+                                       nodes, node_window, scaling.time_scale, longest_time,
+                                       horizon)
+        time_dim.SetGlobalSpanCostCoefficient(scaling.span_coef)
+    elif duration_cap is not None or prob.timed:
+        time_dim = _add_time_dimension(model, manager, prob, legs, inf_legs, vehicle_row,
+                                       nodes, node_window,
+                                       _power_of_two_scale(_MAX_HORIZON_UNITS,
+                                                                   horizon) if prob.timed
+                                       else _power_of_two_scale(_MAX_TIME_UNITS, longest_time),
+                                       longest_time, horizon, cap=duration_cap)
+    if prob.loaded:
+        _add_loads(model, prob, nodes, n_r)
 
     # Without bounds and infinite legs every target fits somewhere: keep them all
     # mandatory (no disjunction), which keeps the huge drop penalties out of the
     # objective the local search compares.
     optional = (inf_legs.any() or any(mt is not None for mt in prob.max_targets)
-                or any(md is not None for md in prob.max_distance) or duration_cap is not None)
-    for k, t in enumerate(active.tolist()):
-        if optional:
-            model.AddDisjunction([index_of[k]], scaling.penalty_unit * weights[t])
+                or any(md is not None for md in prob.max_distance) or duration_cap is not None
+                or not prob.plain)
+    copies: dict[int, list[int]] = {}
+    for k, t in enumerate(nodes.tolist()):
+        copies.setdefault(t, []).append(index_of[k])
         barred = np.flatnonzero(~capable[:, t])
         if barred.size:  # skills, reachability, max_targets == 0 (-1, unperformed, stays)
             model.VehicleVar(index_of[k]).RemoveValues(barred.tolist())
+    disjunction: dict[int, int] = {}
+    in_shipment = {t for sh in prob.shipments for t in (sh.pickup, sh.delivery)}
+    for t, indices in copies.items():
+        if optional and owner[t] < 0:
+            disjunction[t] = model.AddDisjunction(indices, scaling.penalty_unit * weights[t])
+        elif len(indices) > 1 or t in in_shipment:
+            disjunction[t] = model.AddDisjunction(indices)  # exactly one of them
+    for sh in prob.shipments:
+        if sh.pickup in disjunction and sh.delivery in disjunction:
+            model.AddPickupAndDeliverySets(disjunction[sh.pickup], disjunction[sh.delivery])
+    for r, prefix in enumerate(prob.fixed):
+        chain = [[model.Start(r)], *(copies[t] for t in prefix)]
+        for before, after in itertools.pairwise(chain):
+            for i in before:
+                model.NextVar(i).SetValues(after if i == model.Start(r) else [*after, i])
 
     remaining = max(deadline - time.perf_counter() - _TIME_MARGIN_S, 0.001)
     params = _search_parameters(first_solution, metaheuristic, remaining, solution_limit)
     solution = None
     if warm_start is not None:
-        local = {int(t): k for k, t in enumerate(active)}
         model.CloseModelWithParameters(params)
         initial = model.ReadAssignmentFromRoutes(
-            [[index_of[local[t]] for t in route if t in local] for route in warm_start], True)
+            _warm_nodes(prob, warm_start, copies, nodes, node_window, index_of), True)
         if initial is not None:
             solution = model.SolveFromAssignmentWithParameters(initial, params)
     if solution is None:
         solution = model.SolveWithParameters(params)
     if solution is None:
         return None
+    routes = [[] for _ in range(n_r)]
     for r in range(n_r):
         index = solution.Value(model.NextVar(model.Start(r)))
         while not model.IsEnd(index):
-            routes[r].append(int(active[manager.IndexToNode(index)]))
+            routes[r].append(int(nodes[manager.IndexToNode(index)]))
             index = solution.Value(model.NextVar(index))
     return routes
 
 
+def _window_copies(prob: _Problem, active: NDArray[np.int64]
+                   ) -> tuple[NDArray[np.int64], list[tuple[float, float] | None]]:
+    """The target of each routing node and the one window it stands for (None: any time).
+
+    A target with several windows becomes one node per window, the copies in one
+    disjunction: OR-Tools then sees contiguous cumul domains only.
+    """
+    nodes: list[int] = []
+    node_window: list[tuple[float, float] | None] = []
+    for t in active.tolist():
+        windows = prob.windows[t]
+        windows = windows[np.isfinite(windows).all(axis=1)]
+        if not windows.size:
+            nodes.append(t)
+            node_window.append(None)
+        for o, c in windows.tolist():
+            nodes.append(t)
+            node_window.append((o, c))
+    return np.asarray(nodes, dtype=np.int64), node_window
+
+
+def _warm_nodes(prob: _Problem, routes: list[list[int]], copies: dict[int, list[int]],
+                nodes: NDArray[np.int64], node_window: list[tuple[float, float] | None],
+                index_of: list[int]) -> list[list[int]]:
+    """Routing indices of ``routes``: for each stop the copy whose window holds its
+    service start in the float schedule."""
+    window_at = {index_of[k]: w for k, w in enumerate(node_window)}
+    out = []
+    for r, route in enumerate(routes):
+        kept = [t for t in route if t in copies]
+        arrival = _schedule(prob, r, kept).arrival
+        row = []
+        for t, at in zip(kept, arrival.tolist(), strict=True):
+            pick = copies[t][0]
+            for i in copies[t]:
+                w = window_at[i]
+                if w is None or w[0] - 1e-9 <= at <= w[1] + 1e-9:
+                    pick = i
+                    break
+            row.append(pick)
+        out.append(row)
+    return out
+
+
+def _horizon(prob: _Problem, active: NDArray[np.int64], longest_time: float) -> float:
+    """An upper bound of every time a route of ``active`` targets can reach."""
+    values = [prob.shift[np.isfinite(prob.shift)], prob.windows[active][
+        np.isfinite(prob.windows[active])]]
+    latest = max((float(np.abs(v).max()) for v in values if v.size), default=0.0)
+    return latest + (active.size + prob.n_robots) * longest_time
+
+
+def _add_loads(model: Any, prob: _Problem, active: NDArray[np.int64], n_r: int) -> None:
+    """One load dimension per capacity dimension that some target uses.
+
+    The load leaves the start with everything the route delivers: its start cumul
+    is free and tied to the route's total delivery (a second dimension that only
+    adds deliveries).  Amounts are scaled by a power of two and rounded.
+    """
+    solver = model.solver()
+    for d in range(prob.n_dims):
+        change = prob.change[active, d]
+        delivery = prob.delivery[active, d]
+        if not (change.any() or delivery.any()):
+            continue
+        top = max(float(np.abs(change).sum() + delivery.sum()), float(prob.capacity[:, d].max()),
+                  1e-300)
+        scale = _power_of_two_scale(2**40, top)
+        pad = [0] * (2 * n_r)
+        load_cb = model.RegisterUnaryTransitVector(
+            [round(x * scale) for x in change.tolist()] + pad)
+        caps = [math.floor(c * scale) for c in prob.capacity[:, d].tolist()]
+        model.AddDimensionWithVehicleCapacity(load_cb, 0, caps, False, f"load{d}")
+        load = model.GetDimensionOrDie(f"load{d}")
+        if not delivery.any():
+            for r in range(n_r):
+                load.CumulVar(model.Start(r)).SetValue(0)
+            continue
+        sent = [round(x * scale) for x in delivery.tolist()]
+        deliver_cb = model.RegisterUnaryTransitVector(sent + pad)
+        model.AddDimension(deliver_cb, 0, sum(sent) + 1, True, f"delivered{d}")
+        delivered = model.GetDimensionOrDie(f"delivered{d}")
+        for r in range(n_r):
+            solver.Add(load.CumulVar(model.Start(r)) == delivered.CumulVar(model.End(r)))
+
+
 def _add_time_dimension(model: Any, manager: Any, prob: _Problem, legs: NDArray[np.float64],
-                        inf_legs: NDArray[np.bool_], active: NDArray[np.int64],
-                        time_scale: float, longest_time: float,
+                        inf_legs: NDArray[np.bool_], vehicle_row: list[int],
+                        nodes: NDArray[np.int64], node_window: list[tuple[float, float] | None],
+                        time_scale: float, longest_time: float, horizon: float,
                         cap: float | None = None) -> Any:
     """The "time" dimension: leg / robot speed plus the service at the leg's start.
 
-    Every route may last as long as one made of its longest timed legs, or ``cap``
-    when that is shorter.
+    Untimed problems: every route starts at 0 and may last as long as one made of
+    its longest timed legs, or ``cap`` when that is shorter.  Timed problems: the
+    cumul is the service start, waiting is slack, routes start inside their shift
+    and end before its end, service starts inside a window; transit times are
+    rounded up and windows inwards, so a schedule the solver accepts holds in floats.
     """
-    n, n_nodes = int(active.size), legs.shape[0]
+    n, n_nodes = int(nodes.size), legs.shape[1]
+    timed = prob.timed
+    if timed:  # a window gap is a hole in the cumul's domain: OR-Tools keeps a bitset of
+        # the domain, at most 2**32 values wide
+        time_scale = min(time_scale, _power_of_two_scale(_MAX_HORIZON_UNITS, horizon))
     capacity = (n + prob.n_robots) * (math.ceil(longest_time * time_scale) + 1)
-    if cap is not None:
+    if timed:
+        capacity = math.ceil(horizon * time_scale) + 1
+    elif cap is not None:
         capacity = min(math.floor(cap * time_scale), capacity)
     service = np.zeros(n_nodes)
-    service[:n] = prob.service[active]
+    service[:n] = prob.service[nodes]
     finite_legs = np.where(inf_legs, 0.0, legs)
-    speeds = sorted(set(prob.speed.tolist()))
-    callbacks: dict[float, int] = {}
-    for s in speeds:
-        if len(speeds) * n_nodes**2 <= _MAX_MATRIX_ENTRIES:
-            timed = np.rint((finite_legs / s + service[:, None]) * time_scale)
-            callbacks[s] = model.RegisterTransitMatrix(timed.astype(np.int64).tolist())
+    kinds = sorted({(vehicle_row[r], float(prob.speed[r])) for r in range(prob.n_robots)})
+    callbacks: dict[tuple[int, float], int] = {}
+    for row, s in kinds:
+        if len(kinds) * n_nodes**2 <= _MAX_MATRIX_ENTRIES:
+            raw = (finite_legs[row] / s + service[:, None]) * time_scale
+            timed_m = np.ceil(raw) if timed else np.rint(raw)
+            callbacks[row, s] = model.RegisterTransitMatrix(timed_m.astype(np.int64).tolist())
         else:  # many speeds on a big problem: one matrix each would not fit in memory
-            callbacks[s] = model.RegisterTransitCallback(
-                _timed_leg(manager, finite_legs, service, s, time_scale))
-    model.AddDimensionWithVehicleTransits([callbacks[float(s)] for s in prob.speed], 0,
-                                          capacity, True, "time")
-    return model.GetDimensionOrDie("time")
+            callbacks[row, s] = model.RegisterTransitCallback(
+                _timed_leg(manager, finite_legs[row], service, s, time_scale, timed))
+    model.AddDimensionWithVehicleTransits(
+        [callbacks[vehicle_row[r], float(prob.speed[r])] for r in range(prob.n_robots)],
+        capacity if timed else 0, capacity, not timed, "time")
+    dim = model.GetDimensionOrDie("time")
+    if not timed:
+        return dim
+    for r in range(prob.n_robots):
+        lo, hi = prob.shift[r]
+        dim.CumulVar(model.Start(r)).SetMin(math.ceil(lo * time_scale))
+        if math.isfinite(hi):
+            dim.CumulVar(model.End(r)).SetMax(math.floor(hi * time_scale))
+        if cap is not None:
+            model.GetMutableDimension("time").SetSpanUpperBoundForVehicle(
+                max(0, math.floor(min(cap * time_scale, capacity))), r)
+    for k, window in enumerate(node_window):
+        if window is None:
+            continue
+        index = manager.NodeToIndex(k)
+        lo, hi = math.ceil(window[0] * time_scale), math.floor(window[1] * time_scale)
+        if hi < lo:  # thinner than one time unit: left out
+            model.ActiveVar(index).SetValue(0)
+            continue
+        dim.CumulVar(index).SetRange(lo, hi)
+    return dim
 
 
 def _timed_leg(manager: Any, legs: NDArray[np.float64], service: NDArray[np.float64],
-               speed: float, time_scale: float) -> Any:
+               speed: float, time_scale: float, up: bool = False) -> Any:
     """Transit callback: integer time of the leg between two routing indices."""
     def timed(i: int, j: int) -> int:
         a, b = manager.IndexToNode(i), manager.IndexToNode(j)
-        return round((legs[a, b] / speed + service[a]) * time_scale)
+        raw = (legs[a, b] / speed + service[a]) * time_scale
+        return math.ceil(raw) if up else round(raw)
     return timed
 
 

@@ -14,24 +14,37 @@ from planner.errors import InvalidProblem
 from planner.fleet.greedy import _solve_greedy
 from planner.fleet.oracle import _check_brute_force_size, _solve_brute_force
 from planner.fleet.ortools_model import _enum
-from planner.fleet.problem import OBJECTIVES, FleetPlan, Robot, Target, _plan_key, _validate
+from planner.fleet.problem import (
+    OBJECTIVES,
+    FleetPlan,
+    Robot,
+    Shipment,
+    Target,
+    _plan_key,
+    _Problem,
+    _repair,
+    _validate,
+)
+from planner.fleet.pyvrp_model import supports as _pyvrp_supports
 from planner.fleet.reasons import _assemble
 from planner.fleet.search import (
     _HELPER_MARGIN_S,
     _HELPER_SEARCH,
     _PORTFOLIO,
     _PORTFOLIO_MAX_TARGETS,
+    _helper_pyvrp,
     _helper_search,
     _Search,
     _search_budget,
     _solve_makespan,
     _solve_portfolio,
+    _solve_pyvrp_search,
 )
 
 __all__ = ["METHODS", "plan_fleet"]
 
 
-METHODS = ("ortools", "greedy", "brute_force")
+METHODS = ("auto", "pyvrp", "ortools", "greedy", "brute_force")
 
 
 def plan_fleet(
@@ -44,7 +57,8 @@ def plan_fleet(
     objective: str = "total_distance",
     time_limit_s: float = 2.0,
     seed: int = 0,
-    method: str = "ortools",
+    method: str = "auto",
+    shipments: Sequence[Shipment] = (),
     first_solution: str | None = None,
     metaheuristic: str | None = None,
     solution_limit: int | None = None,
@@ -57,9 +71,10 @@ def plan_fleet(
     robot_to_target : (R, T) array_like of float
         Distance from the start of each robot to each target; ``np.inf`` where
         no path exists.
-    target_to_target : (T, T) array_like of float
+    target_to_target : (T, T) or (P, T, T) array_like of float
         Distance between targets (diagonal ignored); ``np.inf`` where no path
-        exists.  May be asymmetric.
+        exists.  May be asymmetric.  With a profile axis robot ``r`` uses
+        ``target_to_target[robots[r].profile]``.
     target_to_end : (T, R) array_like of float or None
         Distance from each target to each robot's end point, read only in the
         columns of robots with ``has_end``; None when no robot has an end.
@@ -71,18 +86,24 @@ def plan_fleet(
         Minimise the sum of route distances, or the longest route duration
         (ties broken by the smaller total distance).
     time_limit_s : float
-        Wall-time budget of the call, ``> 0``.  OR-Tools searches until it is
-        spent or until ``0.25 + 0.02 * len(targets)`` seconds have passed,
-        whichever comes first (small problems converge long before); the other
-        methods ignore it.
+        Wall-time budget of the call, ``> 0``.  The engines search until it is
+        spent or until ``0.25 + 0.02 * len(targets)`` seconds have passed
+        (PyVRP on a problem with windows, shifts, loads or shipments:
+        ``0.25 + 0.05 * len(targets)``), whichever comes first (small problems
+        converge long before); greedy and brute force ignore it.
     seed : int
         Accepted for the pluggable interface.  Every engine here is
         deterministic given the same amount of search (OR-Tools' routing
         search has no random seed; greedy and brute force break ties by
         index), so the seed changes nothing yet.
-    method : {"ortools", "greedy", "brute_force"}
-        OR-Tools routing (the default), a nearest-target greedy baseline, or
-        exact enumeration (at most 9 targets; the test oracle).
+    method : {"auto", "pyvrp", "ortools", "greedy", "brute_force"}
+        ``"auto"`` (the default): PyVRP for ``total_distance`` when it models
+        the problem (no fixed prefixes; no ``max_targets`` beside shipments) and
+        no OR-Tools option is given, OR-Tools otherwise.  Or one engine: PyVRP,
+        OR-Tools routing, a nearest-target greedy baseline, or exact enumeration
+        (at most 9 targets; the test oracle).
+    shipments : sequence of Shipment
+        Pairs of targets one robot serves, pickup first; both or neither.
     first_solution : str, optional
         OR-Tools ``FirstSolutionStrategy`` name, e.g. ``"SAVINGS"``.  Giving
         this or ``metaheuristic`` runs that one search for the whole time
@@ -120,18 +141,39 @@ def plan_fleet(
     dropped to make room for any number of lower priority ones, and among
     plans serving the same targets the objective decides.
 
-    Reasons, decided in this order:
+    Fixed targets are never dropped: each robot's route starts with its
+    ``fixed`` targets in order (a prefix that breaks a rule on its own is
+    InvalidProblem).  A shipment's two targets are served by one robot, pickup
+    first, or both are unassigned with one reason.
+
+    Reasons, decided in this order (:data:`REASONS`):
 
     - ``skills``: no robot holds all of the target's skills;
-    - ``unreachable``: no skilled robot has a finite route through it
-      (start -> ... -> target -> ... -> end, over finite legs), or no finite
-      insertion into the final routes exists;
-    - otherwise the target was dropped from the final routes.  If inserting it
-      at its cheapest place in some skilled robot's route would break neither
-      ``max_targets`` nor ``max_distance``, the reason is ``time_limit`` (the
-      engine did not find the place; never the case for an optimal plan).
-      Else the robot with the cheapest finite insertion decides: ``max_targets``
-      if its route is full, ``max_distance`` otherwise.
+    - ``unreachable``: no skilled robot has a finite route through it over
+      its own profile (start -> ... -> target -> ... -> end, over finite
+      legs), or no finite insertion into the final routes exists;
+    - otherwise the target (a shipment: both of its targets, in order) was
+      dropped from the final routes.  If inserting it at some place after the
+      fixed prefix of some candidate robot's route breaks no rule, the reason
+      is ``time_limit`` (the engine did not find the place; never the case
+      for an optimal plan).  Else the robot with the cheapest finite
+      insertion decides: the first of ``max_targets``, ``capacity``,
+      ``time_window``, ``shift``, ``max_distance`` that every insertion into
+      its route breaks, or else the first that its cheapest insertion breaks.
+      On a problem without windows, shifts and loads this is ``max_targets``
+      when its route is full and ``max_distance`` otherwise.
+
+    Time (:mod:`planner.fleet.problem`): a route leaves at its shift start,
+    waits at a target for the first of its windows still open on arrival, and
+    its departure is then delayed as far as the waiting allows; duration is
+    end minus start.
+
+    PyVRP (Wouda, Lan and Kool, 2024) models total distance with every rule
+    but fixed prefixes: one vehicle type per robot, a routing profile per
+    (surface, speed, skill set), client groups for several windows, prize
+    collecting when not everything may fit.  With ``workers`` > 1 a helper
+    process runs it with another seed; the better plan, and never worse than
+    the greedy routes, is kept.
 
     The default OR-Tools search, tuned on bench/planning.py: for
     ``total_distance`` the cheapest-arc first solution improved by guided
@@ -210,9 +252,17 @@ def plan_fleet(
         _enum(routing_enums_pb2.FirstSolutionStrategy.Value, first_solution, "first_solution")
     if metaheuristic is not None:
         _enum(routing_enums_pb2.LocalSearchMetaheuristic.Value, metaheuristic, "metaheuristic")
-    prob = _validate(robot_to_target, target_to_target, target_to_end, robots, targets)
+    prob = _validate(robot_to_target, target_to_target, target_to_end, robots, targets,
+                     shipments)
     if method == "brute_force":
         _check_brute_force_size(prob)
+    if method == "pyvrp" and not _pyvrp_supports(prob, objective):
+        raise InvalidProblem("method 'pyvrp' plans total_distance without fixed targets (and "
+                             "without max_targets beside shipments); use 'ortools'",
+                             {"field": "method"})
+    tuned = first_solution is not None or metaheuristic is not None or solution_limit is not None
+    if method == "auto":
+        method = "pyvrp" if not tuned and _pyvrp_supports(prob, objective) else "ortools"
 
     used = method
     routes: list[list[int]] | None
@@ -220,6 +270,8 @@ def plan_fleet(
         routes = _solve_greedy(prob, objective)
     elif method == "brute_force":
         routes = _solve_brute_force(prob, objective)
+    elif method == "pyvrp":
+        routes, used = _plan_pyvrp(prob, t0, float(time_limit_s), seed, workers)
     else:
         if first_solution is None and metaheuristic is None:
             searches = _PORTFOLIO[objective]
@@ -238,7 +290,9 @@ def plan_fleet(
             helper = parallel.submit(_helper_search, prob, objective,
                                      _PORTFOLIO[objective][_HELPER_SEARCH], until,
                                      solution_limit, helpers=workers - 1)
-        if large and objective == "makespan":
+        # the span objective alone misleads on a timed problem (waiting counts): the
+        # capped rounds measure each route's own span
+        if objective == "makespan" and (large or (prob.timed and not tuned)):
             routes = _solve_makespan(prob, searches[0], start=t0, budget=budget,
                                      solution_limit=solution_limit)
         else:
@@ -253,4 +307,34 @@ def plan_fleet(
                 routes = other
         if routes is None:
             routes, used = _solve_greedy(prob, objective), "greedy"
-    return _assemble(prob, robots, targets, routes, t0, used)
+    return _assemble(prob, robots, targets, _repair(prob, routes), t0, used)
+
+
+def _constrained_budget(n_targets: int) -> float:
+    """Seconds of PyVRP search on a problem with windows, shifts, loads or shipments at
+    most: they converge more slowly than plain routing (5.25 s at 100 targets)."""
+    return 0.25 + 0.05 * n_targets
+
+
+def _plan_pyvrp(prob: _Problem, t0: float, time_limit_s: float, seed: int,
+                workers: int) -> tuple[list[list[int]], str]:
+    """PyVRP (and another seed in a helper process when there are workers for it), kept
+    only when it beats the greedy routes."""
+    budget = min(time_limit_s, _search_budget(prob.n_targets) if prob.plain
+                 else _constrained_budget(prob.n_targets))
+    helper = None
+    if workers > 1 and prob.n_targets > _PORTFOLIO_MAX_TARGETS:
+        until = time.time() + budget - (time.perf_counter() - t0) - _HELPER_MARGIN_S
+        helper = parallel.submit(_helper_pyvrp, prob, until, seed + 1, helpers=workers - 1)
+    best, used = _solve_greedy(prob, "total_distance"), "greedy"
+    candidates = [_solve_pyvrp_search(prob, deadline=t0 + budget, seed=seed)]
+    if helper is not None:
+        candidates.append(parallel.result(helper, t0 + budget + _HELPER_MARGIN_S
+                                          - time.perf_counter()))
+    for routes in candidates:
+        if routes is None:
+            continue
+        routes = _repair(prob, routes)
+        if _plan_key(prob, routes, "total_distance") < _plan_key(prob, best, "total_distance"):
+            best, used = routes, "pyvrp"
+    return best, used

@@ -15,6 +15,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
+from plan_checker import Case, check_fleet_plan
 
 import planner.fleet.ortools_model as ortools_model
 from planner.errors import InvalidProblem
@@ -160,6 +161,7 @@ def expected_reason(inst: Instance, routes: list[list[int]], t: int) -> str:
 def check_plan(plan: FleetPlan, inst: Instance) -> tuple[tuple[int, ...], float, float]:
     """Assert every invariant of ``plan``; return (served per level, total, makespan)."""
     _, _, _, robots, targets = inst
+    check_fleet_plan(plan, Case(*inst))  # the shared checker of every v1.1 rule
     assert [route.robot for route in plan.routes] == [r.id for r in robots]
     seen: list[int] = []
     durations = []
@@ -489,6 +491,9 @@ def test_second_search_in_a_helper_process(feature: str, helper_wins: bool) -> N
     # call waits for the helper, so the plan is reproducible and no worse than the
     # default search alone (on the plain instance the helper's plan is shorter).
     inst = make_instance(3, feature, size=(4, 30))
+    # a warm helper: its process started and the planner imported in it (a cold one
+    # may miss the search budget on a loaded machine, as documented)
+    _plan(inst, solution_limit=1, time_limit_s=30.0, workers=2)
     alone = check_plan(_plan(inst, solution_limit=40, time_limit_s=30.0), inst)
     runs = [_plan(inst, solution_limit=40, time_limit_s=30.0, workers=2) for _ in range(2)]
     assert runs[0].routes == runs[1].routes
