@@ -3,7 +3,8 @@
 Layout under the data directory::
 
     maps/m_<12 hex>.map      one committed map per file
-    maps/.tmp-<pid>-<boot>-<rand>   a write in flight (never listed)
+    maps/.tmp-h<host>-<pid>-<boot>-<rand>   a write in flight (never listed)
+    locks/m_<12 hex>.lock    taken (flock) by whoever writes that id, in any process
     quarantine/              entries that failed their checks, set aside for inspection
 
 A map file is::
@@ -21,10 +22,20 @@ either the old state or the new one (plus an unlisted temporary file, removed at
 next start).  Reads verify the header checksum, the file size and the payload checksum
 and load arrays with ``allow_pickle=False``.  An entry that fails a check is logged,
 moved to ``quarantine/`` and reported absent; the other maps are unaffected.
+
+Several processes (service replicas, cluster workers, on one host or on several
+sharing the directory) may use one store: every read looks at the file itself (the
+in-memory index only remembers which file, by inode, size and mtime, was already
+verified), so a map written or deleted by another process is seen at once; writers
+of one id take its lock file, so two replicas receiving the same upload store it
+once; and an unfinished write is removed at start-up only when its writer is
+provably gone (a dead process of this host, or a file of another host older than
+an hour).
 """
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import io
 import json
@@ -32,6 +43,7 @@ import logging
 import os
 import re
 import secrets
+import socket
 import struct
 import threading
 import time
@@ -57,6 +69,10 @@ _DIGEST = 32
 _SUFFIX = ".map"
 _TMP_PREFIX = ".tmp-"
 _BOOT = secrets.token_hex(4)  # tells this process's temporary files from a dead one's
+# the host a temporary file was written on: a pid means nothing on another host (or in
+# another container sharing the volume)
+_HOST = "h" + hashlib.sha256(socket.gethostname().encode()).hexdigest()[:8]
+_FOREIGN_STALE_S = 3600.0  # another host's unfinished write older than this is abandoned
 _MAX_HEADER = 1 << 20
 
 
@@ -89,10 +105,11 @@ class MapStore:
         self.root = Path(data_dir)
         self.maps_dir = self.root / "maps"
         self.quarantine_dir = self.root / "quarantine"
+        self.locks_dir = self.root / "locks"
         self._on_corrupt = on_corrupt
         self._index: dict[str, _Verified] = {}
         self._index_lock = threading.Lock()
-        self._id_locks: dict[str, threading.RLock] = {}
+        self._id_locks: dict[str, _IdLock] = {}
         self._error: str | None = "not opened"
 
     # -- lifecycle -----------------------------------------------------------------
@@ -106,6 +123,7 @@ class MapStore:
         try:
             self.maps_dir.mkdir(parents=True, exist_ok=True)
             self.quarantine_dir.mkdir(parents=True, exist_ok=True)
+            self.locks_dir.mkdir(parents=True, exist_ok=True)
             self._remove_stale_temporaries()
             self._error = None
         except OSError as exc:
@@ -121,7 +139,8 @@ class MapStore:
             self.open()
             if self._error is not None:
                 return self._error
-        probe = self.maps_dir / f"{_TMP_PREFIX}{os.getpid()}-{_BOOT}-probe-{secrets.token_hex(4)}"
+        probe = self.maps_dir / (f"{_TMP_PREFIX}{_HOST}-{os.getpid()}-{_BOOT}-probe-"
+                                 f"{secrets.token_hex(4)}")
         try:
             try:
                 with open(probe, "xb") as f:
@@ -136,9 +155,13 @@ class MapStore:
     # -- queries -------------------------------------------------------------------
 
     def count(self) -> int:
-        """Number of verified entries known to this process."""
-        with self._index_lock:
-            return len(self._index)
+        """Number of map files in the store (whichever process wrote them)."""
+        try:
+            names = os.listdir(self.maps_dir)
+        except OSError:
+            return 0
+        return sum(1 for n in names
+                   if n.endswith(_SUFFIX) and MAP_ID_RE.match(n.removesuffix(_SUFFIX)))
 
     def list(self) -> list[MapMeta]:
         """Metadata of every intact map, oldest first."""
@@ -206,11 +229,42 @@ class MapStore:
 
     @contextmanager
     def lock(self, map_id: str) -> Iterator[None]:
-        """Serialise writers of one id (two identical uploads store the map once)."""
+        """Serialise writers of one id, in this process and in every other one sharing the
+        directory (two identical uploads store the map once).  Re-entrant in a thread."""
+        lock = self._id_lock(map_id)
+        with lock.thread:
+            if lock.depth == 0:
+                lock.fd = self._lock_file(map_id)
+            lock.depth += 1
+            try:
+                yield
+            finally:
+                lock.depth -= 1
+                if lock.depth == 0 and lock.fd is not None:
+                    os.close(lock.fd)  # releases the flock
+                    lock.fd = None
+
+    def _id_lock(self, map_id: str) -> _IdLock:
         with self._index_lock:
-            lock = self._id_locks.setdefault(map_id, threading.RLock())
-        with lock:
-            yield
+            return self._id_locks.setdefault(map_id, _IdLock())
+
+    def _lock_file(self, map_id: str) -> int:
+        """Open and flock ``locks/<map_id>.lock`` (blocks while another process holds it)."""
+        path = self.locks_dir / f"{_check_id(map_id)}.lock"
+        try:
+            try:
+                fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+            except FileNotFoundError:
+                self.locks_dir.mkdir(parents=True, exist_ok=True)
+                fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise StoreUnavailable(f"cannot lock map {map_id}: {exc}") from exc
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        except OSError as exc:
+            os.close(fd)
+            raise StoreUnavailable(f"cannot lock map {map_id}: {exc}") from exc
+        return fd
 
     def put(self, meta: MapMeta, arrays: Mapping[str, np.ndarray]) -> None:
         """Store ``meta`` and ``arrays`` atomically under ``meta.map_id`` (replacing it)."""
@@ -224,7 +278,7 @@ class MapStore:
             "payload_sha256": hashlib.sha256(payload).hexdigest(),
         }, sort_keys=True, separators=(",", ":")).encode()
         final = self._path(map_id)
-        tmp = self.maps_dir / f"{_TMP_PREFIX}{os.getpid()}-{_BOOT}-{secrets.token_hex(8)}"
+        tmp = self.maps_dir / f"{_TMP_PREFIX}{_HOST}-{os.getpid()}-{_BOOT}-{secrets.token_hex(8)}"
         with self.lock(map_id):
             try:
                 with open(tmp, "xb") as f:
@@ -280,7 +334,7 @@ class MapStore:
             entry = self._index.get(map_id)
         if entry is not None and entry.stat_key == key:
             return entry
-        with self.lock(map_id):
+        with self._id_lock(map_id).thread:  # readers need no lock of other processes
             try:
                 with open(path, "rb") as f:
                     entry = self._verify_open_file(map_id, f)
@@ -356,17 +410,36 @@ class MapStore:
             if not name.startswith(_TMP_PREFIX):
                 continue
             parts = name[len(_TMP_PREFIX):].split("-")
+            host = parts.pop(0) if parts and parts[0].startswith("h") else _HOST
             try:
                 pid, boot = int(parts[0]), parts[1]
             except (ValueError, IndexError):
                 pid, boot = -1, ""
-            if boot == _BOOT and _alive(pid):
+            if host != _HOST:
+                # another host's (or container's) writer: its pid cannot be checked here
+                try:
+                    age = time.time() - os.stat(self.maps_dir / name).st_mtime
+                except OSError:
+                    continue
+                if age < _FOREIGN_STALE_S:
+                    continue
+            elif boot == _BOOT and _alive(pid):
                 continue  # a writer of this very process
-            if boot != _BOOT and pid != os.getpid() and _alive(pid):
+            elif boot != _BOOT and pid != os.getpid() and _alive(pid):
                 continue  # possibly another live process sharing the directory
             log.warning("removing unfinished write %s", name)
             with suppress(OSError):
                 (self.maps_dir / name).unlink()
+
+
+class _IdLock:
+    """The writer lock of one id in this process: a re-entrant thread lock, and the
+    lock file's descriptor while a thread holds it (flock is per open file)."""
+
+    def __init__(self) -> None:
+        self.thread = threading.RLock()
+        self.depth = 0
+        self.fd: int | None = None
 
 
 def _corrupt_error(map_id: str) -> MapNotFound:
