@@ -18,6 +18,7 @@ from fastapi.openapi.utils import get_openapi
 from fastapi.security import APIKeyHeader
 
 from schemas.maps import MapCreate
+from service.cluster import connect
 from service.errors import install_error_handlers
 from service.metrics import Metrics
 from service.middleware import GuardMiddleware, ObserveMiddleware
@@ -47,12 +48,19 @@ Every error is `{"code", "message", "detail"}`.  A `/v1` write must be sent as
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
-    """Build the service app; ``settings`` default to the environment (``SURFPLAN_*``)."""
+    """Build the service app; ``settings`` default to the environment (``SURFPLAN_*``).
+
+    With ``dask_scheduler`` set it connects to that scheduler first and raises
+    :class:`service.errors.ClusterUnavailable` when it cannot be reached.
+    """
     settings = settings or Settings()
+    cluster = connect(settings.dask_scheduler, settings.data_dir,
+                      min_cells=settings.dask_min_cells,
+                      connect_timeout_s=settings.dask_connect_timeout_s)
     metrics = Metrics()
     store = MapStore(settings.data_dir, on_corrupt=lambda _id: metrics.corrupt.inc())
     store.open()
-    solvers = SolverCache(store, settings.solver_cache_size, metrics)
+    solvers = SolverCache(store, settings.solver_cache_size, metrics, cluster=cluster)
     pool = WorkerPool(settings.workers, settings.queue_size,
                       retry_after_s=settings.retry_after_s,
                       on_reject=metrics.rejected.inc, on_timeout=metrics.timeouts.inc)
@@ -66,6 +74,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                                           "workers": settings.workers})
         yield
         pool.shutdown()
+        if cluster is not None:
+            cluster.close()
 
     api = FastAPI(title="Surfplan", version="0.1.0", description=_DESCRIPTION,
                   lifespan=lifespan)
@@ -74,6 +84,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     api.state.solvers = solvers
     api.state.pool = pool
     api.state.metrics = metrics
+    api.state.cluster = cluster
 
     v1_deps: list[Any] = []
     if settings.api_key:

@@ -54,7 +54,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     # so the first request does not pay for it
     seconds = warmup()
     logging.getLogger("surfplan").info("path kernels ready", extra={"seconds": round(seconds, 2)})
-    app = create_app(settings)
+    from service.errors import ClusterUnavailable
+
+    try:
+        app = create_app(settings)
+    except ClusterUnavailable as exc:
+        print(f"surfplan: {exc.message} (SURFPLAN_DASK_SCHEDULER)", file=sys.stderr)
+        return 2
     uvicorn.run(app, host=settings.host, port=settings.port, log_config=None,
                 access_log=False, server_header=False, timeout_graceful_shutdown=10)
     return 0

@@ -23,6 +23,7 @@ from planner.errors import PlannerError
 __all__ = [
     "STATUS_BY_CODE",
     "BodyTooLarge",
+    "ClusterUnavailable",
     "MapNotFound",
     "ServiceError",
     "StoreUnavailable",
@@ -49,6 +50,7 @@ STATUS_BY_CODE: dict[str, int] = {
     "Timeout": 503,
     "NotReady": 503,
     "StoreUnavailable": 503,
+    "ClusterUnavailable": 503,
 }
 _CODE_BY_STATUS = {400: "InvalidInput", 401: "Unauthorized", 404: "NotFound",
                    405: "MethodNotAllowed", 413: "TooBig", 415: "InvalidInput",
@@ -97,6 +99,12 @@ class StoreUnavailable(ServiceError):
     """The map store cannot be written (disk full, permissions)."""
 
     code = "StoreUnavailable"
+
+
+class ClusterUnavailable(ServiceError):
+    """The configured Dask scheduler cannot be reached (or lost the matrix's tasks)."""
+
+    code = "ClusterUnavailable"
 
 
 class BodyTooLarge(StarletteHTTPException):

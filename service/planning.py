@@ -82,7 +82,7 @@ def compute_plan(solvers: SolverCache, request: PlanRequest, *, started: float,
     deadline = started + (time.monotonic() - before) + request.time_limit_ms / 1000.0
     t0 = time.perf_counter()
     pts = _snap(solver, request)
-    r2t, t2t, t2e = _distances(solver, request, pts, deadline)
+    r2t, t2t, t2e = _distances(solvers, solver, request, pts, deadline)
     matrix_ms = (time.perf_counter() - t0) * 1000.0
     remaining = deadline - time.monotonic()
     if remaining <= 0:
@@ -159,7 +159,8 @@ def _locate_robots(solver: SurfaceSolver, request: PlanRequest, which: str,
                           {**detail, "robot": robot, "field": which}) from None
 
 
-def _distances(solver: SurfaceSolver, request: PlanRequest, pts: _Points, deadline: float
+def _distances(solvers: SolverCache, solver: SurfaceSolver, request: PlanRequest, pts: _Points,
+               deadline: float
                ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None]:
     """One matrix from starts + targets to targets + ends, sliced for the fleet solver."""
     n_r, n_t = len(request.robots), len(pts.valid)
@@ -172,8 +173,8 @@ def _distances(solver: SurfaceSolver, request: PlanRequest, pts: _Points, deadli
         try:
             # allocation needs ranking-quality distances: the fast effort (true surface
             # paths, usually exact); legs with geometry are then routed exactly
-            dist = solver.matrix(sources, destinations, method=request.method,
-                                 deadline=deadline, effort="fast")
+            dist = solvers.matrix(request.map_id, solver, sources, destinations,
+                                  method=request.method, deadline=deadline, effort="fast")
         except SolveTimeout:
             raise Timeout(f"the distance matrix did not finish within the "
                           f"{request.time_limit_ms} ms time limit",

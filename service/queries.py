@@ -91,12 +91,12 @@ def compute_matrix(solvers: SolverCache, map_id: str, request: MatrixRequest, *,
     sources = locate(solver, xy(request.sources), "sources")
     if request.destinations is None:
         destinations = sources
-        dist = solver.matrix(sources, method=request.method, deadline=deadline,
-                             effort=request.effort)
+        dist = solvers.matrix(map_id, solver, sources, method=request.method,
+                              deadline=deadline, effort=request.effort)
     else:
         destinations = locate(solver, xy(request.destinations), "destinations")
-        dist = solver.matrix(sources, destinations, method=request.method,
-                             deadline=deadline, effort=request.effort)
+        dist = solvers.matrix(map_id, solver, sources, destinations, method=request.method,
+                              deadline=deadline, effort=request.effort)
     rows = [[float(d) if math.isfinite(d) else None for d in row]
             for row in np.asarray(dist, dtype=np.float64).tolist()]
     return MatrixResponse(distances=rows, sources=xyz_list(sources),

@@ -74,6 +74,22 @@ class Settings(BaseSettings):
         default=8, gt=0, description="Prepared map solvers kept in memory."
     )
 
+    dask_scheduler: str | None = Field(
+        default=None, min_length=1,
+        description="Address of a Dask distributed scheduler (`tcp://host:8786`): matrices "
+        "of at least `dask_min_cells` cells, plans' included, are computed there; its "
+        "workers read maps from the same `data_dir`. Unset: everything runs in this process.",
+    )
+    dask_min_cells: int = Field(
+        default=2_500, gt=0,
+        description="Smallest matrix (sources x destinations) sent to the Dask cluster.",
+    )
+    dask_connect_timeout_s: float = Field(
+        default=10.0, gt=0,
+        description="How long `surfplan serve` waits for the Dask scheduler at start-up "
+        "(and a reconnection may take) before it gives up.",
+    )
+
     api_key: str | None = Field(
         default=None, min_length=1, description="When set, every /v1 request needs `X-API-Key`."
     )

@@ -1,0 +1,432 @@
+"""Distance matrices on a Dask distributed cluster (``SURFPLAN_DASK_SCHEDULER``).
+
+Rows of a matrix are independent, so a large matrix is cut into tasks, each "these
+source rows against these destinations on map M": a task carries the map id, the
+store's path and point arrays, never a mesh.  A worker loads the map from the shared
+store (checksum verified) and keeps its prepared solver in a process-wide LRU
+(:func:`worker_solver`), so a map is prepared once per worker, not once per task.
+
+Replica side, :class:`Cluster` submits the tasks and waits for them:
+
+- a matrix whose sources and destinations overlap (a square matrix, the matrix of a
+  plan) is computed over the union of its points, as the upper triangle only: a pair
+  and its reverse are one search, as in the embedded engine, so the cluster does not
+  do twice the work; other matrices go as blocks of full rows;
+- tasks are cut by estimated cost (the squared chord of each pair) and the dearest
+  run first (Dask priorities), so no worker is left with the long tail;
+- the deadline travels as a wall-clock time (monotonic clocks differ between
+  processes and hosts) and each worker converts it to its own clock, so a task stops
+  itself; a request that times out or is cancelled also cancels its futures;
+- a worker that dies mid-task has its tasks rerun elsewhere by the scheduler (the
+  answer is the same: every pair is one deterministic search); a scheduler that
+  cannot be reached answers 503 ``ClusterUnavailable`` at once, never a hang.
+
+Every cell is computed by :meth:`planner.geodesic.SurfaceSolver.matrix` itself, so the
+answer equals the embedded one, pair for pair.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import OrderedDict
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from planner.errors import SolveTimeout
+from planner.geodesic import SurfaceSolver
+from service.errors import ClusterUnavailable
+
+__all__ = [
+    "Block",
+    "Cluster",
+    "connect",
+    "dask_setup",
+    "matrix_block",
+    "split_matrix",
+    "worker_solver",
+]
+
+log = logging.getLogger("surfplan.cluster")
+
+_TASKS_PER_THREAD = 4  # tasks per worker thread: enough to balance, few enough to be cheap
+_POLL_S = 0.2  # how often a waiting request looks at its deadline and the connection
+_RECONNECT_EVERY_S = 2.0  # a lost scheduler is tried again at most this often
+
+
+# -- the split ------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Block:
+    """One task: ``rows`` of ``points`` against ``cols`` of ``points``.
+
+    ``rows`` and ``cols`` index the array of points the split was made over (the
+    union of sources and destinations, or the sources and the destinations).
+    """
+
+    rows: NDArray[np.int64]
+    cols: NDArray[np.int64]
+    cost: float
+
+
+@dataclass(frozen=True)
+class _Split:
+    """How a matrix is cut: the points the blocks index, and how to assemble the answer."""
+
+    row_points: NDArray[np.float64]  # (P, 3)
+    col_points: NDArray[np.float64]  # (Q, 3)
+    blocks: list[Block]
+    symmetric: bool  # row_points is col_points and only the upper triangle is computed
+    src_index: NDArray[np.int64]  # (S,) row of each source in the assembled matrix
+    dst_index: NDArray[np.int64]  # (D,) column of each destination
+
+
+def split_matrix(sources: NDArray[np.float64], destinations: NDArray[np.float64] | None,
+                 *, method: str, n_tasks: int) -> _Split:
+    """Cut an ``(S, D)`` matrix into at most ``n_tasks`` blocks of about equal cost.
+
+    Parameters
+    ----------
+    sources : (S, 3) float64
+    destinations : (D, 3) float64, or None for ``sources``
+    method : ``"extended"`` or ``"dijkstra"``
+        An extended matrix is symmetric pair by pair (the solver searches each pair
+        once, its ends in a canonical order), so overlapping point sets are computed
+        as the upper triangle over their union when that is fewer cells.  A Dijkstra
+        matrix goes as full rows (its reverse cells may differ in the last bits).
+    n_tasks : int
+
+    Returns
+    -------
+    split : the blocks (each a set of rows and columns) and the maps back to (S, D)
+    """
+    src = np.asarray(sources, dtype=np.float64).reshape(-1, 3)
+    dst = src if destinations is None else np.asarray(destinations, dtype=np.float64
+                                                      ).reshape(-1, 3)
+    s, d = len(src), len(dst)
+    if method == "extended":
+        union, inverse = np.unique(np.vstack([src, dst]), axis=0, return_inverse=True)
+        inverse = inverse.reshape(-1).astype(np.int64)
+        u = len(union)
+        if u * (u + 1) // 2 < s * d:
+            return _triangle(union, inverse[:s], inverse[s:], n_tasks)
+    span2 = np.sum((src[:, None, :] - dst[None, :, :]) ** 2, axis=2)
+    row_cost = span2.sum(axis=1)
+    cols = np.arange(d, dtype=np.int64)
+    blocks = [Block(rows, cols, float(row_cost[rows].sum()))
+              for rows in _cut(row_cost, n_tasks)]
+    return _Split(src, dst, blocks, False, np.arange(s, dtype=np.int64), cols)
+
+
+def _triangle(union: NDArray[np.float64], src_index: NDArray[np.int64],
+              dst_index: NDArray[np.int64], n_tasks: int) -> _Split:
+    u = len(union)
+    span2 = np.sum((union[:, None, :] - union[None, :, :]) ** 2, axis=2)
+    row_cost = np.triu(span2).sum(axis=1)  # row i computes its pairs (i, j >= i)
+    blocks = []
+    for rows in _cut(row_cost, n_tasks):
+        first = int(rows[0])
+        blocks.append(Block(rows, np.arange(first, u, dtype=np.int64),
+                            float(row_cost[rows].sum())))
+    return _Split(union, union, blocks, True, src_index, dst_index)
+
+
+def _cut(row_cost: NDArray[np.float64], n_tasks: int) -> list[NDArray[np.int64]]:
+    """Contiguous runs of rows of about equal total cost (at most ``n_tasks``)."""
+    n = len(row_cost)
+    n_tasks = max(1, min(n_tasks, n))
+    cum = np.cumsum(row_cost + 1e-300)
+    # row k goes to the run its cost midpoint falls in
+    midpoint = (cum - 0.5 * (row_cost + 1e-300)) / cum[-1]
+    run = np.minimum((midpoint * n_tasks).astype(np.int64), n_tasks - 1)
+    edges = np.flatnonzero(np.diff(run)) + 1
+    return [part.astype(np.int64) for part in np.split(np.arange(n), edges) if len(part)]
+
+
+def _assemble(split: _Split, parts: Sequence[NDArray[np.float64]]) -> NDArray[np.float64]:
+    full = np.full((len(split.row_points), len(split.col_points)), np.inf)
+    for block, part in zip(split.blocks, parts, strict=True):
+        full[np.ix_(block.rows, block.cols)] = part
+        if split.symmetric:
+            full[np.ix_(block.cols, block.rows)] = part.T
+    return full[np.ix_(split.src_index, split.dst_index)]
+
+
+# -- the worker side --------------------------------------------------------------------
+
+_worker_lock = threading.Lock()
+_worker_caches: OrderedDict[str, Any] = OrderedDict()
+_WORKER_CACHE_SIZE = 8
+
+
+def worker_solver(data_dir: str, map_id: str) -> SurfaceSolver:
+    """The prepared solver of ``map_id`` in the store at ``data_dir``, cached per process.
+
+    The cache checks the store on each call (a deleted map is not served) and loads
+    a miss checksum verified; its solvers search with one thread, since the worker's
+    threads are the cluster's unit of parallelism.
+    """
+    from service.metrics import Metrics
+    from service.solvers import SolverCache
+    from service.store import MapStore
+
+    with _worker_lock:
+        cache = _worker_caches.get(data_dir)
+        if cache is None:
+            cache = SolverCache(MapStore(Path(data_dir)), _WORKER_CACHE_SIZE, Metrics(),
+                                threads=1)
+            _worker_caches[data_dir] = cache
+        _worker_caches.move_to_end(data_dir)
+        while len(_worker_caches) > 4:
+            _worker_caches.popitem(last=False)
+    solver: SurfaceSolver = cache.get(map_id)
+    return solver
+
+
+def matrix_block(data_dir: str, map_id: str, sources: NDArray[np.float64],
+                 destinations: NDArray[np.float64], method: str, effort: str,
+                 deadline_wall: float | None) -> NDArray[np.float64]:
+    """A task: ``(len(sources), len(destinations))`` distances on ``map_id``.
+
+    ``deadline_wall`` is a ``time.time()`` value (clocks of other processes and hosts
+    do not share a monotonic origin); it becomes this process's monotonic deadline.
+    """
+    solver = worker_solver(data_dir, map_id)
+    deadline = None
+    if deadline_wall is not None:
+        deadline = time.monotonic() + (deadline_wall - time.time())
+        if deadline <= time.monotonic():
+            raise SolveTimeout("the distance matrix did not finish within its time bound")
+    return solver.matrix(sources, destinations, method=method, deadline=deadline, effort=effort)
+
+
+def dask_setup(worker: Any) -> None:
+    """``dask worker --preload service.cluster``: load the path kernels before any task.
+
+    Optional (a task loads them on first use); with it the first matrix on a fresh
+    worker does not pay the kernels' loading (or compiling, after an install).
+    """
+    from planner.warmup import warmup
+
+    seconds = warmup()
+    log.info("path kernels ready on worker %s in %.1f s", getattr(worker, "address", "?"),
+             seconds)
+
+
+# -- the replica side -----------------------------------------------------------------
+
+
+class Cluster:
+    """A connection to a Dask scheduler that computes matrices.
+
+    Parameters
+    ----------
+    address : str
+        ``tcp://host:port`` of the scheduler.
+    data_dir : Path
+        The map store, as the workers see it (the same path on the shared volume).
+    min_cells : int
+        Matrices with fewer cells are computed in this process.
+    connect_timeout_s : float
+        How long a connection attempt may take.
+    client : distributed.Client, optional
+        An open client (tests); otherwise one is opened by :meth:`connect`.
+    """
+
+    def __init__(self, address: str, data_dir: Path, *, min_cells: int,
+                 connect_timeout_s: float = 10.0, client: Any = None) -> None:
+        self.address = address
+        self.data_dir = str(Path(data_dir).resolve())
+        self.min_cells = int(min_cells)
+        self.connect_timeout_s = float(connect_timeout_s)
+        self._client = client
+        self._lock = threading.Lock()
+        self._last_attempt = 0.0
+
+    # -- connection ---------------------------------------------------------------------
+
+    def connect(self) -> None:
+        """Open the connection now; raises :class:`ClusterUnavailable` if it cannot."""
+        with self._lock:
+            self._last_attempt = time.monotonic()
+            self._client = self._open()
+
+    def _open(self) -> Any:
+        from distributed import Client
+
+        try:
+            return Client(self.address, timeout=self.connect_timeout_s, set_as_default=False)
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise self._unavailable("cannot reach the Dask scheduler", exc) from None
+
+    def close(self) -> None:
+        """Close the connection (a later matrix opens it again)."""
+        with self._lock:
+            client, self._client = self._client, None
+        if client is not None:
+            try:
+                client.close(timeout=self.connect_timeout_s)
+            except Exception as exc:  # closing a lost connection may fail; nothing to keep
+                log.warning("closing the Dask client: %s", exc)
+
+    def _unavailable(self, what: str, exc: BaseException | str | None = None
+                     ) -> ClusterUnavailable:
+        why = f": {exc}" if exc else ""
+        return ClusterUnavailable(f"{what} at {self.address}{why}",
+                                  {"reason": "cluster_unavailable", "scheduler": self.address},
+                                  headers={"Retry-After": "2"})
+
+    def _running_client(self) -> Any:
+        """The client if it is connected; reconnects a closed one at most every 2 s."""
+        with self._lock:
+            client = self._client
+            if client is not None and client.status == "running":
+                return client
+            if client is not None and client.status in ("connecting", "newly-created"):
+                raise self._unavailable("the Dask scheduler is not connected (reconnecting)")
+            if time.monotonic() - self._last_attempt < _RECONNECT_EVERY_S:
+                raise self._unavailable("the Dask scheduler is unreachable")
+            self._last_attempt = time.monotonic()
+            self._client = None
+        if client is not None:
+            try:
+                client.close(timeout=1)
+            except Exception as exc:  # a client whose scheduler is gone may fail to close
+                log.debug("closing the lost Dask client: %s", exc)
+        fresh = self._open()
+        with self._lock:
+            self._client = fresh
+        return fresh
+
+    def workers(self) -> int:
+        """Threads of the cluster's workers (0: no worker)."""
+        client = self._running_client()
+        try:
+            return int(sum(client.nthreads().values()))
+        except (OSError, TimeoutError) as exc:
+            raise self._unavailable("the Dask scheduler did not answer", exc) from None
+
+    # -- matrices ------------------------------------------------------------------------
+
+    def wants(self, n_sources: int, n_destinations: int) -> bool:
+        """Whether an ``(S, D)`` matrix goes to the cluster."""
+        return n_sources * n_destinations >= self.min_cells
+
+    def matrix(self, map_id: str, sources: NDArray[np.float64],
+               destinations: NDArray[np.float64] | None = None, *, method: str = "extended",
+               deadline: float | None = None, effort: str = "exact",
+               cancel: threading.Event | None = None) -> NDArray[np.float64]:
+        """``(S, D)`` distances of snapped points on stored map ``map_id``, on the cluster.
+
+        ``deadline`` is a ``time.monotonic()`` value: past it the futures are cancelled
+        and :class:`SolveTimeout` raised; so they are when ``cancel`` is set.
+        """
+        split = self.plan(sources, destinations, method=method)
+        parts = self.run_blocks(map_id, split, method=method, effort=effort, deadline=deadline,
+                                cancel=cancel)
+        return _assemble(split, parts)
+
+    def plan(self, sources: NDArray[np.float64], destinations: NDArray[np.float64] | None,
+             *, method: str) -> _Split:
+        """The split of a matrix for the cluster as it is now."""
+        threads = self.workers()
+        if threads == 0:
+            raise self._unavailable("the Dask cluster has no workers")
+        return split_matrix(sources, destinations, method=method,
+                            n_tasks=_TASKS_PER_THREAD * threads)
+
+    def run_blocks(self, map_id: str, split: _Split, *, method: str, effort: str,
+                   deadline: float | None, cancel: threading.Event | None = None,
+                   on_done: Callable[[int, float], None] | None = None
+                   ) -> list[NDArray[np.float64]]:
+        """Submit one task per block, dearest first, and gather their answers in order."""
+        client = self._running_client()
+        wall = None if deadline is None else time.time() + (deadline - time.monotonic())
+        order = sorted(range(len(split.blocks)), key=lambda k: -split.blocks[k].cost)
+        futures: list[Any] = [None] * len(split.blocks)
+        try:
+            for rank, k in enumerate(order):
+                block = split.blocks[k]
+                futures[k] = client.submit(
+                    matrix_block, self.data_dir, map_id, split.row_points[block.rows],
+                    split.col_points[block.cols], method, effort, wall,
+                    priority=len(order) - rank, pure=False, retries=0)
+            return self._wait(client, futures, deadline, cancel)
+        finally:
+            self._cancel(client, futures)
+
+    def _wait(self, client: Any, futures: list[Any], deadline: float | None,
+              cancel: threading.Event | None) -> list[NDArray[np.float64]]:
+        pending = list(futures)
+        while pending:
+            if cancel is not None and cancel.is_set():
+                raise SolveTimeout("the distance matrix was cancelled")
+            timeout = _POLL_S
+            if deadline is not None:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise SolveTimeout("the distance matrix did not finish within its time "
+                                       "bound")
+                timeout = min(timeout, remaining)
+            if client.status != "running":
+                raise self._unavailable("lost the connection to the Dask scheduler")
+            try:  # wake when the first pending task ends (or poll again)
+                pending[0].result(timeout=timeout)
+            except Exception:  # a task's error is read from its status below
+                pass
+            still = []
+            for future in pending:
+                status = future.status
+                if status == "error":
+                    self._raise_task_error(future)
+                elif status in ("cancelled", "lost"):
+                    raise self._unavailable("the cluster dropped a matrix task "
+                                            f"({status}; the scheduler may be gone)")
+                elif status != "finished":
+                    still.append(future)
+            pending = still
+        try:
+            parts: list[NDArray[np.float64]] = client.gather(futures, errors="raise")
+        except (OSError, TimeoutError) as exc:
+            raise self._unavailable("could not fetch the matrix from the cluster", exc) from None
+        return parts
+
+    def _raise_task_error(self, future: Any) -> None:
+        from distributed import KilledWorker
+
+        exc = future.exception()
+        if isinstance(exc, KilledWorker):
+            raise self._unavailable("the cluster's workers kept dying on a matrix task",
+                                    exc) from None
+        raise exc
+
+    @staticmethod
+    def _cancel(client: Any, futures: list[Any]) -> None:
+        live = [f for f in futures if f is not None and f.status == "pending"]
+        if live and client.status == "running":
+            try:
+                client.cancel(live)
+            except Exception as exc:  # the connection may be gone; the tasks stop at the deadline
+                log.warning("cancelling matrix tasks: %s", exc)
+
+
+def connect(address: str | None, data_dir: Path, *, min_cells: int,
+            connect_timeout_s: float) -> Cluster | None:
+    """A connected :class:`Cluster`, or None without a scheduler address (embedded mode).
+
+    Raises :class:`ClusterUnavailable` when the scheduler cannot be reached.
+    """
+    if not address:
+        return None
+    cluster = Cluster(address, data_dir, min_cells=min_cells,
+                      connect_timeout_s=connect_timeout_s)
+    cluster.connect()
+    log.info("matrices above %d cells go to the Dask scheduler at %s", min_cells, address)
+    return cluster
