@@ -41,6 +41,8 @@ class Metrics:
                                 registry=r)
         self.timeouts = Counter("surfplan_worker_timeouts",
                                 "Computations that exceeded their time bound.", registry=r)
+        self.cluster_matrices = Counter("surfplan_cluster_matrices",
+                                        "Matrices computed on the Dask cluster.", registry=r)
         self.maps = Gauge("surfplan_maps", "Maps in the store.", registry=r)
         self.cached_solvers = Gauge("surfplan_solver_cache_entries",
                                     "Prepared solvers in memory.", registry=r)

@@ -114,6 +114,7 @@ class SolverCache:
         """
         n_dst = len(sources) if destinations is None else len(destinations)
         if self.cluster is not None and self.cluster.wants(len(sources), n_dst):
+            self._metrics.cluster_matrices.inc()
             return self.cluster.matrix(map_id, sources, destinations, method=method,
                                        deadline=deadline, effort=effort)
         return solver.matrix(sources, destinations, method=method, deadline=deadline,

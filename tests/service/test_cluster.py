@@ -1,0 +1,276 @@
+"""Matrices on a real Dask ``LocalCluster`` (worker processes, TCP on 127.0.0.1).
+
+The clustered app and the embedded one share one data directory: the workers read
+the maps the app stored, and every answer equals the embedded one.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+from local_cluster import kill_worker, local_cluster, worker_pids
+from numpy.testing import assert_array_equal
+from server_process import free_port
+
+from planner.errors import SolveTimeout
+from planner.geodesic import SurfaceSolver
+from service.app import create_app
+from service.cluster import Cluster, split_matrix
+from service.errors import ClusterUnavailable
+from service.metrics import Metrics
+from service.settings import Settings
+from service.solvers import SolverCache
+from service.store import MapStore
+
+ROCK = [[12.0, 12.0], [17.0, 12.0], [17.0, 17.0], [12.0, 17.0]]
+
+
+def hills(size: int) -> list[list[float]]:
+    x = np.arange(size, dtype=float)
+    z = 1.5 * np.sin(x[None, :] / 3.0) * np.cos(x[:, None] / 4.0) + 0.02 * x[None, :]
+    return [[round(float(v), 6) for v in row] for row in z]
+
+
+MAP = {"name": "hills", "heightmap": {"z": hills(30), "spacing": 1.0},
+       "obstacles": [{"id": "rock", "polygon": ROCK}]}
+
+
+def points(n: int, size: float, *, seed: int) -> list[list[float]]:
+    """``n`` seeded points of the map, none in the rock."""
+    rng = np.random.default_rng(seed)
+    out: list[list[float]] = []
+    while len(out) < n:
+        x, y = rng.uniform(0.5, size - 1.5, 2)
+        if not (11.5 < x < 17.5 and 11.5 < y < 17.5):
+            out.append([round(float(x), 4), round(float(y), 4)])
+    return out
+
+
+@pytest.fixture(scope="module")
+def dask() -> Iterator[tuple[Any, Any]]:
+    with local_cluster(2) as pair:
+        yield pair
+
+
+@pytest.fixture
+def apps(tmp_path: Path, dask: tuple[Any, Any]) -> Iterator[tuple[TestClient, TestClient]]:
+    """An embedded app and a clustered one (every matrix to the cluster) on one store."""
+    cluster, _ = dask
+    data = tmp_path / "data"
+    embedded = create_app(Settings(data_dir=data, workers=2))
+    clustered = create_app(Settings(data_dir=data, workers=2,
+                                    dask_scheduler=cluster.scheduler_address, dask_min_cells=1))
+    with TestClient(embedded) as a, TestClient(clustered) as b:
+        yield a, b
+
+
+def upload(client: TestClient, body: dict[str, Any] = MAP) -> str:
+    r = client.post("/v1/maps", json=body)
+    assert r.status_code in (200, 201), r.text
+    return str(r.json()["map_id"])
+
+
+def cluster_matrices(client: TestClient) -> float:
+    for line in client.get("/metrics").text.splitlines():
+        if line.startswith("surfplan_cluster_matrices_total "):
+            return float(line.split()[1])
+    raise AssertionError("no surfplan_cluster_matrices_total metric")
+
+
+# -- the split ------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("method", ["extended", "dijkstra"])
+@pytest.mark.parametrize("shape", ["square", "plan", "disjoint"])
+def test_split_covers_every_cell_once_per_pair(method: str, shape: str) -> None:
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(0, 10, (23, 3))
+    if shape == "square":
+        src, dst = pts, None
+    elif shape == "plan":  # starts + targets against targets + ends
+        src, dst = pts[:18], np.vstack([pts[3:18], pts[20:]])
+    else:
+        src, dst = pts[:11], pts[11:]
+    split = split_matrix(src, dst, method=method, n_tasks=5)
+    assert 1 <= len(split.blocks) <= 5
+    cover = np.zeros((len(split.row_points), len(split.col_points)), dtype=int)
+    for block in split.blocks:
+        cover[np.ix_(block.rows, block.cols)] += 1
+        if split.symmetric:
+            cover[np.ix_(block.cols, block.rows)] += 1
+    # every cell of the answer is computed (as itself or as its reverse)
+    assert (cover[np.ix_(split.src_index, split.dst_index)] > 0).all()
+    ends = dst if dst is not None else src
+    assert_array_equal(split.row_points[split.src_index], src)
+    assert_array_equal(split.col_points[split.dst_index], ends)
+    # overlapping extended matrices search each unordered pair in one block only
+    assert split.symmetric == (method == "extended" and shape != "disjoint")
+    if split.symmetric:
+        blocks_of_pair = np.zeros_like(cover)
+        for block in split.blocks:
+            direct = np.zeros(cover.shape, dtype=bool)
+            direct[np.ix_(block.rows, block.cols)] = True
+            blocks_of_pair += direct | direct.T
+        assert (blocks_of_pair == 1).all()
+
+
+def test_split_balances_the_estimated_cost() -> None:
+    pts = np.random.default_rng(5).uniform(0, 100, (200, 3))
+    split = split_matrix(pts, None, method="extended", n_tasks=8)
+    costs = np.array([b.cost for b in split.blocks])
+    assert len(costs) == 8
+    assert costs.max() <= 1.5 * costs.mean()
+
+
+# -- answers --------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("effort", ["exact", "fast"])
+@pytest.mark.parametrize("method", ["extended", "dijkstra"])
+def test_matrix_equals_the_embedded_answer(apps: tuple[TestClient, TestClient], method: str,
+                                           effort: str) -> None:
+    embedded, clustered = apps
+    mid = upload(clustered)
+    before = cluster_matrices(clustered)
+    pts = points(14, 30, seed=1)
+    for body in ({"sources": pts}, {"sources": pts[:5], "destinations": pts[3:]}):
+        body = {**body, "method": method, "effort": effort}
+        a = embedded.post(f"/v1/maps/{mid}/matrix", json=body)
+        b = clustered.post(f"/v1/maps/{mid}/matrix", json=body)
+        assert a.status_code == 200 and b.status_code == 200, (a.text, b.text)
+        assert b.json() == a.json()  # bit for bit
+    assert cluster_matrices(clustered) == before + 2
+
+
+def test_plan_matrix_goes_to_the_cluster_and_equals_the_embedded_one(
+        apps: tuple[TestClient, TestClient], tmp_path: Path) -> None:
+    embedded, clustered = apps
+    mid = upload(embedded)
+    targets = [{"id": f"t{k}", "location": p} for k, p in enumerate(points(9, 30, seed=2))]
+    robots = [{"id": "r1", "start": [1, 1]}, {"id": "r2", "start": [27, 26], "end": [27, 1]}]
+    body = {"map_id": mid, "robots": robots, "targets": targets, "time_limit_ms": 3000,
+            "geometry": False}
+    before = cluster_matrices(clustered)
+    answer = clustered.post("/v1/plan", json=body)
+    assert answer.status_code == 200, answer.text
+    assert cluster_matrices(clustered) == before + 1
+    # every leg is the embedded engine's distance of that pair, to the last bit
+    solver = SurfaceSolver(_terrain(tmp_path / "data", mid))
+    where = {t["id"]: t["location"] for t in targets}
+    where.update({"r1": [1, 1], "r2": [27, 26], "r2:end": [27, 1]})
+    legs = [leg for route in answer.json()["routes"] for leg in route["legs"]]
+    assert legs, answer.json()
+    for leg in legs:
+        a, b = solver.locate([where[leg["from"]], where[leg["to"]]])
+        expected = solver.matrix(a[None], b[None], effort="fast")[0, 0]
+        assert leg["distance"] == expected
+
+
+def _terrain(data_dir: Path, map_id: str) -> Any:
+    from planner.terrain import TerrainMesh
+
+    return TerrainMesh.from_arrays(MapStore(data_dir).load_arrays(map_id)[1])
+
+
+# -- faults ---------------------------------------------------------------------------
+
+
+@pytest.fixture
+def stored(tmp_path: Path) -> tuple[Path, str, SurfaceSolver]:
+    """A 45x45 map in a store, and its embedded solver."""
+    data = tmp_path / "data"
+    app = create_app(Settings(data_dir=data, workers=1))
+    with TestClient(app) as c:
+        mid = upload(c, {**MAP, "heightmap": {"z": hills(45), "spacing": 1.0}})
+    return data, mid, SolverCache(MapStore(data), 1, Metrics()).get(mid)
+
+
+def test_a_worker_killed_mid_matrix_changes_nothing(dask: tuple[Any, Any],
+                                                    stored: tuple[Path, str, SurfaceSolver]
+                                                    ) -> None:
+    cluster, client = dask
+    data, mid, solver = stored
+    pts = solver.locate(points(50, 45, seed=4))
+    expected = solver.matrix(pts)
+    remote = Cluster(cluster.scheduler_address, data, min_cells=1)
+    remote.connect()
+    result: dict[str, Any] = {}
+    worker = threading.Thread(target=lambda: result.update(d=remote.matrix(mid, pts)))
+    worker.start()
+    # once a worker is busy with a matrix task, kill it
+    victim = None
+    while victim is None and worker.is_alive():
+        busy = {w: ks for w, ks in client.processing().items() if ks}
+        for address, keys in busy.items():
+            if any("matrix_block" in str(k) for k in keys):
+                victim = address
+                break
+        time.sleep(0.02)
+    assert victim is not None, "the matrix finished before a worker could be killed"
+    kill_worker(client, victim, worker_pids(client)[victim])
+    worker.join(timeout=120)
+    remote.close()
+    assert_array_equal(result["d"], expected)
+    client.wait_for_workers(2, timeout=60)  # the nanny restarts the killed worker
+
+
+def test_a_timed_out_matrix_cancels_its_tasks(dask: tuple[Any, Any],
+                                              stored: tuple[Path, str, SurfaceSolver]) -> None:
+    cluster, client = dask
+    data, mid, solver = stored
+    pts = solver.locate(points(36, 45, seed=5))
+    remote = Cluster(cluster.scheduler_address, data, min_cells=1)
+    remote.connect()
+    with pytest.raises(SolveTimeout):
+        remote.matrix(mid, pts, deadline=time.monotonic() + 0.3)
+    remote.close()
+    # nothing of it stays queued or running on the cluster
+    for _ in range(200):
+        if not any(client.processing().values()):
+            break
+        time.sleep(0.05)
+    assert not any(client.processing().values())
+
+
+def test_an_unreachable_scheduler_stops_the_start_up(tmp_path: Path) -> None:
+    settings = Settings(data_dir=tmp_path / "data", dask_scheduler=f"tcp://127.0.0.1:{free_port()}",
+                        dask_connect_timeout_s=1.0)
+    with pytest.raises(ClusterUnavailable, match="cannot reach the Dask scheduler"):
+        create_app(settings)
+
+
+def test_a_scheduler_lost_mid_request_answers_503(tmp_path: Path, error: Any) -> None:
+    data = tmp_path / "data"
+    with local_cluster(1) as (cluster, _):
+        app = create_app(Settings(data_dir=data, workers=2,
+                                  dask_scheduler=cluster.scheduler_address, dask_min_cells=1,
+                                  dask_connect_timeout_s=1.0))
+        with TestClient(app) as c:
+            mid = upload(c, {**MAP, "heightmap": {"z": hills(45), "spacing": 1.0}})
+            answers: list[Any] = []
+            body = {"sources": points(40, 45, seed=6)}
+            request = threading.Thread(
+                target=lambda: answers.append(c.post(f"/v1/maps/{mid}/matrix", json=body)))
+            request.start()
+            while not any(cluster.scheduler.tasks) and request.is_alive():
+                time.sleep(0.02)
+            cluster.close()
+            request.join(timeout=60)
+            assert not request.is_alive(), "the request hung after the scheduler was lost"
+            err = error(answers[0], 503, "ClusterUnavailable")
+            assert err["detail"]["reason"] == "cluster_unavailable"
+            assert "Retry-After" in answers[0].headers
+            # later requests too get a 503 at once, never a hang
+            later = c.post(f"/v1/maps/{mid}/matrix", json=body)
+            error(later, 503, "ClusterUnavailable")
+            # small matrices stay local and keep working
+            app.state.solvers.cluster.min_cells = 10_000
+            ok = c.post(f"/v1/maps/{mid}/matrix", json={"sources": body["sources"][:3]})
+            assert ok.status_code == 200, ok.text
