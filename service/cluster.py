@@ -31,7 +31,7 @@ import logging
 import threading
 import time
 from collections import OrderedDict
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -248,22 +248,24 @@ class Cluster:
         self.connect_timeout_s = float(connect_timeout_s)
         self._client = client
         self._lock = threading.Lock()
-        self._last_attempt = 0.0
+        self._failed_at = -_RECONNECT_EVERY_S  # when an attempt to connect last failed
 
     # -- connection ---------------------------------------------------------------------
 
     def connect(self) -> None:
         """Open the connection now; raises :class:`ClusterUnavailable` if it cannot."""
+        client = self._open(self.connect_timeout_s)
         with self._lock:
-            self._last_attempt = time.monotonic()
-            self._client = self._open()
+            self._client = client
 
-    def _open(self) -> Any:
+    def _open(self, timeout_s: float) -> Any:
         from distributed import Client
 
         try:
-            return Client(self.address, timeout=self.connect_timeout_s, set_as_default=False)
+            return Client(self.address, timeout=timeout_s, set_as_default=False)
         except (OSError, TimeoutError, ValueError) as exc:
+            with self._lock:
+                self._failed_at = time.monotonic()
             raise self._unavailable("cannot reach the Dask scheduler", exc) from None
 
     def close(self) -> None:
@@ -283,31 +285,38 @@ class Cluster:
                                   {"reason": "cluster_unavailable", "scheduler": self.address},
                                   headers={"Retry-After": "2"})
 
-    def _running_client(self) -> Any:
-        """The client if it is connected; reconnects a closed one at most every 2 s."""
+    def _running_client(self, deadline: float | None = None) -> Any:
+        """The connected client; a closed one is opened again (after a failure, at most
+        every 2 s, and never for longer than the connection timeout or ``deadline``)."""
         with self._lock:
             client = self._client
             if client is not None and client.status == "running":
                 return client
             if client is not None and client.status in ("connecting", "newly-created"):
                 raise self._unavailable("the Dask scheduler is not connected (reconnecting)")
-            if time.monotonic() - self._last_attempt < _RECONNECT_EVERY_S:
+            if time.monotonic() - self._failed_at < _RECONNECT_EVERY_S:
                 raise self._unavailable("the Dask scheduler is unreachable")
-            self._last_attempt = time.monotonic()
             self._client = None
         if client is not None:
             try:
                 client.close(timeout=1)
             except Exception as exc:  # a client whose scheduler is gone may fail to close
                 log.debug("closing the lost Dask client: %s", exc)
-        fresh = self._open()
+        timeout = self.connect_timeout_s
+        if deadline is not None:
+            timeout = max(0.5, min(timeout, deadline - time.monotonic()))
+        fresh = self._open(timeout)
         with self._lock:
-            self._client = fresh
-        return fresh
+            if self._client is None:
+                self._client = fresh
+                return fresh
+            other = self._client  # another thread reconnected meanwhile
+        fresh.close()
+        return other
 
-    def workers(self) -> int:
+    def workers(self, deadline: float | None = None) -> int:
         """Threads of the cluster's workers (0: no worker)."""
-        client = self._running_client()
+        client = self._running_client(deadline)
         try:
             return int(sum(client.nthreads().values()))
         except (OSError, TimeoutError) as exc:
@@ -328,26 +337,25 @@ class Cluster:
         ``deadline`` is a ``time.monotonic()`` value: past it the futures are cancelled
         and :class:`SolveTimeout` raised; so they are when ``cancel`` is set.
         """
-        split = self.plan(sources, destinations, method=method)
+        split = self.plan(sources, destinations, method=method, deadline=deadline)
         parts = self.run_blocks(map_id, split, method=method, effort=effort, deadline=deadline,
                                 cancel=cancel)
         return _assemble(split, parts)
 
     def plan(self, sources: NDArray[np.float64], destinations: NDArray[np.float64] | None,
-             *, method: str) -> _Split:
+             *, method: str, deadline: float | None = None) -> _Split:
         """The split of a matrix for the cluster as it is now."""
-        threads = self.workers()
+        threads = self.workers(deadline)
         if threads == 0:
             raise self._unavailable("the Dask cluster has no workers")
         return split_matrix(sources, destinations, method=method,
                             n_tasks=_TASKS_PER_THREAD * threads)
 
     def run_blocks(self, map_id: str, split: _Split, *, method: str, effort: str,
-                   deadline: float | None, cancel: threading.Event | None = None,
-                   on_done: Callable[[int, float], None] | None = None
+                   deadline: float | None, cancel: threading.Event | None = None
                    ) -> list[NDArray[np.float64]]:
         """Submit one task per block, dearest first, and gather their answers in order."""
-        client = self._running_client()
+        client = self._running_client(deadline)
         wall = None if deadline is None else time.time() + (deadline - time.monotonic())
         order = sorted(range(len(split.blocks)), key=lambda k: -split.blocks[k].cost)
         futures: list[Any] = [None] * len(split.blocks)

@@ -14,12 +14,12 @@ __all__ = ["kill_worker", "local_cluster", "worker_pids"]
 
 
 @contextmanager
-def local_cluster(n_workers: int = 2) -> Iterator[Any]:
+def local_cluster(n_workers: int = 2, scheduler_port: int = 0) -> Iterator[Any]:
     """``(cluster, client)`` of a fresh LocalCluster, closed on exit."""
     from distributed import Client, LocalCluster
 
     cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                           host="127.0.0.1", scheduler_port=0, dashboard_address=None,
+                           host="127.0.0.1", scheduler_port=scheduler_port, dashboard_address=None,
                            protocol="tcp://", silence_logs=40)
     client = Client(cluster, set_as_default=False)
     try:

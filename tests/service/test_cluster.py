@@ -271,6 +271,18 @@ def test_a_scheduler_lost_mid_request_answers_503(tmp_path: Path, error: Any) ->
             later = c.post(f"/v1/maps/{mid}/matrix", json=body)
             error(later, 503, "ClusterUnavailable")
             # small matrices stay local and keep working
-            app.state.solvers.cluster.min_cells = 10_000
+            cluster_of_app = app.state.solvers.cluster
+            cluster_of_app.min_cells = 10_000
             ok = c.post(f"/v1/maps/{mid}/matrix", json={"sources": body["sources"][:3]})
             assert ok.status_code == 200, ok.text
+            # a scheduler back at the same address is used again, without a restart
+            cluster_of_app.min_cells = 1
+            port = int(cluster.scheduler_address.rsplit(":", 1)[1])
+            with local_cluster(1, scheduler_port=port):
+                for _ in range(300):
+                    again = c.post(f"/v1/maps/{mid}/matrix", json=body)
+                    if again.status_code == 200:
+                        break
+                    error(again, 503, "ClusterUnavailable")
+                    time.sleep(0.1)
+                assert again.status_code == 200, again.text

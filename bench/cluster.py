@@ -1,0 +1,259 @@
+"""Benchmark of matrices on a Dask cluster against the embedded engine.
+
+Run ``python bench/cluster.py`` from the repository root (options: ``--points 60
+--effort exact|fast --map dem|grid --workers 2 --seed 0 --out bench/results/cluster.txt``).
+Progress goes to stderr; the report to stdout and to ``--out``.
+
+On one map (``dem``: the real DEM that matplotlib ships, ``jacksboro_fault_dem.npz``,
+344 x 403 integer heights, spacing 74.4 x 92.6 m; ``grid``: a 129 x 129 hills grid for
+quick runs), with ``--points`` seeded random points, it measures
+
+- ``embedded``: :meth:`planner.geodesic.SurfaceSolver.matrix` in this process, as the
+  service computes it without a cluster (its threads on every usable core);
+- ``cluster``: the same matrix through :class:`service.cluster.Cluster` on a
+  ``LocalCluster`` of ``--workers`` worker processes with one thread each (TCP on
+  127.0.0.1), the map read from a store by each worker and prepared there first (the
+  preparation is reported, not counted in the matrix time);
+- the answers are compared bit for bit;
+- each task's compute time on its worker (Dask's task stream), their sum, the longest
+  (the critical path: tasks are independent, so no schedule beats the longest task
+  plus the fixed cost of a matrix) and the fixed cost (wall time minus the span of
+  the tasks);
+- a **projection** of the wall time of a 500-point matrix on a 1M-vertex map
+  (1025 x 1025 grid) with 8, 32 and 128 workers: per-pair cost modelled as
+  proportional to the squared pair length in cells (an exact search covers about
+  the ellipse round its pair), calibrated on this run's tasks; spread over the
+  workers with this run's scheduling efficiency; plus the fixed cost and one map
+  preparation per worker (in parallel, so once).  It is a model, not a measurement.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))
+
+DEM_SPACING = (74.4, 92.6)
+PROJECTED_POINTS = 500
+PROJECTED_SIDE = 1025  # vertices per side of the 1M-vertex grid
+PROJECTED_WORKERS = (8, 32, 128)
+FIRST_ROUTE_1M_S = 45.0  # preparation of a 1M-vertex map (issue 11 measured 39-50 s)
+
+
+def log(msg: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+
+def dem_heights() -> tuple[NDArray[np.float64], tuple[float, float]]:
+    from matplotlib import cbook
+
+    data = cbook.get_sample_data("jacksboro_fault_dem.npz")
+    return np.asarray(data["elevation"], dtype=np.float64), DEM_SPACING
+
+
+def grid_heights(n: int = 129) -> tuple[NDArray[np.float64], tuple[float, float]]:
+    u = np.linspace(0.0, 6.0, n)
+    x, y = np.meshgrid(u, u)
+    z = 3.0 * np.sin(x) * np.cos(0.7 * y) + 0.5 * x
+    return np.round(z, 4), (1.0, 1.0)
+
+
+def store_map(data_dir: Path, z: NDArray[np.float64], spacing: tuple[float, float]) -> str:
+    from service.maps import create_map
+    from service.settings import Settings
+    from service.store import MapStore
+
+    store = MapStore(data_dir)
+    store.open()
+    body = json.dumps({"name": "bench", "heightmap": {"z": z.tolist(),
+                                                       "spacing": list(spacing)}}).encode()
+    meta, _ = create_map(store, Settings(data_dir=data_dir), body)
+    return meta.map_id
+
+
+def random_points(solver: Any, n: int, shape: tuple[int, int], spacing: tuple[float, float],
+                  seed: int) -> NDArray[np.float64]:
+    rng = np.random.default_rng(seed)
+    width = (shape[1] - 1) * spacing[0]
+    height = (shape[0] - 1) * spacing[1]
+    out: list[NDArray[np.float64]] = []
+    while len(out) < n:
+        xy = rng.uniform([0.0, 0.0], [width, height], (4 * n, 2))
+        located, status = solver.classify(xy)
+        out.extend(np.asarray(located)[i] for i, s in enumerate(status) if s == "ok")
+    return np.asarray(out[:n], dtype=np.float64)
+
+
+def task_records(stream: list[dict[str, Any]]) -> list[tuple[str, float, float, str]]:
+    """``(key, start, stop, worker)`` of each matrix task's compute step."""
+    out = []
+    for rec in stream:
+        if "matrix_block" not in str(rec.get("key")):
+            continue
+        for ss in rec.get("startstops", ()):
+            if ss.get("action") == "compute":
+                out.append((str(rec["key"]), float(ss["start"]), float(ss["stop"]),
+                            str(rec.get("worker"))))
+    return out
+
+
+def _warm_workers(client: Any, data_dir: str, map_id: str, pts: NDArray[np.float64],
+                  effort: str) -> None:
+    """A 2-point matrix task on each worker: the map prepared, the kernels loaded and the
+    task thread's scratch allocated there, as on a worker that has served a request."""
+    from service.cluster import matrix_block
+
+    futures = [client.submit(matrix_block, data_dir, map_id, pts[:2], pts[:2], "extended",
+                             effort, None, workers=[address], pure=False)
+               for address in client.scheduler_info(n_workers=-1)["workers"]]
+    client.gather(futures)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--points", type=int, default=60)
+    parser.add_argument("--effort", choices=("exact", "fast"), default="exact")
+    parser.add_argument("--map", choices=("dem", "grid"), default="dem")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "cluster.txt")
+    args = parser.parse_args()
+
+    from distributed import get_task_stream
+    from local_cluster import local_cluster
+
+    from planner.warmup import warmup
+    from service.cluster import Cluster
+    from service.metrics import Metrics
+    from service.solvers import SolverCache
+    from service.store import MapStore
+
+    warmup()
+    lines: list[str] = []
+
+    def say(text: str = "") -> None:
+        print(text, flush=True)
+        lines.append(text)
+
+    z, spacing = dem_heights() if args.map == "dem" else grid_heights()
+    with tempfile.TemporaryDirectory() as tmp:
+        data = Path(tmp) / "data"
+        log(f"storing the {args.map} map {z.shape[0]}x{z.shape[1]}")
+        map_id = store_map(data, z, spacing)
+        t0 = time.perf_counter()
+        solver = SolverCache(MapStore(data), 1, Metrics()).get(map_id)
+        prep_local = time.perf_counter() - t0
+        pts = random_points(solver, args.points, z.shape, spacing, args.seed)
+        n_pairs = args.points * (args.points - 1) // 2
+        say(f"surfplan cluster benchmark ({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())})")
+        usable = len(os.sched_getaffinity(0))
+        say(f"host: {platform.machine()}, {os.cpu_count()} cpus, usable {usable}"
+            f"; load average at start {' '.join(f'{v:.1f}' for v in os.getloadavg())}"
+            " (a shared machine: other work ran beside this one)")
+        say(f"map: {args.map} {z.shape[0]}x{z.shape[1]} ({z.size} vertices), spacing "
+            f"{spacing[0]} x {spacing[1]}; {args.points} seeded points (seed {args.seed}), "
+            f"{n_pairs} distinct pairs, effort {args.effort}, method extended")
+        say(f"embedded solver preparation {prep_local:.2f} s; solver threads {solver.threads}")
+        say("")
+
+        solver.matrix(pts[:2], effort=args.effort)  # warm, as the workers will be
+        log(f"embedded {args.points}-point {args.effort} matrix")
+        t0 = time.perf_counter()
+        c0 = time.process_time()
+        embedded = solver.matrix(pts, effort=args.effort)
+        t_embedded = time.perf_counter() - t0
+        cpu_embedded = time.process_time() - c0
+        say(f"embedded: {t_embedded:8.2f} s wall, {cpu_embedded:8.2f} s CPU "
+            f"({solver.threads} threads)")
+
+        with local_cluster(args.workers) as (cluster, client):
+            remote = Cluster(cluster.scheduler_address, data, min_cells=1)
+            remote.connect()
+            log("preparing the map on every worker")
+            t0 = time.perf_counter()
+            _warm_workers(client, str(data.resolve()), map_id, pts, args.effort)
+            prep_workers = time.perf_counter() - t0
+            log(f"cluster {args.points}-point {args.effort} matrix")
+            cpu0 = client.run(time.process_time)
+            with get_task_stream(client=client) as stream:
+                t0 = time.perf_counter()
+                clustered = remote.matrix(map_id, pts, effort=args.effort)
+                t_cluster = time.perf_counter() - t0
+            cpu1 = client.run(time.process_time)
+            cpu_cluster = sum(cpu1[w] - cpu0[w] for w in cpu1 if w in cpu0)
+            records = task_records(stream.data)
+            remote.close()
+
+    same = np.array_equal(embedded, clustered)
+    overhead = t_cluster / t_embedded - 1.0
+    durations = np.array([stop - start for _, start, stop, _ in records])
+    span = (max(r[2] for r in records) - min(r[1] for r in records)) if records else 0.0
+    fixed = t_cluster - span
+    busy = float(durations.sum())
+    efficiency = busy / (args.workers * span) if span > 0 else 0.0
+    say(f"cluster:  {t_cluster:8.2f} s wall on {args.workers} workers x 1 thread "
+        f"({len(records)} tasks); overhead vs embedded {100 * overhead:+.1f} % "
+        f"(target at most +10 %)")
+    say(f"          {cpu_cluster:8.2f} s CPU in the worker processes "
+        f"({100 * (cpu_cluster / cpu_embedded - 1):+.1f} % vs embedded CPU)")
+    say(f"answers identical bit for bit: {same}")
+    say(f"map preparation and a 2-point task on each worker (in parallel): {prep_workers:.2f} s")
+    say("")
+    say("tasks (compute time on the worker, s), dearest estimate first:")
+    say(f"  n {len(durations)}, sum {busy:.2f}, mean {durations.mean():.2f}, "
+        f"min {durations.min():.2f}, max {durations.max():.2f}")
+    say(f"  critical path (longest task): {durations.max():.2f} s; span of the tasks "
+        f"{span:.2f} s; fixed cost of the matrix (split, submit, gather) {fixed:.3f} s")
+    say(f"  scheduling efficiency: busy / (workers x span) = {efficiency:.3f}")
+    say(f"  sum of task time / embedded CPU time = {busy / cpu_embedded:.3f}")
+
+    # calibrate the per-pair cost model on this run's tasks
+    cell = float(np.mean(spacing))
+    length2 = np.sum((pts[:, None, :] - pts[None, :, :]) ** 2, axis=2) / cell**2
+    model = float(np.triu(length2, 1).sum())  # squared lengths in cells, every pair once
+    per_unit = busy / model
+    say(f"  cost model: {per_unit * 1e6:.3f} us per squared cell of pair length "
+        f"(mean pair {np.sqrt(model / n_pairs):.0f} cells long)")
+    say("")
+
+    # projection: 500 random points on a 1025 x 1025 grid, pairs once each
+    pairs_1m = PROJECTED_POINTS * (PROJECTED_POINTS - 1) // 2
+    side = PROJECTED_SIDE - 1
+    mean_len2 = side**2 / 3.0  # E|p - q|^2 of uniform points in a square of side cells
+    work = pairs_1m * mean_len2 * per_unit
+    say(f"PROJECTION (a model, not a measurement): {PROJECTED_POINTS}-point "
+        f"{args.effort} matrix on a {PROJECTED_SIDE}x{PROJECTED_SIDE} grid "
+        f"({PROJECTED_SIDE**2} vertices), {pairs_1m} pairs, mean pair "
+        f"{np.sqrt(mean_len2):.0f} cells long")
+    say(f"  total work {work / 3600:.1f} CPU hours at this run's cost per squared cell; "
+        f"{4} tasks per worker thread; efficiency {efficiency:.2f}; + fixed cost "
+        f"{fixed:.2f} s + one map preparation {FIRST_ROUTE_1M_S:.0f} s per worker")
+    say("  workers   wall (matrix)   wall (with preparation)   longest task")
+    for n in PROJECTED_WORKERS:
+        longest = work / (4 * n)
+        wall = max(work / (n * max(efficiency, 1e-9)), longest) + fixed
+        say(f"  {n:7d}   {wall / 60:9.1f} min   {(wall + FIRST_ROUTE_1M_S) / 60:15.1f} min"
+            f"          {longest / 60:6.1f} min")
+    say(f"  embedded on this host ({solver.threads} threads): "
+        f"{work / (solver.threads * 3600):.1f} h")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    command = " ".join(["python", "bench/cluster.py", *sys.argv[1:]])
+    args.out.write_text(f"$ {command}\n" + "\n".join(lines) + "\n")
+    log(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
