@@ -4,7 +4,7 @@ Layout under the data directory::
 
     maps/m_<12 hex>.map      one committed map per file
     maps/.tmp-h<host>-<pid>-<boot>-<rand>   a write in flight (never listed)
-    locks/m_<12 hex>.lock    taken (flock) by whoever writes that id, in any process
+    locks/<nn>.lock          64 lock files; a writer of an id flocks the one its id hashes to
     quarantine/              entries that failed their checks, set aside for inspection
 
 A map file is::
@@ -73,6 +73,7 @@ _BOOT = secrets.token_hex(4)  # tells this process's temporary files from a dead
 # another container sharing the volume)
 _HOST = "h" + hashlib.sha256(socket.gethostname().encode()).hexdigest()[:8]
 _FOREIGN_STALE_S = 3600.0  # another host's unfinished write older than this is abandoned
+_LOCK_STRIPES = 64  # lock files, made once: a request never adds files to the store
 _MAX_HEADER = 1 << 20
 
 
@@ -124,6 +125,8 @@ class MapStore:
             self.maps_dir.mkdir(parents=True, exist_ok=True)
             self.quarantine_dir.mkdir(parents=True, exist_ok=True)
             self.locks_dir.mkdir(parents=True, exist_ok=True)
+            for stripe in range(_LOCK_STRIPES):
+                (self.locks_dir / f"{stripe:02d}.lock").touch()
             self._remove_stale_temporaries()
             self._error = None
         except OSError as exc:
@@ -249,8 +252,10 @@ class MapStore:
             return self._id_locks.setdefault(map_id, _IdLock())
 
     def _lock_file(self, map_id: str) -> int:
-        """Open and flock ``locks/<map_id>.lock`` (blocks while another process holds it)."""
-        path = self.locks_dir / f"{_check_id(map_id)}.lock"
+        """Open and flock the lock file of ``map_id`` (blocks while another process, or
+        another thread writing an id of the same file, holds it)."""
+        stripe = int(_check_id(map_id)[2:6], 16) % _LOCK_STRIPES
+        path = self.locks_dir / f"{stripe:02d}.lock"
         try:
             try:
                 fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
