@@ -25,8 +25,9 @@ services:
 
   worker:
     <<: *surfplan
-    # the preload loads the path kernels before the first task; the tasks read maps
-    # from the store at SURFPLAN_DATA_DIR (the replicas' path, mounted read-only)
+    # the preload loads the path kernels before the first task; a task names the
+    # store's path as the replicas see it, so the volume is mounted at the same path
+    # (read-only: workers never write)
     command: ["dask", "worker", "tcp://scheduler:8786", "--preload", "service.cluster",
               "--nworkers", "1", "--dashboard-address", ":8788"]
     healthcheck:
@@ -37,8 +38,6 @@ services:
       start_period: 30s
     deploy:
       replicas: 2
-    environment:
-      SURFPLAN_DATA_DIR: /data
     volumes:
       - surfplan-data:/data:ro
     depends_on:

@@ -218,15 +218,16 @@ def main() -> None:
     say(f"  critical path (longest task): {durations.max():.2f} s; span of the tasks "
         f"{span:.2f} s; fixed cost of the matrix (split, submit, gather) {fixed:.3f} s")
     say(f"  scheduling efficiency: busy / (workers x span) = {efficiency:.3f}")
-    say(f"  sum of task time / embedded CPU time = {busy / cpu_embedded:.3f}")
 
-    # calibrate the per-pair cost model on this run's tasks
+    # calibrate the per-pair cost model on this run: CPU seconds (robust on a shared
+    # machine, where a task's wall time includes waiting for a core)
     cell = float(np.mean(spacing))
     length2 = np.sum((pts[:, None, :] - pts[None, :, :]) ** 2, axis=2) / cell**2
     model = float(np.triu(length2, 1).sum())  # squared lengths in cells, every pair once
-    per_unit = busy / model
-    say(f"  cost model: {per_unit * 1e6:.3f} us per squared cell of pair length "
-        f"(mean pair {np.sqrt(model / n_pairs):.0f} cells long)")
+    per_unit = cpu_cluster / model
+    say(f"  cost model: {per_unit * 1e6:.3f} us of CPU per squared cell of pair length "
+        f"(mean pair {np.sqrt(model / n_pairs):.0f} cells long; from wall task times "
+        f"{busy / model * 1e6:.3f} us)")
     say("")
 
     # projection: 500 random points on a 1025 x 1025 grid, pairs once each
@@ -234,16 +235,20 @@ def main() -> None:
     side = PROJECTED_SIDE - 1
     mean_len2 = side**2 / 3.0  # E|p - q|^2 of uniform points in a square of side cells
     work = pairs_1m * mean_len2 * per_unit
+    longest_share = float(durations.max() / busy) if busy > 0 else 1.0
     say(f"PROJECTION (a model, not a measurement): {PROJECTED_POINTS}-point "
         f"{args.effort} matrix on a {PROJECTED_SIDE}x{PROJECTED_SIDE} grid "
         f"({PROJECTED_SIDE**2} vertices), {pairs_1m} pairs, mean pair "
         f"{np.sqrt(mean_len2):.0f} cells long")
-    say(f"  total work {work / 3600:.1f} CPU hours at this run's cost per squared cell; "
-        f"{4} tasks per worker thread; efficiency {efficiency:.2f}; + fixed cost "
-        f"{fixed:.2f} s + one map preparation {FIRST_ROUTE_1M_S:.0f} s per worker")
-    say("  workers   wall (matrix)   wall (with preparation)   longest task")
+    say(f"  total work {work / 3600:.1f} CPU hours at this run's CPU cost per squared cell; "
+        f"4 tasks per worker thread; scheduling efficiency {efficiency:.2f}; + fixed cost "
+        f"{fixed:.2f} s; + one map preparation ({FIRST_ROUTE_1M_S:.0f} s, issue 11's "
+        "first-route figure) per worker, in parallel")
+    say("  workers   wall (matrix)   wall (with preparation)   critical path (longest task)")
     for n in PROJECTED_WORKERS:
-        longest = work / (4 * n)
+        tasks = 4 * n
+        # the longest task keeps this run's share of the work relative to a mean task
+        longest = work / tasks * (longest_share * len(durations))
         wall = max(work / (n * max(efficiency, 1e-9)), longest) + fixed
         say(f"  {n:7d}   {wall / 60:9.1f} min   {(wall + FIRST_ROUTE_1M_S) / 60:15.1f} min"
             f"          {longest / 60:6.1f} min")

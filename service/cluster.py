@@ -51,6 +51,7 @@ __all__ = [
     "matrix_block",
     "split_matrix",
     "worker_solver",
+    "worker_stats",
 ]
 
 log = logging.getLogger("surfplan.cluster")
@@ -163,31 +164,44 @@ def _assemble(split: _Split, parts: Sequence[NDArray[np.float64]]) -> NDArray[np
 
 _worker_lock = threading.Lock()
 _worker_caches: OrderedDict[str, Any] = OrderedDict()
-_WORKER_CACHE_SIZE = 8
+_WORKER_STORES = 4  # stores (data directories) a worker keeps solvers for
 
 
 def worker_solver(data_dir: str, map_id: str) -> SurfaceSolver:
     """The prepared solver of ``map_id`` in the store at ``data_dir``, cached per process.
 
-    The cache checks the store on each call (a deleted map is not served) and loads
-    a miss checksum verified; its solvers search with one thread, since the worker's
-    threads are the cluster's unit of parallelism.
+    The cache (``SURFPLAN_SOLVER_CACHE_SIZE`` solvers, as in a replica) checks the store
+    on each call (a deleted map is not served) and loads a miss checksum verified; its
+    solvers search with one thread, since the worker's threads are the cluster's unit
+    of parallelism.
     """
     from service.metrics import Metrics
+    from service.settings import Settings
     from service.solvers import SolverCache
     from service.store import MapStore
 
     with _worker_lock:
         cache = _worker_caches.get(data_dir)
         if cache is None:
-            cache = SolverCache(MapStore(Path(data_dir)), _WORKER_CACHE_SIZE, Metrics(),
-                                threads=1)
+            size = Settings(data_dir=Path(data_dir)).solver_cache_size
+            cache = SolverCache(MapStore(Path(data_dir)), size, Metrics(), threads=1)
             _worker_caches[data_dir] = cache
         _worker_caches.move_to_end(data_dir)
-        while len(_worker_caches) > 4:
+        while len(_worker_caches) > _WORKER_STORES:
             _worker_caches.popitem(last=False)
     solver: SurfaceSolver = cache.get(map_id)
     return solver
+
+
+def worker_stats() -> dict[str, dict[str, float]]:
+    """Per store in this worker process: solvers held and solvers prepared so far.
+
+    ``client.run(service.cluster.worker_stats)`` asks every worker.
+    """
+    with _worker_lock:
+        caches = dict(_worker_caches)
+    return {data_dir: {"solvers": float(len(cache)), "prepared": cache.prepared}
+            for data_dir, cache in caches.items()}
 
 
 def matrix_block(data_dir: str, map_id: str, sources: NDArray[np.float64],

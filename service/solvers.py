@@ -120,6 +120,12 @@ class SolverCache:
         return solver.matrix(sources, destinations, method=method, deadline=deadline,
                              effort=effort)
 
+    @property
+    def prepared(self) -> float:
+        """Solvers prepared (cache misses) since this cache was made."""
+        value = self._metrics.registry.get_sample_value("surfplan_solver_cache_misses_total")
+        return float(value or 0.0)
+
     def evict(self, map_id: str) -> None:
         """Forget ``map_id`` (after a delete)."""
         with self._lock:

@@ -22,7 +22,7 @@ from server_process import free_port
 from planner.errors import SolveTimeout
 from planner.geodesic import SurfaceSolver
 from service.app import create_app
-from service.cluster import Cluster, split_matrix
+from service.cluster import Cluster, split_matrix, worker_stats
 from service.errors import ClusterUnavailable
 from service.metrics import Metrics
 from service.settings import Settings
@@ -147,6 +147,20 @@ def test_matrix_equals_the_embedded_answer(apps: tuple[TestClient, TestClient], 
         assert a.status_code == 200 and b.status_code == 200, (a.text, b.text)
         assert b.json() == a.json()  # bit for bit
     assert cluster_matrices(clustered) == before + 2
+
+
+def test_a_map_is_prepared_once_per_worker_not_per_task(
+        apps: tuple[TestClient, TestClient], dask: tuple[Any, Any], tmp_path: Path) -> None:
+    _, clustered = apps
+    _, client = dask
+    mid = upload(clustered)
+    for seed in (7, 8, 9):  # 3 matrices of 8 tasks each over the 2 workers
+        r = clustered.post(f"/v1/maps/{mid}/matrix", json={"sources": points(12, 30, seed=seed)})
+        assert r.status_code == 200, r.text
+    store = str((tmp_path / "data").resolve())
+    stats = [s[store] for s in client.run(worker_stats).values() if store in s]
+    assert stats, "no worker computed a task"
+    assert all(s["prepared"] == 1 and s["solvers"] == 1 for s in stats), stats
 
 
 def test_plan_matrix_goes_to_the_cluster_and_equals_the_embedded_one(

@@ -128,9 +128,8 @@ def test_one_shared_volume_holds_the_store(compose: dict[str, Any],
             continue  # the scheduler never reads maps
         mounts = [str(v).split(":") for v in service["volumes"]]
         assert [m[:2] for m in mounts] == [[volume, data_dir]], name
-        if _command(service):  # a worker: read-only, told where the store is
+        if _command(service):  # a worker: read-only, at the replicas' path
             assert mounts[0][2:] == ["ro"]
-            assert _env(service)["SURFPLAN_DATA_DIR"] == data_dir
         else:
             assert mounts[0][2:] in ([], ["rw"])
         assert _env(service).get("SURFPLAN_DATA_DIR", data_dir) == data_dir
