@@ -239,11 +239,11 @@ def test_a_timed_out_matrix_cancels_its_tasks(dask: tuple[Any, Any],
                                               stored: tuple[Path, str, SurfaceSolver]) -> None:
     cluster, client = dask
     data, mid, solver = stored
-    pts = solver.locate(points(36, 45, seed=5))
+    pts = solver.locate(points(70, 45, seed=5))  # 2,415 pairs: seconds of work
     remote = Cluster(cluster.scheduler_address, data, min_cells=1)
     remote.connect()
     with pytest.raises(SolveTimeout):
-        remote.matrix(mid, pts, deadline=time.monotonic() + 0.3)
+        remote.matrix(mid, pts, deadline=time.monotonic() + 0.2)
     remote.close()
     # nothing of it stays queued or running on the cluster
     for _ in range(200):
