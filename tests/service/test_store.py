@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 import struct
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +13,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from schemas.maps import Bounds, MapMeta
+from service import store as store_module
 from service.errors import MapNotFound
 from service.store import MapStore
 
@@ -116,6 +119,42 @@ def test_unfinished_writes_are_removed_and_ignored(store: MapStore) -> None:
     fresh.open()
     assert not dead.exists()
     assert [m.map_id for m in fresh.list()] == [A, B]
+
+
+def test_another_hosts_write_in_flight_is_left_alone(store: MapStore) -> None:
+    """A replica in another container or host shares the directory: its pid means nothing
+    here, so its temporary file is kept unless it is older than an hour."""
+    in_flight = store.maps_dir / f".tmp-h0badc0de-{os.getpid()}-cafef00d-0123"
+    abandoned = store.maps_dir / ".tmp-h0badc0de-1-cafef00d-4567"
+    ours_dead = store.maps_dir / f".tmp-{store_module._HOST}-999999999-deadbeef-89ab"
+    for path in (in_flight, abandoned, ours_dead):
+        path.write_bytes(b"SFPMAP1\n partial")
+    two_hours_ago = time.time() - 7200
+    os.utime(abandoned, (two_hours_ago, two_hours_ago))
+    MapStore(store.root).open()
+    assert in_flight.exists()
+    assert not abandoned.exists() and not ours_dead.exists()
+
+
+def test_writers_of_one_id_exclude_each_other_across_stores(store: MapStore) -> None:
+    """Two stores on one directory (two processes, as far as flock is concerned: each
+    lock is its own open file) never hold the same id's lock at once."""
+    other = MapStore(store.root)
+    other.open()
+    order: list[str] = []
+
+    def second_writer() -> None:
+        with other.lock(A):
+            order.append("b")
+
+    with store.lock(A):
+        worker = threading.Thread(target=second_writer)
+        worker.start()
+        worker.join(timeout=0.5)
+        assert worker.is_alive() and order == []  # blocked while the first holds it
+        order.append("a")
+    worker.join(timeout=30)
+    assert order == ["a", "b"]
 
 
 def test_unusable_directory_is_not_ready(tmp_path: Path) -> None:
