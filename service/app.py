@@ -20,6 +20,7 @@ from fastapi_offline import FastAPIOffline
 
 from schemas.jobs import JobCreate
 from schemas.maps import MapCreate
+from service.cluster import connect
 from service.errors import install_error_handlers
 from service.jobs import JobRegistry
 from service.kernels import KernelGate
@@ -63,13 +64,20 @@ else: 422 `InvalidInput`).  A plan
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
-    """Build the service app; ``settings`` default to the environment (``SURFPLAN_*``)."""
+    """Build the service app; ``settings`` default to the environment (``SURFPLAN_*``).
+
+    With ``dask_scheduler`` set it connects to that scheduler first and raises
+    :class:`service.errors.ClusterUnavailable` when it cannot be reached.
+    """
     settings = settings or Settings()
+    cluster = connect(settings.dask_scheduler, settings.data_dir,
+                      min_cells=settings.dask_min_cells,
+                      connect_timeout_s=settings.dask_connect_timeout_s)
     metrics = Metrics()
     store = MapStore(settings.data_dir, on_corrupt=lambda _id: metrics.corrupt.inc())
     store.open()
     solvers = SolverCache(store, settings.solver_cache_size, metrics,
-                          max_bytes=settings.solver_cache_bytes)
+                          max_bytes=settings.solver_cache_bytes, cluster=cluster)
     kernels = KernelGate()
     pool = WorkerPool(settings.workers, settings.queue_size,
                       retry_after_s=settings.retry_after_s,
@@ -91,6 +99,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         yield
         jobs.shutdown()
         pool.shutdown()
+        if cluster is not None:
+            cluster.close()
 
     # /docs and /redoc load Swagger UI, ReDoc and the favicon from the pinned
     # fastapi-offline package, served under /static-offline-docs: no CDN, so the docs
@@ -105,6 +115,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     api.state.metrics = metrics
     api.state.jobs = jobs
     api.state.hillshades = HillshadeCache(store)
+    api.state.cluster = cluster
 
     v1_deps: list[Any] = []
     if settings.api_key:

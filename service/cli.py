@@ -121,7 +121,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     configure_logging(settings.log_level)
     # the path kernels are compiled or loaded in the background once the server runs
     # (service.kernels): /healthz answers at once, /readyz when they are ready
-    app = create_app(settings)
+    from service.errors import ClusterUnavailable
+
+    try:
+        app = create_app(settings)
+    except ClusterUnavailable as exc:
+        print(f"surfplan: {exc.message} (SURFPLAN_DASK_SCHEDULER)", file=sys.stderr)
+        return 2
     uvicorn.run(app, host=settings.host, port=settings.port, log_config=None,
                 access_log=False, server_header=False, timeout_graceful_shutdown=10)
     return 0

@@ -9,6 +9,11 @@ it once; :meth:`SolverCache.prepare_soon` starts that right after an upload.  Th
 bounded both in solvers and in bytes.  A robot profile's solver is
 prepared the same way, once, from the map's own (cached) terrain restricted by
 :func:`planner.terrain.profile_surface`.  Called from worker threads.
+
+:meth:`SolverCache.matrix` is the one place a matrix is computed: in this process, or
+on the Dask cluster (:mod:`service.cluster`) when one is configured and the matrix is
+large enough.  Every lookup checks the store first, so a map deleted by another process
+sharing the data directory is not served (and its solvers are dropped).
 """
 
 from __future__ import annotations
@@ -17,14 +22,22 @@ import logging
 import threading
 import time
 from collections import OrderedDict
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import NDArray
 
 from planner.errors import PlannerError
 from planner.geodesic import SurfaceSolver
 from planner.terrain import Profile, TerrainMesh, profile_surface
-from service.errors import ServiceError
+from service.errors import MapNotFound, ServiceError
 from service.metrics import Metrics
 from service.prepared import PreparedStore
 from service.store import MapStore
+
+if TYPE_CHECKING:
+    from service.cluster import Cluster
 
 __all__ = ["SolverCache"]
 
@@ -47,16 +60,23 @@ class SolverCache:
     size : int
         Solvers kept; the least recently used is dropped first.
     metrics : Metrics
+    threads : int, optional
+        Threads each solver's matrices use (default: the solver's own default).
+    cluster : Cluster, optional
+        Where large matrices go (None: every matrix is computed here).
     """
 
     def __init__(self, store: MapStore, size: int, metrics: Metrics, *,
-                 max_bytes: int | None = None) -> None:
+                 max_bytes: int | None = None, threads: int | None = None,
+                 cluster: Cluster | None = None) -> None:
         self._store = store
         self._prepared = PreparedStore(store)
         self._prepared.remove_stale()
         self._size = size
         self._max_bytes = max_bytes
         self._metrics = metrics
+        self._threads = threads
+        self.cluster = cluster
         self._solvers: OrderedDict[_Key, SurfaceSolver] = OrderedDict()
         self._lock = threading.Lock()
         self._building: dict[_Key, threading.Lock] = {}
@@ -76,7 +96,11 @@ class SolverCache:
 
         Raises MapNotFound if the map is not stored.
         """
-        self._store.get(map_id)  # the entry must still be stored and intact
+        try:
+            self._store.get(map_id)  # the entry must still be stored and intact
+        except MapNotFound:
+            self.evict(map_id)
+            raise
         key: _Key = (map_id, None if profile is None or profile.unrestricted else profile)
         solver = self._lookup(key)
         if solver is not None:
@@ -138,14 +162,14 @@ class SolverCache:
         solver = None
         if prepared is not None:
             try:
-                solver = SurfaceSolver(terrain, prepared=prepared)
+                solver = SurfaceSolver(terrain, prepared=prepared, threads=self._threads)
             except ValueError as exc:
                 log.warning("prepared arrays of map %s do not fit it (%s); rebuilding them",
                             map_id, exc)
                 self._prepared.delete(map_id)
         if solver is None:
             try:
-                solver = SurfaceSolver(terrain)
+                solver = SurfaceSolver(terrain, threads=self._threads)
             except (PlannerError, KeyError, ValueError) as exc:
                 raise ServiceError(f"stored map {map_id} could not be prepared: {exc}",
                                    {"map_id": map_id}) from exc
@@ -161,6 +185,33 @@ class SolverCache:
                 self._prepared.put(map_id, solver.prepared_arrays())
         except Exception:  # a map deleted meanwhile, a full disk: the next miss rebuilds
             log.warning("could not keep the prepared arrays of map %s", map_id, exc_info=True)
+
+    def matrix(self, map_id: str, solver: SurfaceSolver, sources: NDArray[np.float64],
+               destinations: NDArray[np.float64] | None = None, *, method: str = "extended",
+               deadline: float | None = None, effort: str = "exact",
+               progress: Callable[[float], None] | None = None,
+               profile: Profile | None = None) -> NDArray[np.float64]:
+        """``(S, D)`` distances between snapped points of ``map_id`` (``solver`` is its own).
+
+        Computed by ``solver`` here, or as tasks on the cluster when one is configured
+        and the matrix has at least its threshold of cells (on the map's own surface:
+        a ``profile``'s matrix stays here); the answers are the same.
+        ``deadline`` is a ``time.monotonic()`` value.
+        """
+        n_dst = len(sources) if destinations is None else len(destinations)
+        own = profile is None or profile.unrestricted  # the workers know maps, not profiles
+        if own and self.cluster is not None and self.cluster.wants(len(sources), n_dst):
+            self._metrics.cluster_matrices.inc()
+            return self.cluster.matrix(map_id, sources, destinations, method=method,
+                                       deadline=deadline, effort=effort)
+        return solver.matrix(sources, destinations, method=method, deadline=deadline,
+                             effort=effort, progress=progress)
+
+    @property
+    def prepared(self) -> float:
+        """Solvers prepared (cache misses) since this cache was made."""
+        value = self._metrics.registry.get_sample_value("surfplan_solver_cache_misses_total")
+        return float(value or 0.0)
 
     def _prepare_profile(self, map_id: str, profile: Profile) -> SurfaceSolver:
         """Prepare the solver of ``profile``'s surface of ``map_id`` (a cache miss).
