@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from service.store import MapStore, fsync_dir, temporary_name
+from service.store import MAP_ID_RE, MapStore, fsync_dir, temporary_name
 
 __all__ = ["PreparedStore"]
 
@@ -127,6 +127,8 @@ class PreparedStore:
             return None
 
     def delete(self, map_id: str) -> None:
+        if not MAP_ID_RE.match(map_id):  # never a file name of ours
+            return
         with suppress(FileNotFoundError):
             self.path(map_id).unlink()
 
