@@ -25,6 +25,9 @@ __all__ = ["close_upper_bounds", "ellipse_area", "neighbour_pairs", "one_to_many
 # A geodesic's typical excess over its chord on terrain (the A* ellipse's size); only
 # the cost model reads it, never an answer.
 _TYPICAL_EXCESS = 0.05
+# A propagation serves at least this many destinations: below it the model's error (its
+# densities are running estimates) outweighs what a row could save
+_ROW_MIN_TARGETS = 16
 
 
 def neighbour_pairs(chord: NDArray[np.float64], k: int) -> NDArray[np.int64]:
@@ -108,15 +111,17 @@ def ellipse_area(chord: NDArray[np.float64], excess: float = _TYPICAL_EXCESS
 
 def one_to_many_rows(chord: NDArray[np.float64], todo: NDArray[np.bool_],
                      lo: NDArray[np.float64], hi: NDArray[np.float64],
-                     sources: NDArray[np.float64], *, density: float,
-                     max_windows: int) -> NDArray[np.bool_]:
+                     sources: NDArray[np.float64], *, pair_density: float,
+                     row_density: float, max_windows: int) -> NDArray[np.bool_]:
     """Which sources to answer with one propagation to all their open destinations.
 
     The cost model: a propagation in distance order covers the disc out to its
     farthest destination (clipped to the map's box); the A* searches of the same pairs
-    cover their ellipses (:func:`ellipse_area`).  Both cost about ``density`` windows
-    per unit of area, so a row goes to one propagation when its disc is smaller than
-    the sum of its ellipses, and its windows fit in ``max_windows``.
+    cover their ellipses (:func:`ellipse_area`).  Each costs its own density of windows
+    per unit of area (measured by the solver's searches of each kind: a propagation in
+    distance order meets far more windows per area than A*'s thin ellipse), so a row
+    goes to one propagation when it has at least 16 destinations, its disc's windows
+    are fewer than its ellipses', and they fit in ``max_windows``.
 
     Parameters
     ----------
@@ -124,7 +129,8 @@ def one_to_many_rows(chord: NDArray[np.float64], todo: NDArray[np.bool_],
     todo : (S, D) bool, the pairs still to answer
     lo, hi : (2,) the map's xy box
     sources : (S, 3)
-    density : float, windows per unit of area seen so far
+    pair_density, row_density : float, windows per unit of area seen so far by A*
+        searches of pairs and by propagations of rows
     max_windows : int, the memory cap of one search
 
     Returns
@@ -134,8 +140,9 @@ def one_to_many_rows(chord: NDArray[np.float64], todo: NDArray[np.bool_],
     reach = np.where(todo, chord, 0.0).max(axis=1) * (1.0 + _TYPICAL_EXCESS)
     disc = _clipped_disc_area(sources[:, :2], reach, lo, hi)
     pairs = np.where(todo, ellipse_area(chord), 0.0).sum(axis=1)
-    fits = disc * density < 0.8 * max_windows
-    return (disc < pairs) & fits & (todo.sum(axis=1) > 1)
+    fits = disc * row_density < 0.8 * max_windows
+    many = todo.sum(axis=1) >= _ROW_MIN_TARGETS
+    return (disc * row_density < pairs * pair_density) & fits & many
 
 
 def _clipped_disc_area(centre: NDArray[np.float64], radius: NDArray[np.float64],

@@ -65,7 +65,8 @@ def exact_matrix(solver: SurfaceSolver, pts: _Snapped, want: NDArray[np.bool_],
     np.fill_diagonal(todo, False)
     xy = solver.topology.vertices[:, :2]
     chosen = one_to_many_rows(chord, todo, xy.min(axis=0), xy.max(axis=0), pts.xyz,
-                              density=solver._density, max_windows=solver.max_windows)
+                              pair_density=solver._density["pair"],
+                              row_density=solver._row_density(), max_windows=solver.max_windows)
     rows: list[tuple[int, NDArray[np.int64]]] = []
     for u in np.flatnonzero(chosen)[np.argsort(-todo[chosen].sum(axis=1), kind="stable")]:
         targets = np.flatnonzero(todo[u])
@@ -112,7 +113,7 @@ def _exact_row(solver: SurfaceSolver, pts: _Snapped, ends: list[_End], u: int,
         return None
     on_vertex = t_vertex >= 0
     t_dist[on_vertex] = np.minimum(t_dist[on_vertex], v_dist[t_vertex[on_vertex]])
-    solver._learn_density(len(res[6]), float(np.pi * np.max(
+    solver._learn_density("row", len(res[6]), float(np.pi * np.max(
         np.linalg.norm(pts.xyz[targets] - pts.xyz[u], axis=1)) ** 2))
     return t_dist
 

@@ -71,6 +71,9 @@ __all__ = ["METHODS", "BoundedMatrix", "SurfacePath", "SurfaceSolver", "distance
 METHODS = ("extended", "dijkstra")
 _CHORD_SAMPLES = 15  # points along a pair's chord that choose the end to search from
 _WINDOWS_PER_VERTEX = 30.0  # first guess of a search's window density, before any search
+# first guess of how many more windows per area a propagation in distance order meets
+# than an A* search (rows chosen at 4x made the benchmark's 16k matrix 2x slower)
+_ROW_PENALTY = 10.0
 
 _PREPARED_FORMAT = 1  # bump when prepared_arrays changes what it holds
 _TOPOLOGY_ARRAYS = ("edges", "face_edges", "edge_faces", "corner_angles", "vertex_angle",
@@ -183,7 +186,7 @@ class SurfaceSolver:
     def __init__(self, terrain: TerrainMesh, *, steiner_points: int = 2, max_via: int = 10,
                  via_slack: float = 0.3, via_rings: int = 2, n_improve: int = 1,
                  max_flips: int = 24, threads: int | None = None,
-                 max_windows: int = 2_000_000,
+                 max_windows: int = 16_000_000,
                  prepared: Mapping[str, NDArray[Any]] | None = None) -> None:
         self.terrain = terrain
         self.max_windows = min(int(max_windows), 2**31 - 2)  # the search's int32 indices
@@ -196,8 +199,12 @@ class SurfaceSolver:
         if len(pfaces) == 0:
             pfaces = np.zeros((0, 3), dtype=np.int64)
         if prepared is None:
-            self._locator = FaceLocator(verts, terrain.faces, terrain.passable)
-            self.topology: MeshTopology = build_topology(verts, pfaces)
+            # the locator's bucket grid and the topology are independent and numpy
+            # releases the GIL in their sorts: built side by side
+            with ThreadPoolExecutor(max_workers=1) as side:
+                locator = side.submit(FaceLocator, verts, terrain.faces, terrain.passable)
+                self.topology: MeshTopology = build_topology(verts, pfaces)
+                self._locator = locator.result()
             self._edges: SearchGraph = edge_graph(self.topology)
             # passable pieces (joined through shared vertices too): a pair in two pieces
             # is unreachable without a search over the whole of its piece
@@ -217,7 +224,9 @@ class SurfaceSolver:
             t.vertices[t.edges[:, 0]] - t.vertices[t.edges[:, 1]], axis=1).mean()) \
             if len(t.edges) else 0.0
         box = np.ptp(verts[:, :2], axis=0)
-        self._density = _WINDOWS_PER_VERTEX * len(verts) / max(float(box[0] * box[1]), 1e-300)
+        pair = _WINDOWS_PER_VERTEX * len(verts) / max(float(box[0] * box[1]), 1e-300)
+        # windows per unit area; a row's is _ROW_PENALTY times the pairs' until one is seen
+        self._density = {"pair": pair, "row": 0.0}
         # the seeded paths serve only fast matrices and the window-cap fallback; their
         # Steiner graph is built on first use (most of the memory per vertex)
         self._seeded = SeededRefiner(
@@ -575,10 +584,17 @@ class SurfaceSolver:
         piece = self._piece[self.topology.faces[pts.face, 0]]
         return piece[pairs[:, 0]] == piece[pairs[:, 1]]
 
-    def _learn_density(self, windows: int, area: float) -> None:
-        """Fold one search's windows per unit of area into the running estimate."""
+    def _learn_density(self, kind: str, windows: int, area: float) -> None:
+        """Fold one search's windows per unit of area into the running estimate of its
+        kind (``"pair"``: A* over an ellipse, ``"row"``: a propagation over a disc)."""
         if area > 0.0 and windows > 0:
-            self._density = 0.8 * self._density + 0.2 * windows / area
+            seen = windows / area
+            old = self._density[kind]
+            self._density[kind] = seen if old == 0.0 else 0.8 * old + 0.2 * seen
+
+    def _row_density(self) -> float:
+        """Windows per unit area of a propagation: measured, or a multiple of the pairs'."""
+        return self._density["row"] or _ROW_PENALTY * self._density["pair"]
 
     # ---------------------------------------------------------------- internals
     def _search_from_second(self, a: NDArray[np.float64], b: NDArray[np.float64]
@@ -651,7 +667,8 @@ class SurfaceSolver:
         if np.isnan(t_dist[0]):
             token.check()
             return self._seeded.pair(fa, a, fb, b)
-        self._learn_density(len(w_edge), float(ellipse_area(np.array(np.linalg.norm(b - a)))))
+        self._learn_density("pair", len(w_edge),
+                            float(ellipse_area(np.array(np.linalg.norm(b - a)))))
         at_vertex = tv >= 0 and v_dist[tv] <= t_dist[0]
         dist = float(v_dist[tv] if at_vertex else t_dist[0])
         if not path or not np.isfinite(dist):

@@ -46,10 +46,10 @@ def test_a_source_with_many_destinations_is_one_propagation(
         rough: tuple[TerrainMesh, SurfaceSolver], monkeypatch: pytest.MonkeyPatch) -> None:
     _, solver = rough
     rng = np.random.default_rng(11)
-    angle = rng.uniform(0.0, 2.0 * np.pi, 30)
+    angle = rng.uniform(0.0, 2.0 * np.pi, 80)
     ring = np.column_stack([2.0 + 0.9 * np.cos(angle), 6.5 + 0.9 * np.sin(angle)])
-    # a corner point and 30 destinations clustered far from it: one disc (cut by the
-    # map's rim) costs less than 30 long ellipses
+    # a corner point and 80 destinations clustered far from it: one disc (cut by the
+    # map's rim) costs less than 80 long ellipses
     centre = np.array([[7.4, 0.6]])
     reference = _pairwise(solver, np.vstack([centre, ring]))[0, 1:]
     kinds = _count_searches(monkeypatch)
