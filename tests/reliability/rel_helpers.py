@@ -32,12 +32,20 @@ GOOD_ROUTE = {"from": [1.0, 1.0], "to": [10.0, 10.0]}
 
 
 def tree(root: Path) -> list[tuple[str, int]]:
-    """Recursive listing of ``root``: (relative path, size) of every file."""
+    """Recursive listing of ``root``: (relative path, size) of every file.
+
+    Finished prepared-solver files (``prepared/*.prep``) are left out: the service writes
+    them in the background after an upload, whenever it is done, as a cache of the map.
+    A write in flight there (``.tmp-``) is listed like any other file.
+    """
     out = []
     for dirpath, _dirs, files in os.walk(root):
         for f in files:
             p = Path(dirpath) / f
-            out.append((str(p.relative_to(root)), p.stat().st_size))
+            name = str(p.relative_to(root))
+            if name.startswith("prepared/") and name.endswith(".prep"):
+                continue
+            out.append((name, p.stat().st_size))
     return sorted(out)
 
 
