@@ -34,16 +34,16 @@ GOOD_ROUTE = {"from": [1.0, 1.0], "to": [10.0, 10.0]}
 def tree(root: Path) -> list[tuple[str, int]]:
     """Recursive listing of ``root``: (relative path, size) of every file.
 
-    Finished prepared-solver files (``prepared/*.prep``) are left out: the service writes
-    them in the background after an upload, whenever it is done, as a cache of the map.
-    A write in flight there (``.tmp-``) is listed like any other file.
+    The prepared-solver folder (``prepared/``) is left out: the service writes it in the
+    background after an upload, whenever it is done, as a cache of the map (its own
+    tests check that its writes are atomic and leave nothing behind).
     """
     out = []
     for dirpath, _dirs, files in os.walk(root):
         for f in files:
             p = Path(dirpath) / f
             name = str(p.relative_to(root))
-            if name.startswith("prepared/") and name.endswith(".prep"):
+            if name.startswith("prepared/"):
                 continue
             out.append((name, p.stat().st_size))
     return sorted(out)
