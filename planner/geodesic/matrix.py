@@ -60,8 +60,7 @@ def exact_matrix(solver: SurfaceSolver, pts: _Snapped, want: NDArray[np.bool_],
     full = np.full((n, n), np.inf)
     ends = solver._ends(pts)
     chord = np.linalg.norm(pts.xyz[:, None, :] - pts.xyz[None, :, :], axis=2)
-    piece = solver._piece[solver.topology.faces[pts.face, 0]]
-    todo = (want | want.T) & (piece[:, None] == piece[None, :])
+    todo = (want | want.T) & solver._same_piece(pts)
     np.fill_diagonal(todo, False)
     xy = solver.topology.vertices[:, :2]
     chosen = one_to_many_rows(chord, todo, xy.min(axis=0), xy.max(axis=0), pts.xyz,
@@ -238,8 +237,8 @@ def edge_bounds(solver: SurfaceSolver, pts: _Snapped, chord: NDArray[np.float64]
 def fill_unjoined(solver: SurfaceSolver, pts: _Snapped, upper: NDArray[np.float64],
                   token: CancelToken) -> NDArray[np.float64]:
     """Full edge searches for pairs in one passable piece that no chain joined."""
-    piece = solver._piece[solver.topology.faces[pts.face, 0]]
-    missing = ~np.isfinite(upper) & (piece[:, None] == piece[None, :])
+    joinable = solver._same_piece(pts)
+    missing = ~np.isfinite(upper) & joinable
     while missing.any():
         token.check()
         u = int(np.argmax(missing.sum(axis=1)))
@@ -248,5 +247,5 @@ def fill_unjoined(solver: SurfaceSolver, pts: _Snapped, upper: NDArray[np.float6
         row = solver._edges.gather(dist, pts.face, pts.xyz)[0][0]
         upper[u] = upper[:, u] = np.minimum(upper[u], row)
         upper = close_upper_bounds(upper)
-        missing = ~np.isfinite(upper) & (piece[:, None] == piece[None, :])
+        missing = ~np.isfinite(upper) & joinable
     return upper

@@ -517,7 +517,7 @@ class SurfaceSolver:
             if n > 1:
                 chord = np.linalg.norm(pts.xyz[:, None, :] - pts.xyz[None, :, :], axis=2)
                 pairs = neighbour_pairs(chord, neighbours)
-                pairs = pairs[self._same_piece(pts, pairs)]
+                pairs = pairs[self._same_piece(pts)[pairs[:, 0], pairs[:, 1]]]
                 ends = self._ends(pts)
                 limit = token.child(exact_until)
                 # the exact searches run on their threads (the kernels release the GIL)
@@ -580,9 +580,10 @@ class SurfaceSolver:
     def _ends(self, pts: _Snapped) -> list[_End]:
         return [self._end(int(f), p) for f, p in zip(pts.face, pts.xyz, strict=True)]
 
-    def _same_piece(self, pts: _Snapped, pairs: NDArray[np.int64]) -> NDArray[np.bool_]:
+    def _same_piece(self, pts: _Snapped) -> NDArray[np.bool_]:
+        """``(P, P)``: whether two points lie in one passable piece (else no path joins them)."""
         piece = self._piece[self.topology.faces[pts.face, 0]]
-        return piece[pairs[:, 0]] == piece[pairs[:, 1]]
+        return piece[:, None] == piece[None, :]
 
     def _learn_density(self, kind: str, windows: int, area: float) -> None:
         """Fold one search's windows per unit of area into the running estimate of its
