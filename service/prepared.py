@@ -27,7 +27,6 @@ import hashlib
 import json
 import logging
 import os
-import struct
 import time
 from collections.abc import Mapping
 from contextlib import suppress
@@ -37,15 +36,21 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from service.store import MAP_ID_RE, MapStore, fsync_dir, temporary_name
+from service.store import (
+    MAP_ID_RE,
+    CorruptEntry,
+    MapStore,
+    fsync_dir,
+    read_header,
+    temporary_name,
+    write_header,
+)
 
 __all__ = ["PreparedStore"]
 
 log = logging.getLogger("surfplan.prepared")
 
 _MAGIC = b"SFPPRE1\n"
-_HLEN = struct.Struct(">I")
-_DIGEST = 32
 _SUFFIX = ".prep"
 _MAX_HEADER = 1 << 22
 _ALIGN = 8
@@ -97,8 +102,7 @@ class PreparedStore:
         try:
             self.dir.mkdir(exist_ok=True)
             with open(tmp, "xb") as f:
-                f.write(_MAGIC + _HLEN.pack(len(header)) + header)
-                f.write(hashlib.sha256(header).digest())
+                write_header(f, _MAGIC, header)
                 for chunk in chunks:
                     f.write(chunk)
                 f.flush()
@@ -120,7 +124,7 @@ class PreparedStore:
                 return self._read(map_id, f, os.fstat(f.fileno()).st_size)
         except FileNotFoundError:
             return None
-        except (OSError, ValueError, KeyError, TypeError) as exc:
+        except (OSError, CorruptEntry, ValueError, KeyError, TypeError) as exc:
             log.warning("prepared arrays of map %s are unusable (%s); rebuilding them",
                         map_id, exc)
             self.delete(map_id)
@@ -133,20 +137,12 @@ class PreparedStore:
             self.path(map_id).unlink()
 
     def _read(self, map_id: str, f: Any, size: int) -> dict[str, NDArray[Any]]:
-        head = f.read(len(_MAGIC) + _HLEN.size)
-        if len(head) != len(_MAGIC) + _HLEN.size or not head.startswith(_MAGIC):
-            raise ValueError("bad magic or truncated header")
-        (hlen,) = _HLEN.unpack(head[len(_MAGIC):])
-        if hlen > _MAX_HEADER:
-            raise ValueError("header length out of range")
-        header = f.read(hlen)
-        if len(header) != hlen or hashlib.sha256(header).digest() != f.read(_DIGEST):
-            raise ValueError("header checksum mismatch")
+        header = read_header(f, _MAGIC, _MAX_HEADER)
         doc = json.loads(header)
         if doc["map_id"] != map_id or doc["map_sha256"] != self._store.payload_sha256(map_id):
             raise ValueError("made for another version of the map")
         nbytes = int(doc["payload_bytes"])
-        if size != len(head) + hlen + _DIGEST + nbytes:
+        if size != f.tell() + nbytes:
             raise ValueError("file size does not match its header")
         payload = bytearray(nbytes)
         if f.readinto(payload) != nbytes:

@@ -52,6 +52,7 @@ from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 from pydantic import ValidationError
@@ -59,7 +60,8 @@ from pydantic import ValidationError
 from schemas.maps import MapMeta
 from service.errors import MapNotFound, StoreUnavailable
 
-__all__ = ["MAP_ID_RE", "CorruptEntry", "MapStore", "fsync_dir", "temporary_name"]
+__all__ = ["MAP_ID_RE", "CorruptEntry", "MapStore", "fsync_dir", "read_header", "temporary_name",
+           "write_header"]
 
 log = logging.getLogger("surfplan.store")
 
@@ -292,10 +294,7 @@ class MapStore:
         with self.lock(map_id):
             try:
                 with open(tmp, "xb") as f:
-                    f.write(_MAGIC)
-                    f.write(_HLEN.pack(len(header)))
-                    f.write(header)
-                    f.write(hashlib.sha256(header).digest())
+                    write_header(f, _MAGIC, header)
                     f.write(payload)
                     f.flush()
                     os.fsync(f.fileno())
@@ -363,16 +362,7 @@ class MapStore:
     def _verify_open_file(self, map_id: str, f: io.BufferedReader) -> _Verified:
         """Check magic, header checksum, size and payload checksum of an open entry."""
         key = _stat_key(os.fstat(f.fileno()))
-        head = f.read(len(_MAGIC) + _HLEN.size)
-        if len(head) != len(_MAGIC) + _HLEN.size or not head.startswith(_MAGIC):
-            raise CorruptEntry("bad magic or truncated header")
-        (hlen,) = _HLEN.unpack(head[len(_MAGIC):])
-        if hlen > _MAX_HEADER:
-            raise CorruptEntry("header length out of range")
-        header = f.read(hlen)
-        digest = f.read(_DIGEST)
-        if len(header) != hlen or hashlib.sha256(header).digest() != digest:
-            raise CorruptEntry("header checksum mismatch")
+        header = read_header(f, _MAGIC, _MAX_HEADER)
         try:
             doc = json.loads(header)
             meta = MapMeta.model_validate(doc["meta"])
@@ -382,7 +372,7 @@ class MapStore:
             raise CorruptEntry(f"unreadable header: {exc}") from None
         if meta.map_id != map_id:
             raise CorruptEntry(f"header names map {meta.map_id}")
-        offset = len(head) + hlen + _DIGEST
+        offset = f.tell()
         if key[1] != offset + nbytes:
             raise CorruptEntry(f"file is {key[1]} bytes, header says {offset + nbytes}")
         h = hashlib.sha256()
@@ -440,6 +430,30 @@ class MapStore:
             log.warning("removing unfinished write %s", name)
             with suppress(OSError):
                 (self.maps_dir / name).unlink()
+
+
+def write_header(f: BinaryIO, magic: bytes, header: bytes) -> None:
+    """Write a file's framing: ``magic``, the header's length (4 bytes, big-endian), the
+    header and its sha256 (the payload follows)."""
+    f.write(magic + _HLEN.pack(len(header)) + header + hashlib.sha256(header).digest())
+
+
+def read_header(f: BinaryIO, magic: bytes, max_header: int) -> bytes:
+    """Read and check what :func:`write_header` wrote; the file is left at the payload.
+
+    Raises :class:`CorruptEntry` on a wrong magic, a truncated or oversized header, or a
+    header checksum mismatch.
+    """
+    head = f.read(len(magic) + _HLEN.size)
+    if len(head) != len(magic) + _HLEN.size or not head.startswith(magic):
+        raise CorruptEntry("bad magic or truncated header")
+    (hlen,) = _HLEN.unpack(head[len(magic):])
+    if hlen > max_header:
+        raise CorruptEntry("header length out of range")
+    header = f.read(hlen)
+    if len(header) != hlen or hashlib.sha256(header).digest() != f.read(_DIGEST):
+        raise CorruptEntry("header checksum mismatch")
+    return header
 
 
 def temporary_name() -> str:
