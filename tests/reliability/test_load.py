@@ -111,7 +111,7 @@ def test_saturated_pool_answers_503_not_hang(tmp_path: Path) -> None:
         def run_heavy() -> None:
             t0 = time.monotonic()
             with httpx.Client(base_url=srv.url, timeout=60) as c2:
-                r = c2.post(f"/v1/maps/{big}/matrix", json={"sources": _spread(200, 40)})
+                r = c2.post(f"/v1/maps/{big}/matrix", json={"sources": _spread(400, 40)})
             heavy.update(status=r.status_code, body=r.json(), dt=time.monotonic() - t0)
 
         t = threading.Thread(target=run_heavy)
