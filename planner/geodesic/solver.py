@@ -219,10 +219,9 @@ class SurfaceSolver:
         if self._blocked is not None:
             shapely.prepare(self._blocked)
         self._scale = float(np.ptp(verts, axis=0).max()) or 1.0
-        t = self.topology
-        self._edge_length = float(np.linalg.norm(
-            t.vertices[t.edges[:, 0]] - t.vertices[t.edges[:, 1]], axis=1).mean()) \
-            if len(t.edges) else 0.0
+        # the edge graph's weights are the edges' lengths, each edge twice
+        weights = self._edges.weights
+        self._edge_length = float(weights.mean()) if len(weights) else 0.0
         box = np.ptp(verts[:, :2], axis=0)
         pair = _WINDOWS_PER_VERTEX * len(verts) / max(float(box[0] * box[1]), 1e-300)
         # windows per unit area; a row's is _ROW_PENALTY times the pairs' until one is seen

@@ -20,6 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
@@ -120,14 +121,44 @@ class SearchGraph:
 def _csr(n: int, u: NDArray[np.int64], v: NDArray[np.int64],
          w: NDArray[np.float64]) -> tuple[NDArray[np.int64], NDArray[np.int32],
                                           NDArray[np.float64]]:
-    rows = np.concatenate([u, v])
-    cols = np.concatenate([v, u])
-    data = np.maximum(np.concatenate([w, w]), _ZERO)
-    order = np.lexsort((cols, rows))
-    rows, cols, data = rows[order], cols[order], data[order]
+    """Both directions of the undirected edges ``u - v`` as CSR, each row's columns
+    ascending (lengths floored at ``_ZERO``)."""
+    return _csr_rows(n, np.ascontiguousarray(u, dtype=np.int64),
+                     np.ascontiguousarray(v, dtype=np.int64),
+                     np.maximum(np.ascontiguousarray(w, dtype=np.float64), _ZERO))
+
+
+@njit(cache=True, nogil=True)
+def _csr_rows(n: int, u: NDArray[np.int64], v: NDArray[np.int64], w: NDArray[np.float64]
+              ) -> tuple[NDArray[np.int64], NDArray[np.int32], NDArray[np.float64]]:
+    # a counting sort by row, then an insertion sort of each (short) row by column:
+    # the same arrays as a lexsort, without its two sorts of 2E entries
     indptr = np.zeros(n + 1, dtype=np.int64)
-    np.cumsum(np.bincount(rows, minlength=n), out=indptr[1:])
-    return indptr, cols.astype(np.int32), data
+    for i in range(u.shape[0]):
+        indptr[u[i] + 1] += 1
+        indptr[v[i] + 1] += 1
+    for r in range(n):
+        indptr[r + 1] += indptr[r]
+    fill = indptr[:-1].copy()
+    cols = np.empty(indptr[n], dtype=np.int32)
+    data = np.empty(indptr[n], dtype=np.float64)
+    for side in range(2):
+        for i in range(u.shape[0]):
+            a, b = (u[i], v[i]) if side == 0 else (v[i], u[i])
+            cols[fill[a]] = b
+            data[fill[a]] = w[i]
+            fill[a] += 1
+    for r in range(n):
+        for i in range(indptr[r] + 1, indptr[r + 1]):
+            c, d = cols[i], data[i]
+            j = i - 1
+            while j >= indptr[r] and cols[j] > c:
+                cols[j + 1] = cols[j]
+                data[j + 1] = data[j]
+                j -= 1
+            cols[j + 1] = c
+            data[j + 1] = d
+    return indptr, cols, data
 
 
 def steiner_graph(topo: MeshTopology, k: int = 2) -> SearchGraph:

@@ -1,8 +1,8 @@
 """Point location: drop ``[x, y]`` points vertically onto a terrain mesh.
 
 A uniform bucket grid over the faces' xy bounding boxes answers which face
-holds each point; barycentric coordinates give its height.  Building and
-querying are vectorised.
+holds each point; barycentric coordinates give its height.  Building is one
+counting pass over the faces (numba); querying is vectorised.
 """
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
 __all__ = ["FaceLocator", "Located"]
@@ -54,9 +55,10 @@ class FaceLocator:
         self.vertices = vertices
         self.faces = faces
         self.passable = passable
-        tri = vertices[faces][:, :, :2]  # (M, 3, 2)
-        lo = tri.min(axis=1)
-        hi = tri.max(axis=1)
+        xy = np.ascontiguousarray(vertices[:, :2])
+        tri = (xy[faces[:, 0]], xy[faces[:, 1]], xy[faces[:, 2]])  # 3 x (M, 2)
+        lo = np.minimum(np.minimum(tri[0], tri[1]), tri[2])
+        hi = np.maximum(np.maximum(tri[0], tri[1]), tri[2])
         self._lo = lo.min(axis=0)
         span = np.maximum(hi.max(axis=0) - self._lo, 1e-300)
         self._eps = tol * float(span.max())
@@ -65,23 +67,12 @@ class FaceLocator:
         self._cell = span / self._shape
         i0 = self._cell_index(lo - self._eps)
         i1 = self._cell_index(hi + self._eps)
-        counts = (i1[:, 0] - i0[:, 0] + 1) * (i1[:, 1] - i0[:, 1] + 1)
-        owner = np.repeat(np.arange(len(faces), dtype=np.int64), counts)
-        start = np.repeat(np.cumsum(counts) - counts, counts)
-        local = np.arange(len(owner)) - start
-        width = np.repeat(i1[:, 0] - i0[:, 0] + 1, counts)
-        cx = np.repeat(i0[:, 0], counts) + local % width
-        cy = np.repeat(i0[:, 1], counts) + local // width
-        cell = cy * self._shape[0] + cx
-        order = np.argsort(cell, kind="stable")
-        self._cell_faces = owner[order]
-        self._cell_ptr = np.zeros(int(self._shape.prod()) + 1, dtype=np.int64)
-        np.cumsum(np.bincount(cell, minlength=int(self._shape.prod())),
-                  out=self._cell_ptr[1:])
+        self._cell_ptr, self._cell_faces = _buckets(i0, i1, int(self._shape[0]),
+                                                    int(self._shape.prod()))
         # per-face affine maps xy -> barycentric (u, v)
-        a = tri[:, 0]
-        e1 = tri[:, 1] - a
-        e2 = tri[:, 2] - a
+        a = tri[0]
+        e1 = tri[1] - a
+        e2 = tri[2] - a
         det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
         self._a = a
         self._e1 = e1
@@ -178,3 +169,28 @@ class FaceLocator:
         passable = np.zeros(k, dtype=bool)
         passable[found] = self.passable[face[found]]
         return Located(face=face, passable=passable, bary=bary, xyz=xyz)
+
+
+@njit(cache=True, nogil=True)
+def _buckets(i0: NDArray[np.int64], i1: NDArray[np.int64], width: int, n_cells: int
+             ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """CSR of the faces whose cell range ``i0..i1`` (inclusive, (M, 2) cell x, y)
+    covers each cell of a grid ``width`` cells wide, in face order (a counting sort:
+    the stable argsort it replaces cost 2 s at 2M faces)."""
+    m = i0.shape[0]
+    ptr = np.zeros(n_cells + 1, dtype=np.int64)
+    for f in range(m):
+        for cy in range(i0[f, 1], i1[f, 1] + 1):
+            for cx in range(i0[f, 0], i1[f, 0] + 1):
+                ptr[cy * width + cx + 1] += 1
+    for c in range(n_cells):
+        ptr[c + 1] += ptr[c]
+    fill = ptr[:-1].copy()
+    out = np.empty(ptr[n_cells], dtype=np.int64)
+    for f in range(m):
+        for cy in range(i0[f, 1], i1[f, 1] + 1):
+            for cx in range(i0[f, 0], i1[f, 0] + 1):
+                c = cy * width + cx
+                out[fill[c]] = f
+                fill[c] += 1
+    return ptr, out

@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
 __all__ = ["MeshTopology", "build_topology"]
@@ -60,44 +61,126 @@ def build_topology(vertices: NDArray[np.float64], faces: NDArray[np.int64]) -> M
     >>> t.edges.shape, int((t.edge_faces[:, 1] >= 0).sum())
     ((5, 2), 1)
     """
-    m = len(faces)
+    faces = np.ascontiguousarray(faces, dtype=np.int64)
+    vertices = np.ascontiguousarray(vertices, dtype=np.float64)
     n = len(vertices)
-    half = np.stack([faces, np.roll(faces, -1, axis=1)], axis=2).reshape(-1, 2)  # (3M, 2)
-    lo, hi = half.min(axis=1), half.max(axis=1)
-    # one integer per edge (lexicographic in (lo, hi)): a 1-D unique, far cheaper than
-    # np.unique over rows
-    codes, inverse = np.unique(lo * np.int64(n) + hi, return_inverse=True)
-    edges = np.stack([codes // n, codes % n], axis=1)
-    inverse = inverse.reshape(-1)
-    face_edges = inverse.reshape(m, 3).astype(np.int64)
-    owner = np.repeat(np.arange(m, dtype=np.int64), 3)
-    order = np.argsort(inverse, kind="stable")
-    sorted_edges = inverse[order]
-    first = np.ones(len(order), dtype=bool)
-    first[1:] = sorted_edges[1:] != sorted_edges[:-1]
-    edge_faces = np.full((len(edges), 2), -1, dtype=np.int64)
-    edge_faces[sorted_edges[first], 0] = owner[order[first]]
-    second = ~first
-    edge_faces[sorted_edges[second], 1] = owner[order[second]]
-
-    p = vertices[faces]  # (M, 3, 3)
-    a = np.roll(p, -1, axis=1) - p  # to next corner
-    b = np.roll(p, 1, axis=1) - p  # to previous corner
-    cos = np.einsum("mkd,mkd->mk", a, b) / (np.linalg.norm(a, axis=2) *
-                                            np.linalg.norm(b, axis=2))
-    corner_angles = np.arccos(np.clip(cos, -1.0, 1.0))
-    vertex_angle = np.bincount(faces.reshape(-1), weights=corner_angles.reshape(-1),
-                               minlength=n).astype(np.float64)
-    rim = edges[edge_faces[:, 1] < 0]
+    edges, face_edges, edge_faces = _edges(faces, n)
+    corner_angles, vertex_angle = _angles(vertices, faces)
     rim_vertex = np.zeros(n, dtype=bool)
-    rim_vertex[rim.reshape(-1)] = True
-    flat = faces.reshape(-1)
-    vorder = np.argsort(flat, kind="stable")
-    vertex_faces = (vorder // 3).astype(np.int64)
-    vertex_faces_ptr = np.zeros(n + 1, dtype=np.int64)
-    np.cumsum(np.bincount(flat, minlength=n), out=vertex_faces_ptr[1:])
-    return MeshTopology(vertices=vertices, faces=faces, edges=edges.astype(np.int64),
+    rim_vertex[edges[edge_faces[:, 1] < 0].reshape(-1)] = True
+    vertex_faces_ptr, vertex_faces = _vertex_faces(faces, n)
+    return MeshTopology(vertices=vertices, faces=faces, edges=edges,
                         face_edges=face_edges, edge_faces=edge_faces,
                         corner_angles=corner_angles, vertex_angle=vertex_angle,
                         rim_vertex=rim_vertex, vertex_faces_ptr=vertex_faces_ptr,
                         vertex_faces=vertex_faces)
+
+
+# One pass over the faces each (numba, O(M)): the sorts that np.unique and np.argsort
+# did here cost 4 s of a 1M-vertex map's preparation.  The results are the same arrays
+# those gave: edges in lexicographic order, each edge's faces in face order.
+
+
+@njit(cache=True, nogil=True)
+def _edges(faces: NDArray[np.int64], n: int
+           ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """Unique edges sorted by (low, high) vertex, the edge of each face edge, and the
+    (first, last) face of each edge (-1 when it has one)."""
+    m = faces.shape[0]
+    ptr = np.zeros(n + 1, dtype=np.int64)
+    for f in range(m):
+        for k in range(3):
+            ptr[min(faces[f, k], faces[f, (k + 1) % 3]) + 1] += 1
+    for v in range(n):
+        ptr[v + 1] += ptr[v]
+    fill = ptr[:-1].copy()
+    high = np.empty(3 * m, dtype=np.int64)
+    half = np.empty(3 * m, dtype=np.int64)
+    for f in range(m):
+        for k in range(3):
+            a, b = faces[f, k], faces[f, (k + 1) % 3]
+            lo = min(a, b)
+            high[fill[lo]] = max(a, b)
+            half[fill[lo]] = 3 * f + k
+            fill[lo] += 1
+    n_edges = 0
+    for v in range(n):
+        # a vertex's bucket is short (its degree): insertion sort by the high end,
+        # stable, so each edge's half edges stay in face order
+        for i in range(ptr[v] + 1, ptr[v + 1]):
+            h, e = high[i], half[i]
+            j = i - 1
+            while j >= ptr[v] and high[j] > h:
+                high[j + 1] = high[j]
+                half[j + 1] = half[j]
+                j -= 1
+            high[j + 1] = h
+            half[j + 1] = e
+        for i in range(ptr[v], ptr[v + 1]):
+            if i == ptr[v] or high[i] != high[i - 1]:
+                n_edges += 1
+    edges = np.empty((n_edges, 2), dtype=np.int64)
+    edge_faces = np.full((n_edges, 2), -1, dtype=np.int64)
+    face_edges = np.empty((m, 3), dtype=np.int64)
+    e = -1
+    for v in range(n):
+        for i in range(ptr[v], ptr[v + 1]):
+            if i == ptr[v] or high[i] != high[i - 1]:
+                e += 1
+                edges[e, 0] = v
+                edges[e, 1] = high[i]
+                edge_faces[e, 0] = half[i] // 3
+            else:
+                edge_faces[e, 1] = half[i] // 3
+            face_edges[half[i] // 3, half[i] % 3] = e
+    return edges, face_edges, edge_faces
+
+
+@njit(cache=True, nogil=True)
+def _angles(vertices: NDArray[np.float64], faces: NDArray[np.int64]
+            ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Interior angle at each face corner, and their sum around each vertex."""
+    m = faces.shape[0]
+    corner = np.empty((m, 3), dtype=np.float64)
+    total = np.zeros(vertices.shape[0], dtype=np.float64)
+    for f in range(m):
+        for k in range(3):
+            p = faces[f, k]
+            q = faces[f, (k + 1) % 3]
+            r = faces[f, (k + 2) % 3]
+            dot = 0.0
+            aa = 0.0
+            bb = 0.0
+            for d in range(3):
+                a = vertices[q, d] - vertices[p, d]
+                b = vertices[r, d] - vertices[p, d]
+                dot += a * b
+                aa += a * a
+                bb += b * b
+            c = dot / (np.sqrt(aa) * np.sqrt(bb))
+            corner[f, k] = np.arccos(min(max(c, -1.0), 1.0))
+    for f in range(m):
+        for k in range(3):
+            total[faces[f, k]] += corner[f, k]
+    return corner, total
+
+
+@njit(cache=True, nogil=True)
+def _vertex_faces(faces: NDArray[np.int64], n: int
+                  ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """CSR of the faces around each vertex, in face order."""
+    m = faces.shape[0]
+    ptr = np.zeros(n + 1, dtype=np.int64)
+    for f in range(m):
+        for k in range(3):
+            ptr[faces[f, k] + 1] += 1
+    for v in range(n):
+        ptr[v + 1] += ptr[v]
+    fill = ptr[:-1].copy()
+    out = np.empty(3 * m, dtype=np.int64)
+    for f in range(m):
+        for k in range(3):
+            v = faces[f, k]
+            out[fill[v]] = f
+            fill[v] += 1
+    return ptr, out

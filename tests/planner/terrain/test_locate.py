@@ -236,3 +236,23 @@ def test_route_and_matrix_name_the_bad_point() -> None:
     with pytest.raises(InObstacle) as obs:
         solver.matrix([good], [good, good, [1.5, 8.5]])
     assert obs.value.detail == {"field": "destinations", "index": 2}
+
+
+@pytest.mark.parametrize("build", PLANES.values(), ids=PLANES.keys())
+def test_bucket_grid_holds_each_face_in_every_cell_its_box_touches(
+        build: Callable[..., TerrainMesh]) -> None:
+    terrain = build()
+    loc = FaceLocator(terrain.vertices, terrain.faces, terrain.passable)
+    state = loc.arrays()
+    tri = terrain.vertices[terrain.faces][:, :, :2]
+    i0 = loc._cell_index(tri.min(axis=1) - loc._eps)
+    i1 = loc._cell_index(tri.max(axis=1) + loc._eps)
+    width, n_cells = int(state["_shape"][0]), int(np.prod(state["_shape"]))
+    expected: list[list[int]] = [[] for _ in range(n_cells)]
+    for f in range(terrain.n_faces):  # faces in order, so each cell's list is too
+        for cy in range(i0[f, 1], i1[f, 1] + 1):
+            for cx in range(i0[f, 0], i1[f, 0] + 1):
+                expected[cy * width + cx].append(f)
+    ptr, cell_faces = state["_cell_ptr"], state["_cell_faces"]
+    assert ptr[0] == 0 and ptr[-1] == len(cell_faces)
+    assert [cell_faces[ptr[c]:ptr[c + 1]].tolist() for c in range(n_cells)] == expected
