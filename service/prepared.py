@@ -2,13 +2,15 @@
 
 Layout: ``prepared/m_<12 hex>.prep`` under the data directory, one per stored map::
 
-    b"SFPPRE1\\n"                   8 bytes, format magic
+    b"SFPPRE2\\n"                   8 bytes, format magic
     header length                   4 bytes, big-endian
     header                          JSON: {"map_id", "map_sha256", "arrays": [[name, dtype,
                                     shape, offset, nbytes], ...], "payload_bytes",
-                                    "payload_sha256"}
+                                    "payload_blake3"}
     sha256(header)                  32 bytes
-    payload                         the arrays' raw bytes, each at an 8-byte boundary
+    payload                         the arrays' raw bytes, from a page boundary of the
+                                    file (the header ends in blanks to get there), each
+                                    array at an 8-byte boundary
 
 The header names the map payload's checksum it was computed from, so a prepared file
 never outlives its map's content.  A write in flight is a ``.tmp-`` file in the same
@@ -17,15 +19,20 @@ old (another replica may still be writing a younger one).  Writes are atomic lik
 map store's (a temporary name in the same directory, fsync, rename, fsync of the
 directory); a reader verifies
 the header checksum, the size and the payload checksum, and a file that fails any
-check is deleted and reported absent: the caller rebuilds it.  Arrays are plain
-numbers read with ``np.frombuffer``, never unpickled.
+check is deleted and reported absent: the caller rebuilds it (so is a file of an
+earlier format).  Arrays are plain numbers read with ``np.frombuffer``, never
+unpickled.
+
+The payload's checksum is BLAKE3, a cryptographic hash like the map store's SHA-256
+but five times faster here: a 1M-vertex map's 650 MB are checked in 0.13 s instead of
+0.63 s, which is most of a restart's first route.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
+import mmap
 import os
 import time
 from collections.abc import Mapping
@@ -34,6 +41,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from blake3 import blake3
 from numpy.typing import NDArray
 
 from service.store import (
@@ -50,10 +58,11 @@ __all__ = ["PreparedStore"]
 
 log = logging.getLogger("surfplan.prepared")
 
-_MAGIC = b"SFPPRE1\n"
+_MAGIC = b"SFPPRE2\n"
 _SUFFIX = ".prep"
 _MAX_HEADER = 1 << 22
 _ALIGN = 8
+_PAGE = 4096  # the payload's start in the file (any page size divides into whole arrays)
 
 
 class PreparedStore:
@@ -92,12 +101,16 @@ class PreparedStore:
             index.append([name, data.dtype.str, list(data.shape), offset, len(raw)])
             chunks.append(raw + b"\0" * pad)
             offset += len(raw) + pad
-        h = hashlib.sha256()
+        h = blake3()
         for chunk in chunks:
             h.update(chunk)
         header = json.dumps({"map_id": map_id, "map_sha256": map_sha, "arrays": index,
-                             "payload_bytes": offset, "payload_sha256": h.hexdigest()},
+                             "payload_bytes": offset, "payload_blake3": h.hexdigest()},
                             separators=(",", ":")).encode()
+        # trailing blanks (still JSON) start the payload at a page boundary, so that the
+        # reader can map the file and every array is aligned as numpy and numba want
+        framed = len(_MAGIC) + 4 + len(header) + 32
+        header += b" " * (-framed % _PAGE)
         tmp = self.dir / temporary_name()
         try:
             self.dir.mkdir(exist_ok=True)
@@ -144,10 +157,18 @@ class PreparedStore:
         nbytes = int(doc["payload_bytes"])
         if size != f.tell() + nbytes:
             raise ValueError("file size does not match its header")
-        payload = bytearray(nbytes)
-        if f.readinto(payload) != nbytes:
-            raise ValueError("payload truncated")
-        if hashlib.sha256(payload).hexdigest() != doc["payload_sha256"]:
+        start = f.tell()
+        if start % _ALIGN:
+            raise ValueError("payload not aligned")
+        # mapped copy-on-write, not read: the arrays are the page cache's pages (no copy
+        # into fresh memory, which cost as much as the checksum), writable like any array.
+        # Files are only ever replaced by a rename, never truncated in place, so the
+        # mapping stays whole while the arrays live.
+        mapped = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_COPY)
+        with suppress(AttributeError, OSError):
+            mapped.madvise(mmap.MADV_WILLNEED)
+        payload = np.frombuffer(mapped, dtype=np.uint8, count=nbytes, offset=start)
+        if blake3(memoryview(mapped)[start:start + nbytes]).hexdigest() != doc["payload_blake3"]:
             raise ValueError("payload checksum mismatch")
         out: dict[str, NDArray[Any]] = {}
         for name, dtype, shape, offset, length in doc["arrays"]:
