@@ -93,6 +93,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         # the path kernels compile (first start) or load in the background: the server
         # answers /healthz at once, /readyz once they are ready
         kernels.start()
+        # the maps used last before a restart are ready before their first request
+        solvers.prefetch(settings.solver_prefetch)
         log.info("surfplan serving", extra={"data_dir": str(settings.data_dir),
                                             "workers": settings.workers,
                                             "kernels_ready": kernels.ready})

@@ -134,7 +134,10 @@ class PreparedStore:
         path = self.path(map_id)
         try:
             with open(path, "rb") as f:
-                return self._read(map_id, f, os.fstat(f.fileno()).st_size)
+                arrays = self._read(map_id, f, os.fstat(f.fileno()).st_size)
+            with suppress(OSError):
+                os.utime(path)  # used: first in recent()
+            return arrays
         except FileNotFoundError:
             return None
         except (OSError, CorruptEntry, ValueError, KeyError, TypeError) as exc:
@@ -142,6 +145,17 @@ class PreparedStore:
                         map_id, exc)
             self.delete(map_id)
             return None
+
+    def recent(self) -> list[str]:
+        """Map ids with a prepared file, the most recently written or loaded first."""
+        found: list[tuple[float, str]] = []
+        with suppress(OSError):
+            for entry in os.scandir(self.dir):
+                name = entry.name.removesuffix(_SUFFIX)
+                if entry.name.endswith(_SUFFIX) and MAP_ID_RE.match(name):
+                    with suppress(OSError):
+                        found.append((entry.stat().st_mtime, name))
+        return [name for _, name in sorted(found, reverse=True)]
 
     def delete(self, map_id: str) -> None:
         if not MAP_ID_RE.match(map_id):  # never a file name of ours

@@ -88,6 +88,12 @@ class Settings(BaseSettings):
         description="Memory the prepared solvers may hold together (the least recently "
         "used go first; the last one stays whatever its size).",
     )
+    solver_prefetch: int = Field(
+        default=2, ge=0,
+        description="Maps whose prepared solvers are loaded in the background at start, "
+        "the most recently used first (at most the cache's size), so the first requests "
+        "after a restart find them ready; 0: none.",
+    )
 
     dask_scheduler: str | None = Field(
         default=None, min_length=1,

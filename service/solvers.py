@@ -91,10 +91,12 @@ class SolverCache:
         with self._lock:
             return self._bytes_locked()
 
-    def get(self, map_id: str, profile: Profile | None = None) -> SurfaceSolver:
+    def get(self, map_id: str, profile: Profile | None = None, *,
+            counted: bool = True) -> SurfaceSolver:
         """The prepared solver of ``map_id`` for ``profile`` (default: the map as stored).
 
-        Raises MapNotFound if the map is not stored.
+        ``counted=False``: not a request's lookup (a prefetch), left out of the hit and
+        miss counts.  Raises MapNotFound if the map is not stored.
         """
         try:
             self._store.get(map_id)  # the entry must still be stored and intact
@@ -104,15 +106,19 @@ class SolverCache:
         key: _Key = (map_id, None if profile is None or profile.unrestricted else profile)
         solver = self._lookup(key)
         if solver is not None:
-            self._metrics.cache_hits.inc()
+            if counted:
+                self._metrics.cache_hits.inc()
             return solver
         with self._lock:
             build_lock = self._building.setdefault(key, threading.Lock())
         with build_lock:
             solver = self._lookup(key)
             if solver is not None:
-                self._metrics.cache_hits.inc()
+                if counted:
+                    self._metrics.cache_hits.inc()
                 return solver
+            if counted:
+                self._metrics.cache_misses.inc()
             if key[1] is not None:
                 solver = self._prepare_profile(map_id, key[1])
             else:
@@ -137,6 +143,26 @@ class SolverCache:
 
         threading.Thread(target=run, name=f"prepare-{map_id}", daemon=True).start()
 
+    def prefetch(self, count: int) -> None:
+        """Load the prepared solvers of the ``count`` most recently used maps in the
+        background (at start: the first requests after a restart find them ready).
+
+        At most the cache's size; the oldest of them is loaded first, so the most recent
+        ends up the last to be evicted.
+        """
+        chosen = self._prepared.recent()[:min(count, self._size)]
+        if not chosen:
+            return
+
+        def run() -> None:
+            for map_id in reversed(chosen):
+                try:
+                    self.get(map_id, counted=False)
+                except Exception:  # a map gone or damaged: a request will say so
+                    log.debug("prefetching %s failed", map_id, exc_info=True)
+
+        threading.Thread(target=run, name="prefetch-solvers", daemon=True).start()
+
     def _bytes_locked(self) -> int:
         unique = {id(s): s for s in self._solvers.values()}
         return sum(int(getattr(s, "nbytes", 0)) for s in unique.values())
@@ -150,7 +176,6 @@ class SolverCache:
 
     def _prepare(self, map_id: str) -> SurfaceSolver:
         """Load ``map_id`` from the store and prepare its solver (a cache miss)."""
-        self._metrics.cache_misses.inc()
         started = time.perf_counter()
         _, arrays = self._store.load_arrays(map_id)
         try:
@@ -220,7 +245,6 @@ class SolverCache:
         profile that closes nothing on this map shares that solver.
         """
         base = self.get(map_id)
-        self._metrics.cache_misses.inc()
         started = time.perf_counter()
         surface = profile_surface(base.terrain, max_slope_deg=profile.max_slope_deg,
                                   clearance=profile.clearance)
