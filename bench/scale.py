@@ -17,7 +17,9 @@ in one run:
 - ``dem-matrix``: the 30-point exact matrix on the real DEM (and the heat method's 30
   solves for scale);
 - ``big-map``: a 1025 x 1025 grid (1,050,625 vertices): upload, first route, a route
-  after a restart, and the server's resident memory.
+  after a restart, and the server's resident memory;
+- ``max-map``: the same for a 2000 x 2000 grid (4,000,000 vertices, the default limit of
+  ``SURFPLAN_MAX_MAP_VERTICES``), with the default solver cache.
 
 Points are seeded at random on the passable surface.  The machine is shared: compare
 figures within one run.
@@ -57,7 +59,7 @@ def _server_class() -> Any:
 
 Server = _server_class()
 
-PARTS = ("dem-plan", "grid-plan", "deadline", "dem-matrix", "big-map")
+PARTS = ("dem-plan", "grid-plan", "deadline", "dem-matrix", "big-map", "max-map")
 DEM_SPACING = (74.4, 92.6)
 
 
@@ -289,17 +291,19 @@ def rss_mb(pid: int) -> float:
     return float("nan")
 
 
-def run_big_map(seed: int) -> None:
-    z = hills(1025, seed)
+def run_big_map(seed: int, n: int = 1025) -> None:
+    """Upload, first route, route after a restart and memory on an n x n grid (the
+    issue's bounds are for 1025 x 1025; a 4M-vertex map must work)."""
+    z = hills(n, seed)
     rng = np.random.default_rng(seed)
-    a, b = rng.uniform(100, 900, 2), rng.uniform(100, 900, 2)
+    a, b = rng.uniform(0.1 * n, 0.9 * n, 2), rng.uniform(0.1 * n, 0.9 * n, 2)
     with tempfile.TemporaryDirectory() as tmp_name:
         srv = server(Path(tmp_name))
         try:
             assert srv.proc is not None
             idle = rss_mb(srv.proc.pid)
             with httpx.Client(base_url=srv.url, timeout=600.0) as client:
-                map_id, up = upload(client, "hills-1025", z, 1.0)
+                map_id, up = upload(client, f"hills-{n}", z, 1.0)
                 began = time.perf_counter()
                 r1 = client.post(f"/v1/maps/{map_id}/route",
                                  json={"from": a.tolist(), "to": b.tolist()})
@@ -317,14 +321,15 @@ def run_big_map(seed: int) -> None:
             srv.stop()
     per_vertex = [line for line in meta.splitlines()
                   if line.startswith("surfplan_solver_cache_bytes")]
-    print("\n## 1025 x 1025 grid (1,050,625 vertices)")
+    print(f"\n## {n} x {n} grid ({n * n:,} vertices)")
     print("| step | status | seconds | bound s |")
     print("| --- | --- | --- | --- |")
-    print(f"| upload (JSON heightmap) | 201 | {up:.1f} | 10 |")
-    print(f"| first route after the upload | {r1.status_code} | {first:.1f} | 5 |")
-    print(f"| first route after a restart | {r2.status_code} | {restart:.1f} | 3 |")
+    limits = ("10", "5", "3") if n == 1025 else ("-", "-", "-")
+    print(f"| upload (JSON heightmap) | 201 | {up:.1f} | {limits[0]} |")
+    print(f"| first route after the upload | {r1.status_code} | {first:.1f} | {limits[1]} |")
+    print(f"| first route after a restart | {r2.status_code} | {restart:.1f} | {limits[2]} |")
     print(f"\nserver resident memory after the first route: +{resident:.0f} MB over idle "
-          f"({resident * 2**20 / 1_050_625:.0f} bytes per vertex); {' '.join(per_vertex)}")
+          f"({resident * 2**20 / (n * n):.0f} bytes per vertex); {' '.join(per_vertex)}")
 
 
 def main() -> None:
@@ -352,6 +357,8 @@ def main() -> None:
         run_dem_matrix(args.seed)
     if "big-map" in parts:
         run_big_map(args.seed)
+    if "max-map" in parts:
+        run_big_map(args.seed, 2000)
     usage = resource.getrusage(resource.RUSAGE_CHILDREN)
     print(f"\n(servers' CPU time: {usage.ru_utime + usage.ru_stime:.0f} s)")
 
