@@ -26,6 +26,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from planner.terrain import MeshTopology
+from planner.terrain.topology import sort_csr_rows
 
 __all__ = ["SearchGraph", "edge_graph", "steiner_graph"]
 
@@ -131,8 +132,8 @@ def _csr(n: int, u: NDArray[np.int64], v: NDArray[np.int64],
 @njit(cache=True, nogil=True)
 def _csr_rows(n: int, u: NDArray[np.int64], v: NDArray[np.int64], w: NDArray[np.float64]
               ) -> tuple[NDArray[np.int64], NDArray[np.int32], NDArray[np.float64]]:
-    # a counting sort by row, then an insertion sort of each (short) row by column:
-    # the same arrays as a lexsort, without its two sorts of 2E entries
+    # a counting sort by row, then each (short) row by column: the same arrays as a
+    # lexsort, without its two sorts of 2E entries
     indptr = np.zeros(n + 1, dtype=np.int64)
     for i in range(u.shape[0]):
         indptr[u[i] + 1] += 1
@@ -148,16 +149,7 @@ def _csr_rows(n: int, u: NDArray[np.int64], v: NDArray[np.int64], w: NDArray[np.
             cols[fill[a]] = b
             data[fill[a]] = w[i]
             fill[a] += 1
-    for r in range(n):
-        for i in range(indptr[r] + 1, indptr[r + 1]):
-            c, d = cols[i], data[i]
-            j = i - 1
-            while j >= indptr[r] and cols[j] > c:
-                cols[j + 1] = cols[j]
-                data[j + 1] = data[j]
-                j -= 1
-            cols[j + 1] = c
-            data[j + 1] = d
+    sort_csr_rows(indptr, cols, data)
     return indptr, cols, data
 
 

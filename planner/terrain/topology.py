@@ -7,12 +7,13 @@ face ``f`` joins ``faces[f, k]`` and ``faces[f, (k + 1) % 3]``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-__all__ = ["MeshTopology", "build_topology"]
+__all__ = ["MeshTopology", "build_topology", "sort_csr_rows"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -82,6 +83,23 @@ def build_topology(vertices: NDArray[np.float64], faces: NDArray[np.int64]) -> M
 
 
 @njit(cache=True, nogil=True)
+def sort_csr_rows(ptr: NDArray[np.int64], keys: NDArray[Any], payload: NDArray[Any]) -> None:
+    """Sort each row ``ptr[r]:ptr[r + 1]`` of ``keys`` ascending, in place and stably,
+    moving ``payload`` along: an insertion sort, for the short rows of a mesh's
+    adjacency (a vertex's degree)."""
+    for r in range(ptr.shape[0] - 1):
+        for i in range(ptr[r] + 1, ptr[r + 1]):
+            key, item = keys[i], payload[i]
+            j = i - 1
+            while j >= ptr[r] and keys[j] > key:
+                keys[j + 1] = keys[j]
+                payload[j + 1] = payload[j]
+                j -= 1
+            keys[j + 1] = key
+            payload[j + 1] = item
+
+
+@njit(cache=True, nogil=True)
 def _edges(faces: NDArray[np.int64], n: int
            ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
     """Unique edges sorted by (low, high) vertex, the edge of each face edge, and the
@@ -103,19 +121,10 @@ def _edges(faces: NDArray[np.int64], n: int
             high[fill[lo]] = max(a, b)
             half[fill[lo]] = 3 * f + k
             fill[lo] += 1
+    # stable: each edge's half edges stay in face order
+    sort_csr_rows(ptr, high, half)
     n_edges = 0
     for v in range(n):
-        # a vertex's bucket is short (its degree): insertion sort by the high end,
-        # stable, so each edge's half edges stay in face order
-        for i in range(ptr[v] + 1, ptr[v + 1]):
-            h, e = high[i], half[i]
-            j = i - 1
-            while j >= ptr[v] and high[j] > h:
-                high[j + 1] = high[j]
-                half[j + 1] = half[j]
-                j -= 1
-            high[j + 1] = h
-            half[j + 1] = e
         for i in range(ptr[v], ptr[v + 1]):
             if i == ptr[v] or high[i] != high[i - 1]:
                 n_edges += 1
