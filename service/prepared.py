@@ -62,7 +62,7 @@ _MAGIC = b"SFPPRE2\n"
 _SUFFIX = ".prep"
 _MAX_HEADER = 1 << 22
 _ALIGN = 8
-_PAGE = 4096  # the payload's start in the file (any page size divides into whole arrays)
+_PAGE = 4096  # where the payload starts in the file, so that mapped arrays are aligned
 
 
 class PreparedStore:
