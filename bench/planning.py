@@ -7,8 +7,9 @@ targets) and objective, the cost and wall time of
 - ``ours``: :func:`planner.fleet.plan_fleet` with its default search and
   time limit (2 s) and ``workers=2``, as the service runs a plan that is alone
   on the machine: on more than 12 targets a second search from another start
-  runs in a helper process for the same time (the pool is started before the
-  table);
+  runs in a helper process for the same time (a throwaway plan before the
+  table starts the pool and imports the planner in it, as a service that has
+  planned once has it);
 - ``ortools-first``: OR-Tools' default first solution strategy, stopped at the
   first solution;
 - ``ortools-gls-5s``: OR-Tools' default first solution plus guided local
@@ -374,7 +375,7 @@ def main(argv: list[str] | None = None) -> None:
                         help="seeds per style of the windowed table at the largest size")
     args = parser.parse_args(argv)
     anchor_s = 1.0 if args.quick else 5.0
-    parallel.warm(WORKERS - 1)
+    _warm_helper()
     sizes = SIZES[:1] if args.quick else SIZES
     if args.sizes:
         sizes = tuple(tuple(int(v) for v in s.split("x")) for s in args.sizes.split(","))
@@ -402,6 +403,15 @@ def main(argv: list[str] | None = None) -> None:
     if args.windows:
         print()
         windowed_table(args.windows, sizes[-1])
+
+
+def _warm_helper() -> None:
+    """Start the helper pool and import the planner (OR-Tools, PyVRP) in it: a throwaway
+    plan of more than 12 targets with the helper's search in it."""
+    parallel.warm(WORKERS - 1)
+    rt, tt = terrain_instance(2, 20, SEED - 1)
+    for method in ("pyvrp", "ortools"):
+        _planner(rt, tt, "total_distance", method=method, time_limit_s=0.5, workers=WORKERS)
 
 
 def _row(robot_to_target: NDArray[np.float64], target_to_target: NDArray[np.float64],

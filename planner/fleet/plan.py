@@ -15,6 +15,7 @@ from planner.fleet.greedy import _solve_greedy
 from planner.fleet.oracle import _check_brute_force_size, _solve_brute_force
 from planner.fleet.ortools_model import _enum
 from planner.fleet.problem import (
+    _TIME_MARGIN_S,
     OBJECTIVES,
     FleetPlan,
     Robot,
@@ -32,8 +33,8 @@ from planner.fleet.search import (
     _HELPER_SEARCH,
     _PORTFOLIO,
     _PORTFOLIO_MAX_TARGETS,
-    _helper_pyvrp,
     _helper_search,
+    _pyvrp_rounds,
     _Search,
     _search_budget,
     _solve_makespan,
@@ -92,10 +93,11 @@ def plan_fleet(
         ``0.25 + 0.05 * len(targets)``), whichever comes first (small problems
         converge long before); greedy and brute force ignore it.
     seed : int
-        Accepted for the pluggable interface.  Every engine here is
-        deterministic given the same amount of search (OR-Tools' routing
+        PyVRP's random seed (its searches in a helper process use ``seed + 1``
+        and ``seed + 3``, the second round here ``seed + 2``).  The other engines
+        are deterministic given the same amount of search (OR-Tools' routing
         search has no random seed; greedy and brute force break ties by
-        index), so the seed changes nothing yet.
+        index), so it changes nothing for them.
     method : {"auto", "pyvrp", "ortools", "greedy", "brute_force"}
         ``"auto"`` (the default): PyVRP for ``total_distance`` when it models
         the problem (no fixed prefixes; no ``max_targets`` beside shipments) and
@@ -114,12 +116,13 @@ def plan_fleet(
         Stop each OR-Tools search after this many solutions (``1``: the first
         solution only).
     workers : int
-        Processes the default OR-Tools search may use, ``>= 1``.  With 2 or more,
-        a problem of more than 12 targets also runs a search from another start
-        in a helper process (:mod:`planner.parallel`) for the same time and keeps
-        the better plan: a second core for a second local optimum.  The helper
-        pool starts on first use, so the first such call may finish without the
-        helper's answer.
+        Processes the default search may use, ``>= 1``.  With 2 or more, a
+        problem of more than 12 targets also runs a search in a helper process
+        (:mod:`planner.parallel`) for the same time: PyVRP with other seeds, in
+        two rounds (see Notes), or an OR-Tools search from another start, and
+        keeps the better plan: a second core for a second local optimum.  The
+        helper pool starts on first use, so the first such call may finish
+        without the helper's answer.
 
     Returns
     -------
@@ -171,9 +174,14 @@ def plan_fleet(
     PyVRP (Wouda, Lan and Kool, 2024) models total distance with every rule
     but fixed prefixes: one vehicle type per robot, a routing profile per
     (surface, speed, skill set), client groups for several windows, prize
-    collecting when not everything may fit.  With ``workers`` > 1 a helper
-    process runs it with another seed; the better plan, and never worse than
-    the greedy routes, is kept.
+    collecting when not everything may fit.  Its search ends 20 ms before
+    the time it is given (see ``time_limit_s``) is up, building the model
+    included, which leaves the rest for reading the answer.  With
+    ``workers`` > 1 (and more than 12 targets) it runs in two rounds beside a
+    helper process: each process searches with its own seed for 60 % of the
+    time, then both start again from the better of the two plans with fresh
+    seeds.  The best plan found, and never worse than the
+    greedy routes, is kept.
 
     The default OR-Tools search, tuned on bench/planning.py: for
     ``total_distance`` the cheapest-arc first solution improved by guided
@@ -318,23 +326,26 @@ def _constrained_budget(n_targets: int) -> float:
 
 def _plan_pyvrp(prob: _Problem, t0: float, time_limit_s: float, seed: int,
                 workers: int) -> tuple[list[list[int]], str]:
-    """PyVRP (and another seed in a helper process when there are workers for it), kept
-    only when it beats the greedy routes."""
+    """PyVRP (in two rounds beside a helper process when there are workers for it),
+    kept only when it beats the greedy routes."""
     budget = min(time_limit_s, _search_budget(prob.n_targets) if prob.plain
                  else _constrained_budget(prob.n_targets))
-    helper = None
+    deadline = t0 + budget - _TIME_MARGIN_S  # the rest reads, checks and assembles the plan
+    greedy: list[list[int]] = []
+
+    def solve_greedy() -> None:
+        greedy.extend(_solve_greedy(prob, "total_distance"))
+
     if workers > 1 and prob.n_targets > _PORTFOLIO_MAX_TARGETS:
-        until = time.time() + budget - (time.perf_counter() - t0) - _HELPER_MARGIN_S
-        helper = parallel.submit(_helper_pyvrp, prob, until, seed + 1, helpers=workers - 1)
-    best, used = _solve_greedy(prob, "total_distance"), "greedy"
-    candidates = [_solve_pyvrp_search(prob, deadline=t0 + budget, seed=seed)]
-    if helper is not None:
-        candidates.append(parallel.result(helper, t0 + budget + _HELPER_MARGIN_S
-                                          - time.perf_counter()))
+        first, second = _pyvrp_rounds(prob, deadline=deadline, seed=seed,
+                                      helpers=workers - 1, before=solve_greedy)
+        candidates = first + second
+    else:
+        solve_greedy()
+        routes = _solve_pyvrp_search(prob, deadline=deadline, seed=seed)
+        candidates = [] if routes is None else [_repair(prob, routes)]
+    best, used = greedy, "greedy"
     for routes in candidates:
-        if routes is None:
-            continue
-        routes = _repair(prob, routes)
         if _plan_key(prob, routes, "total_distance") < _plan_key(prob, best, "total_distance"):
             best, used = routes, "pyvrp"
     return best, used

@@ -15,14 +15,16 @@ no min-max objective: those go to OR-Tools (:func:`supports`).
 from __future__ import annotations
 
 import math
+import time
 import warnings
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from planner.fleet.ortools_model import _priority_weights
-from planner.fleet.problem import _Problem
+from planner.fleet.problem import Shipment, _Problem
 
 __all__ = []
 
@@ -84,17 +86,85 @@ def _scale(units: float, longest: float) -> float:
     return float(2.0 ** math.floor(math.log2(units / longest)))
 
 
-def _solve_pyvrp(prob: _Problem, *, seconds: float, seed: int = 0,
+@dataclass(frozen=True)
+class _Model:
+    """``prob`` as PyVRP data, and how PyVRP's clients and shipments map back to it."""
+
+    data: Any  # pyvrp.ProblemData; None when there is nothing to serve
+    client_target: list[int]  # target of each PyVRP client
+    shipments: list[Shipment]  # the shipments PyVRP knows, in its order
+    n_robots: int
+
+
+class _Until:
+    """PyVRP stopping criterion: stop once ``time.perf_counter()`` reaches ``deadline``.
+
+    PyVRP's own ``MaxRuntime`` counts from the first iteration, after the model is
+    built and the first local search has run; a deadline counts them too.
+    """
+
+    def __init__(self, deadline: float) -> None:
+        self.deadline = deadline
+
+    def __call__(self, best_cost: int) -> bool:
+        return time.perf_counter() >= self.deadline
+
+
+def _solve_pyvrp(prob: _Problem, *, deadline: float, seed: int = 0,
                  no_improvement: int | None = None,
                  initial: list[list[int]] | None = None) -> list[list[int]] | None:
     """Routes from PyVRP for ``total_distance``; None when it finds no feasible plan.
 
-    The search stops after ``seconds`` or ``no_improvement`` iterations without a
-    better solution.  Legs are rounded up and bounds down, so a plan PyVRP accepts
-    holds in floats (the caller still checks).
+    The search stops at ``deadline`` (``time.perf_counter()``, building the model
+    included) or after ``no_improvement`` iterations without a better solution, and
+    starts from ``initial`` routes when given.  Legs are rounded up and bounds down,
+    so a plan PyVRP accepts holds in floats (the caller still checks).
     """
+    model = _model(prob)
+    if model is None:
+        return None
+    return _search(model, deadline=deadline, seed=seed, no_improvement=no_improvement,
+                   initial=initial)
+
+
+def _search(model: _Model, *, deadline: float, seed: int, no_improvement: int | None = None,
+            initial: list[list[int]] | None = None) -> list[list[int]] | None:
+    """One PyVRP search on a built model (see :func:`_solve_pyvrp`)."""
     import pyvrp
-    from pyvrp.stop import MaxRuntime, MultipleCriteria, NoImprovement
+    from pyvrp.stop import MultipleCriteria, NoImprovement
+
+    if model.data is None:
+        return [[] for _ in range(model.n_robots)]
+    stop: Any = _Until(deadline)
+    if no_improvement is not None:
+        stop = MultipleCriteria([stop, NoImprovement(no_improvement)])
+    start_solution = None
+    if initial is not None:
+        start_solution = _initial(pyvrp, model.data, initial, model.client_target,
+                                  model.shipments)
+    with warnings.catch_warnings():  # a penalty at its bound: the result says if it is feasible
+        warnings.simplefilter("ignore")
+        result = pyvrp.solve(model.data, stop, seed=seed, collect_stats=False, display=False,
+                             initial_solution=start_solution)
+    best = result.best
+    if not best.is_feasible():
+        return None
+    routes: list[list[int]] = [[] for _ in range(model.n_robots)]
+    for route in best.routes():
+        r = int(route.vehicle_type())
+        for activity in route.schedule():
+            if activity.is_client():
+                routes[r].append(model.client_target[int(activity.idx)])
+            elif activity.is_pickup():
+                routes[r].append(model.shipments[int(activity.idx)].pickup)
+            elif activity.is_delivery():
+                routes[r].append(model.shipments[int(activity.idx)].delivery)
+    return routes
+
+
+def _model(prob: _Problem) -> _Model | None:
+    """PyVRP's data for ``prob`` (None when the priority weights do not fit its prizes)."""
+    import pyvrp
 
     n_r = prob.n_robots
     capable = prob.reachable & np.array([mt != 0 for mt in prob.max_targets])[:, None]
@@ -104,7 +174,7 @@ def _solve_pyvrp(prob: _Problem, *, seconds: float, seed: int = 0,
                  and capable[:, s.delivery].any()]
     singles = [int(t) for t in active if int(t) not in shipment_targets]
     if not singles and not shipments:
-        return [[] for _ in range(n_r)]
+        return _Model(None, [], [], n_r)
 
     # Locations: robot starts, robot ends, one free dummy end, then the targets used.
     stops = singles + [t for s in shipments for t in (s.pickup, s.delivery)]
@@ -275,30 +345,7 @@ def _solve_pyvrp(prob: _Problem, *, seconds: float, seed: int = 0,
             **kwargs))
     data = pyvrp.ProblemData(locations, clients, depots, vehicles, dist_mats, time_mats,
                              group_objs, ship_objs)
-    stop: Any = MaxRuntime(max(seconds, 0.001))
-    if no_improvement is not None:
-        stop = MultipleCriteria([stop, NoImprovement(no_improvement)])
-    start_solution = None
-    if initial is not None:
-        start_solution = _initial(pyvrp, data, initial, client_target, shipments)
-    with warnings.catch_warnings():  # a penalty at its bound: the result says if it is feasible
-        warnings.simplefilter("ignore")
-        result = pyvrp.solve(data, stop, seed=seed, collect_stats=False, display=False,
-                             initial_solution=start_solution)
-    best = result.best
-    if not best.is_feasible():
-        return None
-    routes: list[list[int]] = [[] for _ in range(n_r)]
-    for route in best.routes():
-        r = int(route.vehicle_type())
-        for activity in route.schedule():
-            if activity.is_client():
-                routes[r].append(client_target[int(activity.idx)])
-            elif activity.is_pickup():
-                routes[r].append(shipments[int(activity.idx)].pickup)
-            elif activity.is_delivery():
-                routes[r].append(shipments[int(activity.idx)].delivery)
-    return routes
+    return _Model(data, client_target, shipments, n_r)
 
 
 def _initial(pyvrp: Any, data: Any, routes: list[list[int]], client_target: list[int],

@@ -4,8 +4,12 @@ searches."""
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
+from concurrent.futures import Future
 from dataclasses import dataclass
+from typing import Any
 
+from planner import parallel
 from planner.fleet.greedy import _solve_greedy
 from planner.fleet.ortools_model import _solve_ortools
 from planner.fleet.problem import (
@@ -16,7 +20,7 @@ from planner.fleet.problem import (
     _route_distance,
     _route_duration,
 )
-from planner.fleet.pyvrp_model import _solve_pyvrp
+from planner.fleet.pyvrp_model import _Model, _model, _search, _solve_pyvrp
 
 __all__ = []
 
@@ -206,8 +210,7 @@ def _cut_to(prob: _Problem, routes: list[list[int]], cap: float) -> list[list[in
 def _solve_pyvrp_search(prob: _Problem, *, deadline: float, seed: int
                         ) -> list[list[int]] | None:
     """PyVRP until ``deadline`` (or convergence on a small problem)."""
-    seconds = deadline - time.perf_counter() - _TIME_MARGIN_S
-    return _solve_pyvrp(prob, seconds=seconds, seed=seed,
+    return _solve_pyvrp(prob, deadline=deadline, seed=seed,
                         no_improvement=_pyvrp_patience(prob.n_targets))
 
 
@@ -216,9 +219,66 @@ def _pyvrp_patience(n_targets: int) -> int | None:
     return None if n_targets > _PORTFOLIO_MAX_TARGETS else 2000 + 200 * n_targets
 
 
-def _helper_pyvrp(prob: _Problem, until: float, seed: int) -> list[list[int]] | None:
-    """PyVRP with another seed in a helper process, ending at wall-clock time ``until``."""
+# PyVRP in two processes (plan_fleet's workers) runs two rounds: each process searches
+# with its own seed for _PYVRP_FIRST_ROUND of the time, then both restart from the
+# better of the two plans with fresh seeds.  On 32 seeded 10x100 terrain instances
+# (not the benchmark's) the better of two independent 1.9 s searches was the best plan
+# found in 84 % of them (worst +0.28 %), the two rounds in 97 % (worst +0.16 %); three
+# rounds (40/30/30 %) did no better than two.
+_PYVRP_FIRST_ROUND = 0.6
+
+
+_PYVRP_GRACE_S = 0.03  # how long the caller waits for a helper's round past its end
+
+
+def _helper_pyvrp(prob: _Problem, until: float, seed: int,
+                  initial: list[list[int]] | None) -> list[list[int]] | None:
+    """PyVRP with another seed in a helper process until wall-clock time ``until``,
+    from ``initial`` routes when given."""
     seconds = until - time.time()
     if seconds < 2 * _TIME_MARGIN_S:
         return None
-    return _solve_pyvrp(prob, seconds=seconds, seed=seed)
+    return _solve_pyvrp(prob, deadline=time.perf_counter() + seconds, seed=seed,
+                        initial=initial)
+
+
+def _pyvrp_rounds(prob: _Problem, *, deadline: float, seed: int, helpers: int,
+                  before: Callable[[], None] = lambda: None
+                  ) -> tuple[list[list[list[int]]], list[list[list[int]]]]:
+    """PyVRP here and in a helper process until ``deadline``, in two rounds (see
+    ``_PYVRP_FIRST_ROUND``); returns the plans found in each round (repaired).
+
+    In the first round the two searches have seeds ``seed`` and ``seed + 1``; both
+    searches of the second (``seed + 2`` and ``seed + 3``) start from the better plan
+    of the first.  ``before`` runs here once the helper's first round is under way
+    (the caller's own work).  A helper that is late or fails costs its plan only.
+    """
+    now = time.perf_counter()
+    middle = now + _PYVRP_FIRST_ROUND * (deadline - now)
+    helper = parallel.submit(_helper_pyvrp, prob, _wall(middle), seed + 1, None,
+                             helpers=helpers)
+    before()
+    model = _model(prob)
+    if model is None:  # not expressible (the helper finds that out too)
+        return [], []
+    first = _round(prob, model, helper, until=middle, seed=seed, start=None)
+    start = min(first, key=lambda routes: _plan_key(prob, routes, "total_distance")) \
+        if first else None
+    helper = parallel.submit(_helper_pyvrp, prob, _wall(deadline), seed + 3, start,
+                             helpers=helpers)
+    return first, _round(prob, model, helper, until=deadline, seed=seed + 2, start=start)
+
+
+def _round(prob: _Problem, model: _Model, helper: Future[Any] | None, *, until: float,
+           seed: int, start: list[list[int]] | None) -> list[list[list[int]]]:
+    """This process's search of a round, then the helper's plan if it arrives in time."""
+    plans = [_search(model, deadline=until, seed=seed, initial=start)]
+    if helper is not None:
+        plans.append(parallel.result(helper, until + _PYVRP_GRACE_S - time.perf_counter()))
+    return [_repair(prob, routes) for routes in plans if routes is not None]
+
+
+def _wall(at: float) -> float:
+    """``time.perf_counter()`` value ``at`` as wall-clock time (helpers have their own
+    counters)."""
+    return time.time() + (at - time.perf_counter())

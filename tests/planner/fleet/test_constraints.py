@@ -165,6 +165,21 @@ def test_larger_problems_keep_every_rule(feature: str) -> None:
         check_fleet_plan(solve(case, method="ortools", time_limit_s=1.0), case)
 
 
+@pytest.mark.parametrize("feature", ["plain", "time_windows", "capacity", "shipments",
+                                     "profiles"])
+def test_two_processes_keep_every_rule(feature: str) -> None:
+    # more than 12 targets: PyVRP runs in two rounds beside a helper process
+    case = make_case(2, "time_windows" if feature == "plain" else feature, n_targets=(30, 31))
+    if feature == "plain":
+        case = Case(case.rt, case.tt, case.te, case.robots,
+                    [Target(t.id) for t in case.targets])
+    both = check_fleet_plan(solve(case, time_limit_s=1.0, workers=2), case)
+    greedy = check_fleet_plan(solve(case, method="greedy"), case)
+    assert both[0] >= greedy[0]
+    if both[0] == greedy[0]:
+        assert both[1] <= greedy[1] * (1 + 1e-9)
+
+
 # ------------------------------------------------------------- hand-computed
 
 # A line: robot at 0, targets a at 2 and b at 6 (distances |x - x'|, speed 1).
