@@ -15,7 +15,6 @@ from planner.fleet.greedy import _solve_greedy
 from planner.fleet.oracle import _check_brute_force_size, _solve_brute_force
 from planner.fleet.ortools_model import _enum
 from planner.fleet.problem import (
-    _TIME_MARGIN_S,
     OBJECTIVES,
     FleetPlan,
     Robot,
@@ -33,6 +32,7 @@ from planner.fleet.search import (
     _HELPER_SEARCH,
     _PORTFOLIO,
     _PORTFOLIO_MAX_TARGETS,
+    _PYVRP_MARGIN_S,
     _helper_search,
     _pyvrp_rounds,
     _Search,
@@ -174,11 +174,11 @@ def plan_fleet(
     PyVRP (Wouda, Lan and Kool, 2024) models total distance with every rule
     but fixed prefixes: one vehicle type per robot, a routing profile per
     (surface, speed, skill set), client groups for several windows, prize
-    collecting when not everything may fit.  Its search ends 20 ms before
+    collecting when not everything may fit.  Its search ends 40 ms before
     the time it is given (see ``time_limit_s``) is up, building the model
     included, which leaves the rest for reading the answer.  With
     ``workers`` > 1 (and more than 12 targets) it runs in two rounds beside a
-    helper process: each process searches with its own seed for 60 % of the
+    helper process: each process searches with its own seed for half of the
     time, then both start again from the better of the two plans with fresh
     seeds.  The best plan found, and never worse than the
     greedy routes, is kept.
@@ -330,7 +330,7 @@ def _plan_pyvrp(prob: _Problem, t0: float, time_limit_s: float, seed: int,
     kept only when it beats the greedy routes."""
     budget = min(time_limit_s, _search_budget(prob.n_targets) if prob.plain
                  else _constrained_budget(prob.n_targets))
-    deadline = t0 + budget - _TIME_MARGIN_S  # the rest reads, checks and assembles the plan
+    deadline = t0 + budget - _PYVRP_MARGIN_S
     greedy: list[list[int]] = []
 
     def solve_greedy() -> None:
