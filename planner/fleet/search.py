@@ -222,13 +222,13 @@ def _pyvrp_patience(n_targets: int) -> int | None:
 # PyVRP in two processes (plan_fleet's workers) runs two rounds: each process searches
 # with its own seed for _PYVRP_FIRST_ROUND of the time, then both restart from the
 # better of the two plans with fresh seeds.  Measured with PyVRP 0.14 on seeded
-# bench/planning.py-style instances that are not the benchmark's: on 32 plain 10x100
-# ones the better of two independent 1.9 s searches was the best plan found in 84 %
-# of them (worst +0.28 %), two rounds split at 50 % or 65 % in 97 % (worst +0.16 %,
-# +0.11 %); three rounds (40/30/30 %) did no better.  On 12 windowed ones (R, C, RC;
-# 4.9 s) two rounds beat two independent searches (mean +0.00 % against +0.14 %
-# behind the best found) and a split at 45 % did better than at 60 % or 75 % (mean
-# +0.05 %, +0.10 %, +0.14 %, mostly on RC; a small sample).
+# bench/planning.py-style instances that are not the benchmark's: on 16 plain 10x100
+# ones (32 runs of each variant) the better of two independent 1.9 s searches was the
+# best plan found in 84 % of the runs (worst +0.28 %), two rounds split at 50 % or 65 %
+# in 97 % (worst +0.16 %, +0.11 %); three rounds (40/30/30 %) did no better.  On 12
+# windowed ones (R, C, RC; 4.9 s) two rounds beat two independent searches (mean
+# +0.00 % against +0.14 % behind the best found) and a split at 45 % did better than
+# at 60 % or 75 % (mean +0.05 %, +0.10 %, +0.14 %, mostly on RC; a small sample).
 _PYVRP_FIRST_ROUND = 0.5
 
 
