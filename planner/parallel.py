@@ -10,6 +10,7 @@ SIGKILL.  A helper that crashes or is not ready in time costs its result only:
 
 from __future__ import annotations
 
+import importlib
 import multiprocessing
 import os
 import threading
@@ -19,7 +20,7 @@ from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
-__all__ = ["exit_with_parent", "result", "submit", "usable_cpus", "warm"]
+__all__ = ["exit_with_parent", "preload", "result", "submit", "usable_cpus", "warm"]
 
 _lock = threading.Lock()
 _pool: ProcessPoolExecutor | None = None
@@ -54,6 +55,13 @@ def warm(helpers: int) -> None:
     for future in futures:
         if future is not None:
             result(future, None)
+
+
+def preload(module: str, helpers: int) -> None:
+    """Start the pool's ``helpers`` processes with ``module`` imported, in the background
+    (returns at once): a first call then finds its helpers ready to search."""
+    for _ in range(helpers):
+        submit(importlib.import_module, module, helpers=helpers)
 
 
 def result(future: Future[Any], timeout_s: float | None) -> Any | None:

@@ -18,6 +18,7 @@ from fastapi.openapi.utils import get_openapi
 from fastapi.security import APIKeyHeader
 from fastapi_offline import FastAPIOffline
 
+from planner.parallel import usable_cpus
 from schemas.jobs import JobCreate
 from schemas.maps import MapCreate
 from service.cluster import connect
@@ -82,7 +83,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     pool = WorkerPool(settings.workers, settings.queue_size,
                       retry_after_s=settings.retry_after_s,
                       on_reject=metrics.rejected.inc, on_timeout=metrics.timeouts.inc,
-                      kernels=kernels)
+                      kernels=kernels,
+                      plan_helpers=min(settings.plan_workers, usable_cpus()) - 1)
     jobs = JobRegistry(store, solvers, pool, settings)
     metrics.bind(maps=store.count, cached_solvers=lambda: len(solvers),
                  cached_bytes=lambda: solvers.nbytes, in_flight=lambda: pool.in_flight)

@@ -71,13 +71,17 @@ class WorkerPool:
         Hooks for metrics.
     kernels : KernelGate, optional
         What :meth:`compute` waits for (default: ready at once).
+    plan_helpers : int
+        Helper processes a plan's search may use (``plan_workers - 1``): each solver
+        process starts them, with the fleet solver loaded, as it starts.
     """
 
     def __init__(self, workers: int, queue_size: int, *, retry_after_s: int = 2,
                  on_reject: Callable[[], None] | None = None,
                  on_timeout: Callable[[], None] | None = None,
-                 kernels: KernelGate | None = None) -> None:
+                 kernels: KernelGate | None = None, plan_helpers: int = 0) -> None:
         self.kernels = kernels or KernelGate(ready=True)
+        self.plan_helpers = max(int(plan_helpers), 0)
         self.workers = workers
         self.capacity = workers + queue_size
         self.retry_after_s = retry_after_s
@@ -181,7 +185,7 @@ class WorkerPool:
         with self._process_lock:
             if self._idle:
                 return 0.0
-        slot = _new_slot()
+        slot = _new_slot(self.plan_helpers)
         with self._process_lock:
             self._idle.append(slot)
         return time.monotonic() - began
@@ -224,7 +228,7 @@ class WorkerPool:
         with self._process_lock:
             slot = self._idle.pop() if self._idle else None
         if slot is None:
-            slot = _new_slot()
+            slot = _new_slot(self.plan_helpers)
         with self._process_lock:
             self._busy.add(slot)
         return slot
@@ -255,17 +259,22 @@ def _in_scope(token: CancelToken, fn: Callable[..., T], /, *args: Any, **kwargs:
         return fn(*args, **kwargs)
 
 
-def _new_slot() -> _Slot:
-    """Start a solver process, with the fleet solver loaded."""
+def _new_slot(helpers: int) -> _Slot:
+    """Start a solver process, with the fleet solver loaded (and ``helpers`` helpers)."""
     executor = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
                                    initializer=exit_with_parent, initargs=(os.getpid(),))
-    return _Slot(executor, executor.submit(_import_fleet).result())
+    return _Slot(executor, executor.submit(_import_fleet, helpers).result())
 
 
-def _import_fleet() -> int:
-    """Load the fleet solver in a fresh process (its first plan then starts at once)."""
+def _import_fleet(helpers: int) -> int:
+    """Load the fleet solver in a fresh process (its first plan then starts at once), and
+    start its ``helpers`` helper processes with it loaded too, in the background (the
+    helper search of the first plan would otherwise spend its time importing)."""
     import planner.fleet  # noqa: F401
+    from planner import parallel
 
+    if helpers > 0:
+        parallel.preload("planner.fleet", helpers)
     return os.getpid()
 
 

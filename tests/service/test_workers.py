@@ -127,3 +127,25 @@ def test_timed_out_matrix_stops_and_frees_its_worker(make_app, error) -> None:
         follow = c.post(f"/v1/maps/{mid}/route", json=route)
         assert follow.status_code == 200, follow.text
         assert c.app.state.pool.in_flight == 0  # type: ignore[attr-defined]
+
+
+def test_a_solver_process_starts_its_plan_helpers() -> None:
+    """A plan's helper search must not spend its first plan starting its process."""
+    from planner import parallel
+    from service.workers import _descendants
+
+    pool = WorkerPool(1, 1, plan_helpers=1)
+    try:
+        pool.warm_processes()
+        solver = pool._idle[0].pid
+        helpers: list[int] = []
+        for _ in range(1000):  # the solver process starts its helper in the background
+            helpers = _descendants(solver)
+            if helpers:
+                break
+            time.sleep(0.02)
+        assert len(helpers) >= 1
+        pool.in_process(parallel.warm, 1)  # a call there uses that helper, no new one
+        assert _descendants(solver) == helpers
+    finally:
+        pool.shutdown()
