@@ -23,15 +23,24 @@ Replica side, :class:`Cluster` submits the tasks and waits for them:
 
 Every cell is computed by :meth:`planner.geodesic.SurfaceSolver.matrix` itself, so the
 answer equals the embedded one, pair for pair.
+
+A plan's matrix (:meth:`planner.geodesic.SurfaceSolver.bounded_matrix`) sends its exact
+searches, each point's nearest others, as tasks of consecutive pairs
+(:meth:`Cluster.pair_distances`, its ``pair_search``), nearest first; the edge bounds
+and chains stay in the replica (cheap, and they need every point).  Those searches stop
+at a time of their own (``exact_until``): what finished by then is kept, the tasks left
+are cancelled and their pairs answered by the bounds.  A task names its robot profile,
+and the worker prepares that surface once, as a replica does.
 """
 
 from __future__ import annotations
 
+import functools
 import logging
 import threading
 import time
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -39,8 +48,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from planner.cancel import CancelToken
 from planner.errors import SolveTimeout
 from planner.geodesic import SurfaceSolver
+from planner.terrain import Profile
 from service.errors import ClusterUnavailable
 
 __all__ = [
@@ -49,7 +60,9 @@ __all__ = [
     "connect",
     "dask_setup",
     "matrix_block",
+    "pair_block",
     "split_matrix",
+    "worker_prepare",
     "worker_solver",
     "worker_stats",
 ]
@@ -59,6 +72,10 @@ log = logging.getLogger("surfplan.cluster")
 _TASKS_PER_THREAD = 4  # tasks per worker thread: enough to balance, few enough to be cheap
 _POLL_S = 0.2  # how often a waiting request looks at its deadline and the connection
 _RECONNECT_EVERY_S = 2.0  # a lost scheduler is tried again at most this often
+# a plan's exact pairs: tasks of at most this many pairs (each a few searches between
+# near points), so that little is lost when their time is up
+_PAIRS_PER_TASK = 32
+_PREPARED_KEPT = 10_000  # (worker, map, profile) surfaces remembered as prepared
 
 
 # -- the split ------------------------------------------------------------------------
@@ -165,10 +182,13 @@ def _assemble(split: _Split, parts: Sequence[NDArray[np.float64]]) -> NDArray[np
 _worker_lock = threading.Lock()
 _worker_caches: OrderedDict[str, Any] = OrderedDict()
 _WORKER_STORES = 4  # stores (data directories) a worker keeps solvers for
+_worker_pairs: dict[str, int] = {}  # data directory -> pairs answered by pair tasks
 
 
-def worker_solver(data_dir: str, map_id: str) -> SurfaceSolver:
-    """The prepared solver of ``map_id`` in the store at ``data_dir``, cached per process.
+def worker_solver(data_dir: str, map_id: str, profile: Profile | None = None
+                  ) -> SurfaceSolver:
+    """The prepared solver of ``map_id`` (its ``profile``'s surface, default the map as
+    stored) in the store at ``data_dir``, cached per process.
 
     The cache (``SURFPLAN_SOLVER_CACHE_SIZE`` solvers, as in a replica) checks the store
     on each call (a deleted map is not served) and loads a miss checksum verified; its
@@ -189,18 +209,21 @@ def worker_solver(data_dir: str, map_id: str) -> SurfaceSolver:
         _worker_caches.move_to_end(data_dir)
         while len(_worker_caches) > _WORKER_STORES:
             _worker_caches.popitem(last=False)
-    solver: SurfaceSolver = cache.get(map_id)
+    solver: SurfaceSolver = cache.get(map_id, profile)
     return solver
 
 
 def worker_stats() -> dict[str, dict[str, float]]:
-    """Per store in this worker process: solvers held and solvers prepared so far.
+    """Per store in this worker process: solvers held, solvers prepared so far and the
+    pairs answered by plans' pair tasks.
 
     ``client.run(service.cluster.worker_stats)`` asks every worker.
     """
     with _worker_lock:
         caches = dict(_worker_caches)
-    return {data_dir: {"solvers": float(len(cache)), "prepared": cache.prepared}
+        pairs = dict(_worker_pairs)
+    return {data_dir: {"solvers": float(len(cache)), "prepared": cache.prepared,
+                       "pairs": float(pairs.get(data_dir, 0))}
             for data_dir, cache in caches.items()}
 
 
@@ -213,12 +236,47 @@ def matrix_block(data_dir: str, map_id: str, sources: NDArray[np.float64],
     do not share a monotonic origin); it becomes this process's monotonic deadline.
     """
     solver = worker_solver(data_dir, map_id)
-    deadline = None
-    if deadline_wall is not None:
-        deadline = time.monotonic() + (deadline_wall - time.time())
-        if deadline <= time.monotonic():
-            raise SolveTimeout("the distance matrix did not finish within its time bound")
+    deadline = _local_deadline(deadline_wall)
     return solver.matrix(sources, destinations, method=method, deadline=deadline, effort=effort)
+
+
+def pair_block(data_dir: str, map_id: str, profile: Profile | None, a: NDArray[np.float64],
+               b: NDArray[np.float64], deadline_wall: float | None) -> NDArray[np.float64]:
+    """A task: the exact distance of each pair ``(a[k], b[k])`` of snapped points on
+    ``profile``'s surface of ``map_id`` (:meth:`SurfaceSolver.pair_distances`)."""
+    solver = worker_solver(data_dir, map_id, profile)
+    values = solver.pair_distances(a, b, deadline=_local_deadline(deadline_wall))
+    with _worker_lock:
+        _worker_pairs[data_dir] = _worker_pairs.get(data_dir, 0) + len(values)
+    return values
+
+
+_kernels_ready = threading.Event()
+
+
+def worker_prepare(data_dir: str, map_id: str, profiles: Sequence[Profile | None]) -> float:
+    """A task: load the path kernels (once per process) and prepare ``profiles``'
+    surfaces of ``map_id`` here, before a plan's timed searches; returns its seconds."""
+    began = time.perf_counter()
+    if not _kernels_ready.is_set():
+        from planner.warmup import warmup
+
+        warmup()
+        _kernels_ready.set()
+    for profile in profiles:
+        worker_solver(data_dir, map_id, profile)
+    return time.perf_counter() - began
+
+
+def _local_deadline(deadline_wall: float | None) -> float | None:
+    """A ``time.time()`` deadline as this process's ``time.monotonic()`` one (clocks of
+    other processes and hosts do not share a monotonic origin); raises past it."""
+    if deadline_wall is None:
+        return None
+    deadline = time.monotonic() + (deadline_wall - time.time())
+    if deadline <= time.monotonic():
+        raise SolveTimeout("the distance matrix did not finish within its time bound")
+    return deadline
 
 
 def dask_setup(worker: Any) -> None:
@@ -230,6 +288,7 @@ def dask_setup(worker: Any) -> None:
     from planner.warmup import warmup
 
     seconds = warmup()
+    _kernels_ready.set()
     log.info("path kernels ready on worker %s in %.1f s", getattr(worker, "address", "?"),
              seconds)
 
@@ -252,6 +311,12 @@ class Cluster:
         How long a connection attempt may take.
     client : distributed.Client, optional
         An open client (tests); otherwise one is opened by :meth:`connect`.
+
+    Attributes
+    ----------
+    cancelled_tasks : int
+        Tasks this replica cancelled so far (past a deadline, on a cancellation or an
+        error): the work a time limit cut short.
     """
 
     def __init__(self, address: str, data_dir: Path, *, min_cells: int,
@@ -263,6 +328,9 @@ class Cluster:
         self._client = client
         self._lock = threading.Lock()
         self._failed_at = -_RECONNECT_EVERY_S  # when an attempt to connect last failed
+        self.cancelled_tasks = 0  # tasks cancelled so far (a deadline, a cancellation, an error)
+        # (worker, map, profile) surfaces the workers prepared for this replica
+        self._prepared: set[tuple[str, str, Profile | None]] = set()
 
     # -- connection ---------------------------------------------------------------------
 
@@ -384,6 +452,134 @@ class Cluster:
         finally:
             self._cancel(client, futures)
 
+    def prepare(self, map_id: str, profiles: Sequence[Profile | None], *,
+                timeout_s: float) -> None:
+        """Have every worker load its kernels and prepare ``profiles``' surfaces of
+        ``map_id`` before a plan's searches are timed (a replica prepares its own
+        solvers before a time limit starts, too).
+
+        Workers that did so for this replica before are not asked again (a warm
+        cluster costs one call to the scheduler); waits at most ``timeout_s`` (a
+        worker busy with a long task prepares when it is free, and the plan's pair
+        tasks wait behind it anyway).  A fresh worker process loads its kernels in
+        seconds (unless started with ``--preload service.cluster``), and a large map
+        takes as long to prepare there as in a replica.
+        """
+        deadline = time.monotonic() + timeout_s
+        client = self._running_client(deadline)
+        try:
+            workers = list(client.nthreads())
+        except (OSError, TimeoutError) as exc:
+            raise self._unavailable("the Dask scheduler did not answer", exc) from None
+        wanted = list(dict.fromkeys(profiles))
+        with self._lock:
+            cold = [w for w in workers
+                    if any((w, map_id, p) not in self._prepared for p in wanted)]
+        if not cold:
+            return
+        futures = {w: client.submit(worker_prepare, self.data_dir, map_id, wanted,
+                                    workers=[w], allow_other_workers=False, pure=False,
+                                    priority=1_000_000) for w in cold}
+        changed = _on_done(list(futures.values()))
+        while any(f.status == "pending" for f in futures.values()):
+            left = deadline - time.monotonic()
+            if left <= 0 or client.status != "running":
+                break  # the plan goes on: its pair tasks wait behind the preparation
+            changed.wait(min(left, _POLL_S))
+            changed.clear()
+        ready = [w for w, future in futures.items() if future.status == "finished"]
+        with self._lock:
+            if len(self._prepared) > _PREPARED_KEPT:  # workers come and go: start afresh
+                self._prepared.clear()
+            self._prepared.update((w, map_id, p) for w in ready for p in wanted)
+        log.info("%d of %d workers prepared map %s", len(ready), len(cold), map_id)
+
+    def pairs(self, map_id: str, profile: Profile | None = None
+              ) -> Callable[[NDArray[np.float64], NDArray[np.float64], CancelToken],
+                            NDArray[np.float64]]:
+        """The ``pair_search`` of a plan's bounded matrix on ``profile``'s surface of
+        ``map_id``: :meth:`pair_distances` on this cluster."""
+        return functools.partial(self.pair_distances, map_id, profile=profile)
+
+    def pair_distances(self, map_id: str, a: NDArray[np.float64], b: NDArray[np.float64],
+                       token: CancelToken, *, profile: Profile | None = None
+                       ) -> NDArray[np.float64]:
+        """Exact distance of each pair ``(a[k], b[k])`` of snapped points, as tasks.
+
+        The pairs go in tasks of consecutive pairs, the first ones first (Dask
+        priorities).  Once ``token`` is set (past its deadline, or cancelled) the
+        answers of the finished tasks are kept, the other tasks cancelled and their
+        pairs answered nan.
+
+        Returns
+        -------
+        (K,) float64, nan for the pairs not answered, np.inf where no path joins a pair
+        """
+        out = np.full(len(a), np.nan)
+        if len(a) == 0:
+            return out
+        deadline = token.deadline
+        threads = self.workers(deadline)
+        if threads == 0:
+            raise self._unavailable("the Dask cluster has no workers")
+        client = self._running_client(deadline)
+        wall = None if deadline is None else time.time() + (deadline - time.monotonic())
+        n_tasks = max(_TASKS_PER_THREAD * threads, -(-len(a) // _PAIRS_PER_TASK))
+        runs = np.array_split(np.arange(len(a)), min(n_tasks, len(a)))
+        futures: list[Any] = []
+        try:
+            for rank, run in enumerate(runs):
+                futures.append(client.submit(
+                    pair_block, self.data_dir, map_id, profile, a[run], b[run], wall,
+                    priority=len(runs) - rank, pure=False, retries=0))
+            for k, values in self._wait_partial(client, futures, token).items():
+                out[runs[k]] = values
+        finally:
+            self._cancel(client, futures)
+        return out
+
+    def _wait_partial(self, client: Any, futures: list[Any], token: CancelToken
+                      ) -> dict[int, NDArray[np.float64]]:
+        """The answers of the tasks that finish before ``token`` is set, by index."""
+        got: dict[int, NDArray[np.float64]] = {}
+        pending = dict(enumerate(futures))
+        changed = _on_done(futures)
+        while pending:
+            stop = token.cancelled
+            if not stop:
+                timeout = _POLL_S
+                if token.deadline is not None:
+                    timeout = max(0.0, min(timeout, token.deadline - time.monotonic()))
+                if client.status != "running":
+                    raise self._unavailable("lost the connection to the Dask scheduler")
+                changed.wait(timeout)  # a task ended, or poll again
+                changed.clear()
+            finished = []
+            for k, future in list(pending.items()):
+                status = future.status
+                if status == "finished":
+                    finished.append(k)
+                elif status == "error":
+                    del pending[k]
+                    if not isinstance(future.exception(), SolveTimeout):
+                        self._raise_task_error(future)
+                    # past its deadline on the worker's clock: its pairs stay unanswered
+                elif status in ("cancelled", "lost"):
+                    raise self._unavailable("the cluster dropped a matrix task "
+                                            f"({status}; the scheduler may be gone)")
+            if finished:
+                try:
+                    values = client.gather([pending[k] for k in finished], errors="raise")
+                except (OSError, TimeoutError) as exc:
+                    raise self._unavailable("could not fetch the matrix from the cluster",
+                                            exc) from None
+                for k, value in zip(finished, values, strict=True):
+                    got[k] = value
+                    del pending[k]
+            if stop:
+                break
+        return got
+
     def _wait(self, client: Any, futures: list[Any], deadline: float | None,
               cancel: threading.Event | None) -> list[NDArray[np.float64]]:
         pending = list(futures)
@@ -429,14 +625,24 @@ class Cluster:
                                     exc) from None
         raise exc
 
-    @staticmethod
-    def _cancel(client: Any, futures: list[Any]) -> None:
+    def _cancel(self, client: Any, futures: list[Any]) -> None:
         live = [f for f in futures if f is not None and f.status == "pending"]
         if live and client.status == "running":
             try:
                 client.cancel(live)
             except Exception as exc:  # the connection may be gone; the tasks stop at the deadline
                 log.warning("cancelling matrix tasks: %s", exc)
+                return
+            with self._lock:
+                self.cancelled_tasks += len(live)
+
+
+def _on_done(futures: Sequence[Any]) -> threading.Event:
+    """An event set whenever one of ``futures`` ends (finished, failed or cancelled)."""
+    changed = threading.Event()
+    for future in futures:
+        future.add_done_callback(lambda _: changed.set())
+    return changed
 
 
 def connect(address: str | None, data_dir: Path, *, min_cells: int,

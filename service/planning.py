@@ -64,6 +64,13 @@ _EXACT_SHARE = 0.3
 _LEG_RESERVE = 0.15
 _LEG_SLACK = 0.05
 _NEIGHBOURS = 8  # each point's nearest others searched exactly for the ranking
+# how long a plan waits for the cluster's workers to prepare its surfaces (beyond it
+# the plan goes on: its pair tasks queue behind the preparation and may answer nothing)
+_PREPARE_WAIT_S = 60.0
+# exact distance of each pair (a[k], b[k]) elsewhere, nan for those unanswered once the
+# token is set (SurfaceSolver.bounded_matrix's pair_search)
+_PairSearch = Callable[[NDArray[np.float64], NDArray[np.float64], cancel.CancelToken],
+                       NDArray[np.float64]]
 
 
 def check_plan_size(request: PlanRequest, settings: Settings) -> None:
@@ -140,12 +147,14 @@ def compute_plan(solvers: SolverCache, request: PlanRequest, *, started: float,
     surfaces = [solvers.get(request.map_id, profile_of(spec)) for spec in profiles]
     pool.warm_processes()
     limit_s = request.time_limit_ms / 1000.0
+    searches = _pair_searches(solvers, request, profiles, limit_s)
     deadline = started + (time.monotonic() - before) + limit_s
     progress.phase("matrix")
     t0 = time.perf_counter()
     stops = _stops(request)
     pts = _snap(surfaces, robot_profile, request, stops)
-    r2t, t2t, t2e, exact = _matrices(surfaces, robot_profile, request, pts, deadline)
+    r2t, t2t, t2e, exact = _matrices(surfaces, robot_profile, request, pts, deadline,
+                                     searches)
     matrix_ms = (time.perf_counter() - t0) * 1000.0
     remaining = deadline - time.monotonic() - _LEG_RESERVE * limit_s
     if remaining <= 0:
@@ -284,12 +293,31 @@ def _locate_robots(solver: SurfaceSolver, request: PlanRequest, which: str,
                           profile_closed=closed) from None
 
 
+def _pair_searches(solvers: SolverCache, request: PlanRequest,
+                   profiles: list[PlanProfile | None], limit_s: float
+                   ) -> list[_PairSearch | None]:
+    """Per surface, where its bounded matrix runs its exact searches: on the Dask cluster
+    when one is configured and the plan's matrix has its threshold of cells, else here
+    (None).  The cluster's workers prepare the plan's surfaces first (not counted in
+    the time limit, as the replica's own preparation is not; waiting at most the time
+    limit or ``_PREPARE_WAIT_S``, whichever is longer)."""
+    cluster = solvers.cluster
+    n = len(request.robots) + len(request.targets) + 2 * len(request.shipments) + sum(
+        r.end is not None or r.return_to_start for r in request.robots)
+    if cluster is None or request.method == "dijkstra" or not cluster.wants(n, n):
+        return [None] * len(profiles)
+    wanted = [profile_of(spec) for spec in profiles]
+    cluster.prepare(request.map_id, wanted, timeout_s=max(limit_s, _PREPARE_WAIT_S))
+    return [cluster.pairs(request.map_id, profile) for profile in wanted]
+
+
 def _matrices(surfaces: list[SurfaceSolver], robot_profile: list[int], request: PlanRequest,
-              pts: _Points, deadline: float
+              pts: _Points, deadline: float, searches: list[_PairSearch | None]
               ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None,
                          list[_Exact]]:
     """Every distance the solver ranks on: per profile, upper bounds between its robots'
-    starts, the stops and its robots' ends (exact where ``exact`` says).
+    starts, the stops and its robots' ends (exact where ``exact`` says).  ``searches``:
+    per profile, where its exact searches run (None: this process).
 
     Returns ``robot_to_target (R, S)``, ``target_to_target (P, S, S)`` (``inf`` into
     and out of a stop the profile closes), ``target_to_end (S, R)`` or None, and per
@@ -322,7 +350,8 @@ def _matrices(surfaces: list[SurfaceSolver], robot_profile: list[int], request: 
             else:
                 start = time.monotonic()
                 bounded = solver.bounded_matrix(points, neighbours=_NEIGHBOURS,
-                                                deadline=deadline, exact_until=start + share)
+                                                deadline=deadline, exact_until=start + share,
+                                                pair_search=searches[p])
                 full, known = bounded.upper, bounded.exact
         except SolveTimeout:
             raise Timeout(f"the distance matrix did not finish within the "

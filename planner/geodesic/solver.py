@@ -473,7 +473,9 @@ class SurfaceSolver:
         return full[rows[:, None], cols[None, :]]
 
     def bounded_matrix(self, points: ArrayLike, *, neighbours: int = 8,
-                       exact_until: float | None = None, deadline: float | None = None
+                       exact_until: float | None = None, deadline: float | None = None,
+                       pair_search: Callable[[NDArray[np.float64], NDArray[np.float64],
+                                              CancelToken], NDArray[np.float64]] | None = None
                        ) -> BoundedMatrix:
         """Certified upper bounds of every pairwise surface distance, exact where it pays.
 
@@ -491,6 +493,12 @@ class SurfaceSolver:
             ``time.monotonic()`` values: the exact searches stop at the first (what
             they finished is kept), the whole call raises :class:`SolveTimeout` past
             the second.
+        pair_search : callable, optional
+            Where the exact searches run (default: this solver's threads):
+            ``pair_search(a, b, token)`` answers the exact surface distance of each
+            pair of snapped points ``(a[k], b[k])`` as this solver would, nan for the
+            pairs it has not answered once ``token`` is set (at ``exact_until`` or on
+            cancellation).  The service passes one that runs them on a cluster.
 
         Returns
         -------
@@ -523,8 +531,12 @@ class SurfaceSolver:
                 # the exact searches run on their threads (the kernels release the GIL)
                 # while this thread runs the edge searches (csgraph holds it)
                 with ThreadPoolExecutor(max_workers=1) as side:
-                    found = side.submit(matrix.exact_pairs, self, pts, ends, pairs, limit,
-                                        partial=True)
+                    if pair_search is None:
+                        found = side.submit(matrix.exact_pairs, self, pts, ends, pairs, limit,
+                                            partial=True)
+                    else:
+                        found = side.submit(pair_search, pts.xyz[pairs[:, 0]],
+                                            pts.xyz[pairs[:, 1]], limit)
                     upper = np.minimum(upper, matrix.edge_bounds(self, pts, chord, neighbours,
                                                                 limit))
                     values = found.result()

@@ -19,8 +19,10 @@ from local_cluster import kill_worker, local_cluster, worker_pids
 from numpy.testing import assert_allclose, assert_array_equal
 from server_process import free_port
 
+from planner.cancel import CancelToken
 from planner.errors import SolveTimeout
 from planner.geodesic import SurfaceSolver
+from planner.terrain import Profile
 from service.app import create_app
 from service.cluster import Cluster, split_matrix, worker_stats
 from service.errors import ClusterUnavailable
@@ -169,27 +171,143 @@ def test_a_map_is_prepared_once_per_worker_not_per_task(
     assert all(s["prepared"] == 1 and s["solvers"] == 1 for s in stats), stats
 
 
-def test_a_plan_on_a_clustered_replica_answers_exact_legs(
-        apps: tuple[TestClient, TestClient], tmp_path: Path) -> None:
-    """A plan ranks on the bounded matrix in the replica (each point's few nearest pairs
-    searched exactly, edge bounds beyond) and answers exact legs, cluster or not."""
+def pairs_answered(client: Any, store: str) -> float:
+    """Pairs the workers answered in plans' pair tasks on the store at ``store``."""
+    return sum(s[store]["pairs"] for s in client.run(worker_stats).values() if store in s)
+
+
+def test_a_plan_on_a_clustered_replica_searches_its_pairs_there(
+        apps: tuple[TestClient, TestClient], dask: tuple[Any, Any], tmp_path: Path) -> None:
+    """The plan's exact pairs (each point's nearest others) go to the workers, a robot
+    profile's on that profile's surface; every leg answered, clustered or embedded,
+    is the exact distance on its robot's surface."""
     embedded, clustered = apps
+    _, client = dask
     mid = upload(embedded)
+    store = str((tmp_path / "data").resolve())
+    before = pairs_answered(client, store)
     targets = [{"id": f"t{k}", "location": p} for k, p in enumerate(points(9, 30, seed=2))]
-    robots = [{"id": "r1", "start": [1, 1]}, {"id": "r2", "start": [27, 26], "end": [27, 1]}]
+    robots = [{"id": "r1", "start": [1, 1]},
+              {"id": "r2", "start": [27, 26], "end": [27, 1], "profile": "wide"}]
     body = {"map_id": mid, "robots": robots, "targets": targets, "time_limit_ms": 3000,
-            "geometry": False}
-    answer = clustered.post("/v1/plan", json=body)
-    assert answer.status_code == 200, answer.text
-    solver = SurfaceSolver(_terrain(tmp_path / "data", mid))
+            "geometry": False, "profiles": [{"id": "wide", "clearance": 0.3}]}
+    answers = [app.post("/v1/plan", json=body) for app in (clustered, embedded)]
+    assert all(a.status_code == 200 for a in answers), [a.text for a in answers]
+    assert pairs_answered(client, store) > before
+    cache = SolverCache(MapStore(tmp_path / "data"), 2, Metrics())
+    surface = {"r1": cache.get(mid), "r2": cache.get(mid, Profile(clearance=0.3))}
     where = {t["id"]: t["location"] for t in targets}
     where.update({"r1": [1, 1], "r2": [27, 26], "r2:end": [27, 1]})
-    legs = [leg for route in answer.json()["routes"] for leg in route["legs"]]
-    assert legs, answer.json()
-    a = solver.locate([where[leg["from"]] for leg in legs])
-    b = solver.locate([where[leg["to"]] for leg in legs])
-    assert_allclose([leg["distance"] for leg in legs], solver.pair_distances(a, b),
-                    rtol=1e-9)
+    for answer in answers:
+        routes = answer.json()["routes"]
+        assert any(route["legs"] for route in routes), answer.json()
+        for route in routes:
+            legs, solver = route["legs"], surface[route["robot"]]
+            if not legs:
+                continue
+            a = solver.locate([where[leg["from"]] for leg in legs])
+            b = solver.locate([where[leg["to"]] for leg in legs])
+            assert_allclose([leg["distance"] for leg in legs], solver.pair_distances(a, b),
+                            rtol=1e-9)
+
+
+def test_a_bounded_matrix_on_the_cluster_equals_the_embedded_one(
+        dask: tuple[Any, Any], stored: tuple[Path, str, SurfaceSolver]) -> None:
+    cluster, _ = dask
+    data, mid, solver = stored
+    pts = solver.locate(points(40, 45, seed=11))
+    remote = Cluster(cluster.scheduler_address, data, min_cells=1)
+    remote.connect()
+    try:
+        far = solver.bounded_matrix(pts, pair_search=remote.pairs(mid))
+    finally:
+        remote.close()
+    here = solver.bounded_matrix(pts)
+    assert_array_equal(far.exact, here.exact)
+    assert far.exact.sum() > len(pts)  # the neighbours were searched, not only the diagonal
+    assert_array_equal(far.upper, here.upper)
+
+
+def test_cancelled_pairs_cancel_their_tasks(dask: tuple[Any, Any],
+                                            stored: tuple[Path, str, SurfaceSolver]) -> None:
+    """Pairs cancelled while their tasks run answer nan for what was not done (and the
+    exact distance for the rest); the tasks left are cancelled on the cluster."""
+    cluster, client = dask
+    data, mid, solver = stored
+    pts = solver.locate(points(120, 45, seed=12))
+    a, b = pts[:60].repeat(30, axis=0), np.tile(pts[60:90], (60, 1))  # 1,800 long pairs
+    remote = Cluster(cluster.scheduler_address, data, min_cells=1)
+    remote.connect()
+    token = CancelToken()
+    store = str(data.resolve())
+    before = pairs_answered(client, store)
+    result: dict[str, Any] = {}
+    run = threading.Thread(target=lambda: result.update(d=remote.pair_distances(mid, a, b, token)))
+    run.start()
+    while pairs_answered(client, store) == before and run.is_alive():
+        time.sleep(0.02)  # until a first task is done
+    token.cancel()
+    run.join(timeout=60)
+    remote.close()
+    got = result["d"]
+    done = ~np.isnan(got)
+    assert not done.all()
+    assert remote.cancelled_tasks > 0
+    assert_allclose(got[done], solver.pair_distances(a[done], b[done]), rtol=1e-12)
+    _settles(client)
+
+
+def test_a_plan_whose_exact_time_runs_out_cancels_its_cluster_tasks(
+        dask: tuple[Any, Any], tmp_path: Path) -> None:
+    """With every worker busy, a plan's pair tasks wait past their share of the time
+    limit: the plan answers on the bounds (its legs exact all the same) and cancels
+    them."""
+    cluster, client = dask
+    data = tmp_path / "data"
+    app = create_app(Settings(data_dir=data, workers=2, dask_min_cells=1,
+                              dask_scheduler=cluster.scheduler_address))
+    with TestClient(app) as c:
+        mid = upload(c, {"name": "wide", "heightmap": {"z": hills(60), "spacing": 1.0}})
+        remote = app.state.solvers.cluster
+        targets = [{"id": f"t{k}", "location": p} for k, p in enumerate(points(30, 60, seed=13))]
+        body = {"map_id": mid, "robots": [{"id": "r1", "start": [1, 1]},
+                                         {"id": "r2", "start": [58, 58]}],
+                "targets": targets, "time_limit_ms": 1500, "geometry": False}
+        first = c.post("/v1/plan", json=body)  # the workers prepare the map
+        assert first.status_code == 200, first.text
+        store = str(data.resolve())
+        answered = pairs_answered(client, store)
+        assert answered > 0
+        cancelled = remote.cancelled_tasks
+        # each worker's only thread sleeps well past the plan's exact share (0.45 s)
+        busy = [client.submit(time.sleep, 5, workers=[w], pure=False)
+                for w in client.nthreads()]
+        while sum(len(keys) for keys in client.processing().values()) < len(busy):
+            time.sleep(0.02)
+        answer = c.post("/v1/plan", json=body)
+        client.cancel(busy)
+        assert answer.status_code == 200, answer.text
+        assert remote.cancelled_tasks > cancelled
+        assert pairs_answered(client, store) == answered
+        routes = answer.json()["routes"]
+        legs = [leg for route in routes for leg in route["legs"]]
+        assert len(legs) == sum(len(route["targets"]) for route in routes) == len(targets)
+        solver = SolverCache(MapStore(data), 1, Metrics()).get(mid)
+        where = {t["id"]: t["location"] for t in targets} | {"r1": [1, 1], "r2": [58, 58]}
+        a = solver.locate([where[leg["from"]] for leg in legs])
+        b = solver.locate([where[leg["to"]] for leg in legs])
+        assert_allclose([leg["distance"] for leg in legs], solver.pair_distances(a, b),
+                        rtol=1e-9)
+    _settles(client)
+
+
+def _settles(client: Any) -> None:
+    """Nothing stays queued or running on the cluster (cancelled tasks leave soon)."""
+    for _ in range(200):
+        if not any(client.processing().values()):
+            break
+        time.sleep(0.05)
+    assert not any(client.processing().values())
 
 
 def _terrain(data_dir: Path, map_id: str) -> Any:
