@@ -2,7 +2,11 @@
 
 Run ``python bench/cluster.py`` from the repository root (options: ``--points 60
 --effort exact|fast --map dem|grid --workers 2 --seed 0 --out bench/results/cluster.txt``).
-Progress goes to stderr; the report to stdout and to ``--out``.
+Progress goes to stderr; the report to stdout and to ``--out``.  ``--plan`` (with
+``--robots 10 --targets 100 --time-limit-ms 10000``) measures a fleet plan instead:
+the same request through an embedded app and a clustered one on one store (the
+clustered plan's exact pairs on the workers), its wall time, phases, total distance
+and its legs against the exact distances; it writes ``bench/results/cluster-plan.txt``.
 
 On one map (``dem``: the real DEM that matplotlib ships, ``jacksboro_fault_dem.npz``,
 344 x 403 integer heights, spacing 74.4 x 92.6 m; ``grid``: a 129 x 129 hills grid for
@@ -122,6 +126,79 @@ def _warm_workers(client: Any, data_dir: str, map_id: str, pts: NDArray[np.float
     client.gather(futures)
 
 
+def plan_rows(args: argparse.Namespace) -> list[str]:
+    """``--plan``: one plan of ``--robots`` x ``--targets`` on the map, through an
+    embedded app and a clustered one (its exact pairs on the workers), on one store."""
+    from fastapi.testclient import TestClient
+    from local_cluster import local_cluster
+
+    from service.app import create_app
+    from service.cluster import worker_stats
+    from service.metrics import Metrics
+    from service.settings import Settings
+    from service.solvers import SolverCache
+    from service.store import MapStore
+
+    lines: list[str] = []
+
+    def say(text: str = "") -> None:
+        print(text, flush=True)
+        lines.append(text)
+
+    z, spacing = dem_heights() if args.map == "dem" else grid_heights()
+    with tempfile.TemporaryDirectory() as tmp, local_cluster(args.workers) as (cluster, client):
+        data = Path(tmp) / "data"
+        map_id = store_map(data, z, spacing)
+        solver = SolverCache(MapStore(data), 1, Metrics()).get(map_id)
+        pts = random_points(solver, args.robots + args.targets, z.shape, spacing, args.seed)
+        where = {f"r{i}": pts[i].tolist() for i in range(args.robots)}
+        where |= {f"t{k}": p.tolist() for k, p in enumerate(pts[args.robots:])}
+        body = {"map_id": map_id, "time_limit_ms": args.time_limit_ms, "geometry": False,
+                "robots": [{"id": f"r{i}", "start": pts[i, :2].tolist()}
+                           for i in range(args.robots)],
+                "targets": [{"id": f"t{k}", "location": p[:2].tolist()}
+                            for k, p in enumerate(pts[args.robots:])]}
+        warm = {**body, "targets": body["targets"][:12]}  # both prepare the map first
+        stamp = time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())
+        say(f"surfplan cluster plan benchmark ({stamp})")
+        say(f"host: {platform.machine()}, {os.cpu_count()} cpus; load average at start "
+            f"{' '.join(f'{v:.1f}' for v in os.getloadavg())} (a shared machine)")
+        say(f"map: {args.map} {z.shape[0]}x{z.shape[1]} ({z.size} vertices); {args.robots} "
+            f"robots x {args.targets} targets (seed {args.seed}), time_limit_ms "
+            f"{args.time_limit_ms}, objective total_distance, geometry false")
+        say("mode       status  wall s   matrix ms   solve ms   legs ms   total distance   "
+            "makespan   worst leg vs exact   pairs on workers")
+        store = str(data.resolve())
+        for mode in ("embedded", "cluster"):
+            extra = {} if mode == "embedded" else {"dask_scheduler": cluster.scheduler_address,
+                                                   "dask_min_cells": 1}
+            app = create_app(Settings(data_dir=data, workers=2, **extra))
+            with TestClient(app) as c:
+                assert c.post("/v1/plan", json=warm).status_code == 200
+                before = sum(s.get(store, {}).get("pairs", 0.0)
+                             for s in client.run(worker_stats).values())
+                t0 = time.perf_counter()
+                r = c.post("/v1/plan", json=body)
+                wall = time.perf_counter() - t0
+            pairs = sum(s.get(store, {}).get("pairs", 0.0)
+                        for s in client.run(worker_stats).values()) - before
+            answer = r.json()
+            legs = [leg for route in answer.get("routes", []) for leg in route["legs"]]
+            worst = 0.0
+            if legs:
+                exact = solver.pair_distances(np.array([where[leg["from"]] for leg in legs]),
+                                              np.array([where[leg["to"]] for leg in legs]))
+                got = np.array([leg["distance"] for leg in legs])
+                worst = float(np.max(np.abs(got - exact) / np.maximum(exact, 1e-300)))
+            summary = answer.get("summary", {})
+            t = summary.get("timings_ms", {})
+            say(f"{mode:9s}  {r.status_code:6d}  {wall:6.2f}   {t.get('matrix', 0):9.0f}   "
+                f"{t.get('solve', 0):8.0f}   {t.get('geometry', 0):7.0f}   "
+                f"{summary.get('total_distance', float('nan')):14.1f}   "
+                f"{summary.get('makespan', float('nan')):8.1f}   {worst:18.1e}   {pairs:16.0f}")
+    return lines
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--points", type=int, default=60)
@@ -129,8 +206,24 @@ def main() -> None:
     parser.add_argument("--map", choices=("dem", "grid"), default="dem")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "cluster.txt")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="default bench/results/cluster.txt (cluster-plan.txt with --plan)")
+    parser.add_argument("--plan", action="store_true",
+                        help="a plan embedded and on the cluster instead of the matrix")
+    parser.add_argument("--robots", type=int, default=10)
+    parser.add_argument("--targets", type=int, default=100)
+    parser.add_argument("--time-limit-ms", type=int, default=10_000)
     args = parser.parse_args()
+    results = ROOT / "bench" / "results"
+    if args.plan:
+        out = args.out or results / "cluster-plan.txt"
+        plan_lines = plan_rows(args)
+        command = " ".join(["python", "bench/cluster.py", *sys.argv[1:]])
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(f"$ {command}\n" + "\n".join(plan_lines) + "\n")
+        log(f"wrote {out}")
+        return
+    args.out = args.out or results / "cluster.txt"
 
     from distributed import get_task_stream
     from local_cluster import local_cluster
