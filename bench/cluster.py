@@ -302,7 +302,11 @@ def main() -> None:
         f"(target at most +10 %)")
     say(f"          {cpu_cluster:8.2f} s CPU in the worker processes "
         f"({100 * (cpu_cluster / cpu_embedded - 1):+.1f} % vs embedded CPU)")
-    say(f"answers identical bit for bit: {same}")
+    finite = np.isfinite(embedded) & (embedded > 0)
+    worst = float(np.max(np.abs(clustered - embedded)[finite] / embedded[finite],
+                         initial=0.0))
+    say(f"answers identical bit for bit: {same}; largest relative difference {worst:.1e} "
+        "(a block may answer a source by pairs where the whole matrix used one propagation)")
     say(f"map preparation and a 2-point task on each worker (in parallel): {prep_workers:.2f} s")
     say("")
     say("tasks (compute time on the worker, s), dearest estimate first:")

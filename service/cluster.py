@@ -203,6 +203,7 @@ def worker_solver(data_dir: str, map_id: str, profile: Profile | None = None
     with _worker_lock:
         cache = _worker_caches.get(data_dir)
         if cache is None:
+            _keep_freed_memory()
             size = Settings(data_dir=Path(data_dir)).solver_cache_size
             cache = SolverCache(MapStore(Path(data_dir)), size, Metrics(), threads=1)
             _worker_caches[data_dir] = cache
@@ -211,6 +212,28 @@ def worker_solver(data_dir: str, map_id: str, profile: Profile | None = None
             _worker_caches.popitem(last=False)
     solver: SurfaceSolver = cache.get(map_id, profile)
     return solver
+
+
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters
+_MMAP_FROM = 32 * 2**20  # glibc's own largest dynamic mmap threshold (64-bit)
+
+
+def _keep_freed_memory() -> None:
+    """Undo, in this worker process, the ``MALLOC_TRIM_THRESHOLD_=65536`` a Dask nanny
+    sets: with it glibc maps every array above 128 KiB afresh and returns it on free,
+    and the exact searches, which allocate per-vertex arrays on each call, spent 1.6x
+    the CPU on the page faults (519 pair searches on the real DEM: 4.4 s of CPU against
+    2.7 s).  Freed memory is kept for reuse up to 64 MiB, as glibc does by default once
+    its thresholds have adapted.  No-op off glibc."""
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        libc.mallopt(_M_MMAP_THRESHOLD, _MMAP_FROM)
+        libc.mallopt(_M_TRIM_THRESHOLD, 2 * _MMAP_FROM)
+    except (OSError, AttributeError):
+        log.debug("mallopt is not available; the allocator keeps its settings")
 
 
 def worker_stats() -> dict[str, dict[str, float]]:
