@@ -252,13 +252,15 @@ def worker_stats() -> dict[str, dict[str, float]]:
 
 def matrix_block(data_dir: str, map_id: str, sources: NDArray[np.float64],
                  destinations: NDArray[np.float64], method: str, effort: str,
-                 deadline_wall: float | None) -> NDArray[np.float64]:
-    """A task: ``(len(sources), len(destinations))`` distances on ``map_id``.
+                 deadline_wall: float | None, profile: Profile | None = None
+                 ) -> NDArray[np.float64]:
+    """A task: ``(len(sources), len(destinations))`` distances on ``profile``'s surface
+    of ``map_id`` (default: the map as stored).
 
     ``deadline_wall`` is a ``time.time()`` value (clocks of other processes and hosts
     do not share a monotonic origin); it becomes this process's monotonic deadline.
     """
-    solver = worker_solver(data_dir, map_id)
+    solver = worker_solver(data_dir, map_id, profile)
     deadline = _local_deadline(deadline_wall)
     return solver.matrix(sources, destinations, method=method, deadline=deadline, effort=effort)
 
@@ -436,15 +438,17 @@ class Cluster:
     def matrix(self, map_id: str, sources: NDArray[np.float64],
                destinations: NDArray[np.float64] | None = None, *, method: str = "extended",
                deadline: float | None = None, effort: str = "exact",
-               cancel: threading.Event | None = None) -> NDArray[np.float64]:
-        """``(S, D)`` distances of snapped points on stored map ``map_id``, on the cluster.
+               cancel: threading.Event | None = None, profile: Profile | None = None
+               ) -> NDArray[np.float64]:
+        """``(S, D)`` distances of snapped points on stored map ``map_id`` (``profile``'s
+        surface of it when given), on the cluster.
 
         ``deadline`` is a ``time.monotonic()`` value: past it the futures are cancelled
         and :class:`SolveTimeout` raised; so they are when ``cancel`` is set.
         """
         split = self.plan(sources, destinations, method=method, deadline=deadline)
         parts = self.run_blocks(map_id, split, method=method, effort=effort, deadline=deadline,
-                                cancel=cancel)
+                                cancel=cancel, profile=profile)
         return _assemble(split, parts)
 
     def plan(self, sources: NDArray[np.float64], destinations: NDArray[np.float64] | None,
@@ -457,8 +461,8 @@ class Cluster:
                             n_tasks=_TASKS_PER_THREAD * threads)
 
     def run_blocks(self, map_id: str, split: _Split, *, method: str, effort: str,
-                   deadline: float | None, cancel: threading.Event | None = None
-                   ) -> list[NDArray[np.float64]]:
+                   deadline: float | None, cancel: threading.Event | None = None,
+                   profile: Profile | None = None) -> list[NDArray[np.float64]]:
         """Submit one task per block, dearest first, and gather their answers in order."""
         client = self._running_client(deadline)
         wall = None if deadline is None else time.time() + (deadline - time.monotonic())
@@ -469,7 +473,7 @@ class Cluster:
                 block = split.blocks[k]
                 futures[k] = client.submit(
                     matrix_block, self.data_dir, map_id, split.row_points[block.rows],
-                    split.col_points[block.cols], method, effort, wall,
+                    split.col_points[block.cols], method, effort, wall, profile,
                     priority=len(order) - rank, pure=False, retries=0)
             return self._wait(client, futures, deadline, cancel)
         finally:

@@ -218,17 +218,18 @@ class SolverCache:
                profile: Profile | None = None) -> NDArray[np.float64]:
         """``(S, D)`` distances between snapped points of ``map_id`` (``solver`` is its own).
 
-        Computed by ``solver`` here, or as tasks on the cluster when one is configured
-        and the matrix has at least its threshold of cells (on the map's own surface:
-        a ``profile``'s matrix stays here); the answers are the same.
+        Computed by ``solver`` (``profile``'s surface of the map) here, or as tasks on
+        the cluster when one is configured and the matrix has at least its threshold of
+        cells (the workers prepare the same surface); the answers are the same.
         ``deadline`` is a ``time.monotonic()`` value.
         """
         n_dst = len(sources) if destinations is None else len(destinations)
-        own = profile is None or profile.unrestricted  # the workers know maps, not profiles
-        if own and self.cluster is not None and self.cluster.wants(len(sources), n_dst):
+        if self.cluster is not None and self.cluster.wants(len(sources), n_dst):
             self._metrics.cluster_matrices.inc()
             return self.cluster.matrix(map_id, sources, destinations, method=method,
-                                       deadline=deadline, effort=effort)
+                                       deadline=deadline, effort=effort,
+                                       profile=None if profile is None or profile.unrestricted
+                                       else profile)
         return solver.matrix(sources, destinations, method=method, deadline=deadline,
                              effort=effort, progress=progress)
 
@@ -248,7 +249,8 @@ class SolverCache:
         started = time.perf_counter()
         surface = profile_surface(base.terrain, max_slope_deg=profile.max_slope_deg,
                                   clearance=profile.clearance)
-        solver = base if surface is base.terrain else SurfaceSolver(surface)
+        solver = base if surface is base.terrain else SurfaceSolver(surface,
+                                                                    threads=self._threads)
         self._metrics.solver_build.observe(time.perf_counter() - started)
         return solver
 

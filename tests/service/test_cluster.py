@@ -157,6 +157,23 @@ def test_matrix_equals_the_embedded_answer(apps: tuple[TestClient, TestClient], 
     assert cluster_matrices(clustered) == before + 2
 
 
+def test_a_profile_matrix_goes_to_the_cluster_and_equals_the_embedded_one(
+        apps: tuple[TestClient, TestClient]) -> None:
+    embedded, clustered = apps
+    mid = upload(clustered)
+    before = cluster_matrices(clustered)
+    body = {"sources": points(12, 30, seed=4), "profile": {"clearance": 0.5}}
+    a = embedded.post(f"/v1/maps/{mid}/matrix", json=body)
+    b = clustered.post(f"/v1/maps/{mid}/matrix", json=body)
+    assert a.status_code == 200 and b.status_code == 200, (a.text, b.text)
+    assert cluster_matrices(clustered) == before + 1
+    plain = embedded.post(f"/v1/maps/{mid}/matrix", json={"sources": body["sources"]}).json()
+    got, want = (np.array(r.json()["distances"], dtype=float) for r in (b, a))
+    assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+    # the profile's surface, not the map's: the grown rock makes some pairs longer
+    assert (want > np.array(plain["distances"], dtype=float) + 1e-9).any()
+
+
 def test_a_map_is_prepared_once_per_worker_not_per_task(
         apps: tuple[TestClient, TestClient], dask: tuple[Any, Any], tmp_path: Path) -> None:
     _, clustered = apps
