@@ -103,6 +103,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         yield
         jobs.shutdown()
         pool.shutdown()
+        solvers.close()
         if cluster is not None:
             cluster.close()
 

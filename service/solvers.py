@@ -80,6 +80,7 @@ class SolverCache:
         self._solvers: OrderedDict[_Key, SurfaceSolver] = OrderedDict()
         self._lock = threading.Lock()
         self._building: dict[_Key, threading.Lock] = {}
+        self._keepers: list[threading.Thread] = []  # prepared files being written
 
     def __len__(self) -> int:
         with self._lock:
@@ -163,6 +164,15 @@ class SolverCache:
 
         threading.Thread(target=run, name="prefetch-solvers", daemon=True).start()
 
+    def close(self, timeout_s: float = 60.0) -> None:
+        """Let the prepared files being written finish (at most ``timeout_s``), so a
+        restart right after an upload loads its map instead of preparing it again."""
+        end = time.monotonic() + timeout_s
+        with self._lock:
+            keepers = list(self._keepers)
+        for keeper in keepers:
+            keeper.join(max(end - time.monotonic(), 0.0))
+
     def _bytes_locked(self) -> int:
         unique = {id(s): s for s in self._solvers.values()}
         return sum(int(getattr(s, "nbytes", 0)) for s in unique.values())
@@ -199,8 +209,11 @@ class SolverCache:
                 raise ServiceError(f"stored map {map_id} could not be prepared: {exc}",
                                    {"map_id": map_id}) from exc
             # written beside the map in the background: the request does not wait for it
-            threading.Thread(target=self._keep, args=(map_id, solver), daemon=True,
-                             name=f"keep-{map_id}").start()
+            keeper = threading.Thread(target=self._keep, args=(map_id, solver), daemon=True,
+                                      name=f"keep-{map_id}")
+            with self._lock:
+                self._keepers = [t for t in self._keepers if t.is_alive()] + [keeper]
+            keeper.start()
         self._metrics.solver_build.observe(time.perf_counter() - started)
         return solver
 

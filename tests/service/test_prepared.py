@@ -116,3 +116,13 @@ def test_no_prefetch_when_it_is_off(make_app, body, tmp_path) -> None:
     with TestClient(make_app(solver_prefetch=0)) as c:
         assert not any(t.name == "prefetch-solvers" for t in threading.enumerate())
         assert len(c.app.state.solvers) == 0  # type: ignore[attr-defined]
+
+
+def test_a_stop_lets_the_prepared_file_be_written(make_app, body, tmp_path) -> None:
+    with TestClient(make_app()) as c:
+        map_id = c.post("/v1/maps", json=body()).json()["map_id"]
+        assert c.post(f"/v1/maps/{map_id}/route", json=ROUTE).status_code == 200
+    # the app has stopped: no waiting, the file is there and whole
+    assert _prepared_file(tmp_path, map_id).exists()
+    with TestClient(make_app()) as c:
+        assert c.app.state.solvers._prepared.load(map_id) is not None  # type: ignore[attr-defined]
