@@ -211,9 +211,9 @@ class SolverCache:
             # written beside the map in the background: the request does not wait for it
             keeper = threading.Thread(target=self._keep, args=(map_id, solver), daemon=True,
                                       name=f"keep-{map_id}")
-            with self._lock:
+            with self._lock:  # started before close() can see it (it joins what it sees)
+                keeper.start()
                 self._keepers = [t for t in self._keepers if t.is_alive()] + [keeper]
-            keeper.start()
         self._metrics.solver_build.observe(time.perf_counter() - started)
         return solver
 
