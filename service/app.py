@@ -96,7 +96,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         # answers /healthz at once, /readyz once they are ready
         kernels.start()
         # the maps used last before a restart are ready before their first request
-        solvers.prefetch(settings.solver_prefetch)
+        solvers.prefetch(settings.solver_prefetch, after=kernels.wait_blocking)
         log.info("surfplan serving", extra={"data_dir": str(settings.data_dir),
                                             "workers": settings.workers,
                                             "kernels_ready": kernels.ready})

@@ -100,6 +100,12 @@ class KernelGate:
         for loop, future in waiters:
             loop.call_soon_threadsafe(_settle, future)
 
+    def wait_blocking(self, timeout_s: float | None = None) -> bool:
+        """Block this thread (never the event loop's) until the kernels are ready, at
+        most ``timeout_s``; ``True`` when they are."""
+        self.start()
+        return self._event.wait(timeout_s)
+
     async def wait(self, timeout_s: float) -> bool:
         """Wait up to ``timeout_s`` for the kernels; ``True`` when they are ready."""
         if self._event.is_set():

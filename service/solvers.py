@@ -144,18 +144,22 @@ class SolverCache:
 
         threading.Thread(target=run, name=f"prepare-{map_id}", daemon=True).start()
 
-    def prefetch(self, count: int) -> None:
+    def prefetch(self, count: int, after: Callable[[], object] | None = None) -> None:
         """Load the prepared solvers of the ``count`` most recently used maps in the
         background (at start: the first requests after a restart find them ready).
 
         At most the cache's size; the oldest of them is loaded first, so the most recent
-        ends up the last to be evicted.
+        ends up the last to be evicted.  ``after`` is called first, in the background
+        thread (the service waits for its path kernels: a prepared file of an older
+        format is rebuilt, and that must not compile them in the server).
         """
         chosen = self._prepared.recent()[:min(count, self._size)]
         if not chosen:
             return
 
         def run() -> None:
+            if after is not None:
+                after()
             for map_id in reversed(chosen):
                 try:
                     self.get(map_id, counted=False)
