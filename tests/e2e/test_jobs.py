@@ -15,6 +15,8 @@ from typing import Any
 import numpy as np
 import pytest
 
+from service.workers import _descendants
+
 Server = Any  # the ``server`` fixture's class lives in conftest.py
 
 
@@ -28,22 +30,14 @@ _IDLE_SHARE = 0.25  # CPU seconds allowed in the measured second (the requiremen
 
 def _tree_cpu_s(pid: int) -> float:
     """User + system CPU seconds of ``pid`` and its live descendants."""
-    parents: dict[int, list[int]] = {}
-    times: dict[int, float] = {}
-    for stat in Path("/proc").glob("[0-9]*/stat"):
+    total = 0.0
+    for p in [pid, *_descendants(pid)]:  # the tree the service kills on cancellation
         try:
-            text = stat.read_text()
+            text = Path(f"/proc/{p}/stat").read_text()
         except OSError:
-            continue
-        fields = text[text.rfind(")") + 2:].split()
-        child = int(stat.parent.name)
-        parents.setdefault(int(fields[1]), []).append(child)
-        times[child] = (int(fields[11]) + int(fields[12])) / _TICK
-    total, todo = 0.0, [pid]
-    while todo:
-        p = todo.pop()
-        total += times.get(p, 0.0)
-        todo.extend(parents.get(p, []))
+            continue  # gone meanwhile
+        fields = text[text.rfind(")") + 2:].split()  # comm may hold spaces, parentheses
+        total += (int(fields[11]) + int(fields[12])) / _TICK
     return total
 
 
