@@ -8,7 +8,9 @@ give the fleet solver certified *upper bounds* where no exact search ran:
 - :func:`close_upper_bounds`: every pair's bound from chains of known pairs (a chain
   of surface paths is a surface path, so the sum of upper bounds is an upper bound);
 - :func:`one_to_many_rows`: which sources of a matrix are cheaper as one propagation
-  to all their destinations than as one A* search per pair.
+  to all their destinations than as A* searches;
+- :func:`goal_rows`: how a matrix's A* pairs group into searches that take one
+  source's targets in turn.
 
 Conventions as in :mod:`planner.terrain.mesh`: ``np.inf`` is unknown or unreachable.
 """
@@ -20,7 +22,8 @@ from numpy.typing import NDArray
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import shortest_path
 
-__all__ = ["close_upper_bounds", "ellipse_area", "neighbour_pairs", "one_to_many_rows"]
+__all__ = ["close_upper_bounds", "ellipse_area", "goal_rows", "neighbour_pairs",
+           "one_to_many_rows"]
 
 # A geodesic's typical excess over its chord on terrain (the A* ellipse's size); only
 # the cost model reads it, never an answer.
@@ -116,12 +119,14 @@ def one_to_many_rows(chord: NDArray[np.float64], todo: NDArray[np.bool_],
     """Which sources to answer with one propagation to all their open destinations.
 
     The cost model: a propagation in distance order covers the disc out to its
-    farthest destination (clipped to the map's box); the A* searches of the same pairs
-    cover their ellipses (:func:`ellipse_area`).  Each costs its own density of windows
-    per unit of area (measured by the solver's searches of each kind: a propagation in
-    distance order meets far more windows per area than A*'s thin ellipse), so a row
-    goes to one propagation when it has at least 16 destinations, its disc's windows
-    are fewer than its ellipses', and they fit in ``max_windows``.
+    farthest destination (clipped to the map's box); A* towards the same destinations
+    covers their ellipses (:func:`ellipse_area`), which overlap round the source.  Each
+    costs its own density of windows per unit of area (measured by the solver's
+    searches of each kind: a propagation in distance order meets far more windows per
+    area than A*'s thin ellipses, and A* towards several targets in turn fewer per
+    unit of their summed area than one pair's), so a row goes to one propagation when
+    it has at least 16 destinations, its disc's windows are fewer than its ellipses',
+    and they fit in ``max_windows``.
 
     Parameters
     ----------
@@ -130,7 +135,7 @@ def one_to_many_rows(chord: NDArray[np.float64], todo: NDArray[np.bool_],
     lo, hi : (2,) the map's xy box
     sources : (S, 3)
     pair_density, row_density : float, windows per unit of area seen so far by A*
-        searches of pairs and by propagations of rows
+        searches (per unit of summed ellipse area) and by propagations of rows
     max_windows : int, the memory cap of one search
 
     Returns
@@ -143,6 +148,69 @@ def one_to_many_rows(chord: NDArray[np.float64], todo: NDArray[np.bool_],
     fits = disc * row_density < 0.8 * max_windows
     many = todo.sum(axis=1) >= _ROW_MIN_TARGETS
     return (disc * row_density < pairs * pair_density) & fits & many
+
+
+def goal_rows(a: NDArray[np.int64], b: NDArray[np.int64], span: NDArray[np.float64],
+              cost: NDArray[np.float64], budget: float, most: int | None = None, *,
+              near_first: bool = False) -> list[tuple[int, NDArray[np.int64]]]:
+    """Group pairs into A* searches from one source that take its targets in turn.
+
+    Such a search covers the union of its pairs' ellipses, which overlap round the
+    source, instead of their sum; the union grows slower than the count, so few
+    large groups beat many middling ones (on a real DEM's 30-point matrix, 29
+    groups of 29 down to 1 pairs took 12 s, 30 groups of 3-26 pairs 16 s).  So the
+    point with the most pairs left takes them all, and so on.  A group's targets are
+    nearest first, cut into pieces whose predicted windows (``cost``, the sum: the
+    union is less) stay within ``budget``, of at most ``most`` targets.  Pieces come
+    largest first, for threads that share them out; with ``near_first`` (a deadline
+    may cut the work short), every source's first piece before any second one,
+    nearest first, so what is finished covers the likeliest legs.
+
+    Parameters
+    ----------
+    a, b : (K,) int64, the pairs' points
+    span : (K,) float64, each pair's chord
+    cost : (K,) float64, each pair's predicted windows
+    budget : float
+    most : int, optional
+    near_first : bool
+
+    Returns
+    -------
+    list of (source, (k,) int64 pair indices, nearest first)
+
+    Examples
+    --------
+    >>> rows = goal_rows(np.array([0, 0, 1, 0]), np.array([1, 2, 2, 3]),
+    ...                  np.array([3.0, 1.0, 2.0, 2.0]), np.ones(4), budget=2.0)
+    >>> [(u, r.tolist()) for u, r in rows]
+    [(0, [1, 3]), (0, [0]), (1, [2])]
+    """
+    p = int(max(a.max(), b.max())) + 1 if len(a) else 0
+    left = np.ones(len(a), dtype=bool)
+    rows: list[tuple[int, NDArray[np.int64]]] = []
+    rank: list[int] = []
+    while left.any():
+        degree = np.bincount(a[left], minlength=p) + np.bincount(b[left], minlength=p)
+        u = int(np.argmax(degree))
+        mine = np.flatnonzero(left & ((a == u) | (b == u)))
+        left[mine] = False
+        mine = mine[np.argsort(span[mine], kind="stable")]
+        start = 0
+        while start < len(mine):
+            end, total = start + 1, cost[mine[start]]
+            while end < len(mine) and total + cost[mine[end]] <= budget and \
+                    (most is None or end - start < most):
+                total += cost[mine[end]]
+                end += 1
+            rank.append(0 if start == 0 else rank[-1] + 1)
+            rows.append((u, mine[start:end]))
+            start = end
+    if not near_first:
+        size = np.array([cost[r].sum() for _, r in rows])
+        return [rows[k] for k in np.argsort(-size, kind="stable")]
+    near = np.array([span[r[0]] for _, r in rows])
+    return [rows[k] for k in np.lexsort((near, np.array(rank)))]
 
 
 def _clipped_disc_area(centre: NDArray[np.float64], radius: NDArray[np.float64],

@@ -15,12 +15,15 @@ reaches a vertex later than the best path keeps only its child away from that
 path (Chen and Han's "one angle, one split", 1990); flat vertices emit nothing.
 
 The search stops when every target's distance is final (no entry left nearer
-than it), so one search can answer a source against many targets.  Given one
-``goal``, entries are keyed by their distance plus the straight 3-D distance
-to the goal (a lower bound of the rest, so the order is A*'s and the answer
+than it), so one search can answer a source against many targets.  Given
+goals, entries are keyed by their distance plus the straight 3-D distance to
+the current goal (a lower bound of the rest, so the order is A*'s and the answer
 stays exact): the search then covers little more than the ellipse round the
-answer.  It loops over windows, never over the mesh, and holds no Python
-objects (``nogil``).
+answer.  Once a goal's target is final the queue is keyed towards the next
+goal and the search goes on from what it has settled, so a source's targets
+taken in turn cost the union of their ellipses, not their sum (on a real DEM a
+source's 29 targets took 2.2-3x fewer windows than 29 searches).  It loops over
+windows, never over the mesh, and holds no Python objects (``nogil``).
 """
 
 from __future__ import annotations
@@ -135,6 +138,43 @@ def _heap_pop(keys: NDArray[np.float64], items: NDArray[np.int64], n: int
         keys[i] = lk
         items[i] = li
     return key, item, n
+
+
+@njit(cache=True, fastmath={"contract"}, nogil=True)
+def _rekey(verts: _F2, win: _F2, wint: _I32, v_dist: _F1, hkeys: _F1, hitems: _I1, n: int,
+           goal: _F1) -> None:
+    """Key every queued entry towards a new ``goal`` and restore the heap order.
+
+    The entries keep their distances (a window's is its pseudo-source's, final),
+    only the lower bound of the rest changes, so the search goes on as an A* search
+    towards the new goal from all that it has settled so far.
+    """
+    for i in range(n):
+        item = hitems[i]
+        if item < 0:
+            hkeys[i] = v_dist[-item - 1] + _to_goal(verts, -item - 1, goal)
+        else:
+            src = wint[item, 15]
+            hkeys[i] = _window_key(verts, wint[item, 12], wint[item, 13],
+                                   0.0 if src < 0 else v_dist[src], win[item, 0], win[item, 1],
+                                   win[item, 2], win[item, 3], win[item, 4], win[item, 5], goal)
+    for top in range((n - 2) // 4, -1, -1):  # sift each parent down, the last one first
+        lk, li = hkeys[top], hitems[top]
+        i = top
+        while True:
+            c = 4 * i + 1
+            if c >= n:
+                break
+            for cc in range(c + 1, min(c + 4, n)):
+                if hkeys[cc] < hkeys[c]:
+                    c = cc
+            if hkeys[c] >= lk:
+                break
+            hkeys[i] = hkeys[c]
+            hitems[i] = hitems[c]
+            i = c
+        hkeys[i] = lk
+        hitems[i] = li
 
 
 @njit(cache=True, fastmath={"contract"}, nogil=True, inline="always")
@@ -503,7 +543,7 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                  rim: NDArray[np.bool_], src_faces: NDArray[np.int64],
                  src_point: NDArray[np.float64], src_vertex: int, t_face: NDArray[np.int64],
                  t_bary: NDArray[np.float64], t_vertex: NDArray[np.int64],
-                 limit: float, goal: NDArray[np.float64], max_windows: int,
+                 limit: float, goals: NDArray[np.float64], max_windows: int,
                  stop: NDArray[np.int8]
                  ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64],
                             NDArray[np.int64], NDArray[np.int64], NDArray[np.int64],
@@ -519,12 +559,16 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
     t_face, t_bary : (T,) faces and (T, 3) barycentric coordinates of the targets
     t_vertex : (T,) the vertex a target sits on, or -1
     limit : drop every window and vertex whose lower bound is beyond this
-    goal : (3,) the one target's point, for an A* order (nan: plain Dijkstra order)
-    max_windows : give up (every target distance nan) past this many windows, which
-        bounds the memory of one search (about 90 bytes a window; below 2**31)
+    goals : (G, 3) with G = 0, entries are taken in distance order (Dijkstra's);
+        otherwise G is T and entries are keyed towards ``goals[0]`` (an A* order:
+        the distance plus the straight 3-D distance to it), then, once target 0 is
+        final, towards ``goals[1]``, and so on: each target in turn (see _rekey)
+    max_windows : give up (every target distance nan, but those of the goals passed)
+        past this many windows, which bounds the memory of one search (about 90 bytes
+        a window; below 2**31)
     stop : (1,) int8, a :class:`planner.cancel.CancelToken`'s flag: read every
         ``_STOP_EVERY`` steps; once it is non-zero the search gives up like past
-        ``max_windows`` (every target distance nan) and the caller asks the token why
+        ``max_windows`` and the caller asks the token why
 
     Returns
     -------
@@ -539,6 +583,8 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
     """
     n_v = verts.shape[0]
     n_t = t_face.shape[0]
+    if goals.shape[0] != 0 and goals.shape[0] != n_t:
+        raise ValueError("goals: none, or one for each target")
     v_dist = np.full(n_v, _INF)
     v_win = np.full(n_v, -1, dtype=np.int64)
     v_src = np.full(n_v, -1, dtype=np.int64)
@@ -565,6 +611,10 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
     cold = np.empty((cap, 2), dtype=np.int32)  # edge crossed, parent window
     v_in = np.full((n_v, 2), -1, dtype=np.int64)  # arrival face, reference neighbour
     v_ang = np.zeros(n_v)  # arrival direction: angle from the reference neighbour
+    emitted = np.zeros(n_v, dtype=np.bool_)  # pivots that have been pseudo-sources
+    n_goals = goals.shape[0]
+    at_goal = 0
+    goal = goals[0] if n_goals > 0 else np.full(3, np.nan)
     n_win = 0
     hkeys = np.empty(cap)
     hitems = np.empty(cap, dtype=np.int64)
@@ -596,7 +646,7 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
             grown_items[:n_heap] = hitems[:n_heap]
             hitems = grown_items
         if n_win > max_windows or ((step & _STOP_EVERY - 1) == 0 and stop[0] != 0):
-            t_dist[:] = np.nan  # gave up: the caller falls back or stops
+            t_dist[at_goal:] = np.nan  # gave up: the caller falls back or stops
             break
         # ---------------------------------------------------------- emit
         if step == 0:
@@ -611,7 +661,21 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
             key, item, n_heap = _heap_pop(hkeys, hitems, n_heap)
             if key > limit:
                 break
-            if n_t > 0:
+            if n_goals > 0:
+                # the goal's target is final once no remaining entry can improve it:
+                # then key the queue towards the next goal
+                dj = t_dist[at_goal]
+                if t_vertex[at_goal] >= 0:
+                    dj = min(dj, v_dist[t_vertex[at_goal]])
+                if dj <= key:
+                    at_goal += 1
+                    if at_goal == n_goals:
+                        break
+                    goal = goals[at_goal]
+                    n_heap = _heap_push(hkeys, hitems, n_heap, key, item)
+                    _rekey(verts, win, wint, v_dist, hkeys, hitems, n_heap, goal)
+                    continue
+            elif n_t > 0:
                 # stop once no remaining entry can improve any target
                 done = True
                 for j in range(n_t):
@@ -625,8 +689,9 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                     break
             if item < 0:
                 v = -item - 1
-                if key > v_dist[v] + _to_goal(verts, v, goal):
-                    continue  # stale
+                if emitted[v]:
+                    continue  # stale: a pivot is emitted once, at its final distance
+                emitted[v] = True
                 ps = v
                 sigma = v_dist[v]
                 init = vertex_faces[vertex_faces_ptr[v]:vertex_faces_ptr[v + 1]]

@@ -1,11 +1,12 @@
 """Matrix engines of :class:`planner.geodesic.SurfaceSolver`: rows, pairs and bounds as tasks.
 
 A matrix is a set of independent tasks: one exact propagation per chosen source (its
-destinations all at once), one A* search per remaining pair, or the traditional
-Dijkstra's bounds from each point; :func:`run_tasks` spreads them over threads (the
-kernels release the GIL) and stops them through a :class:`planner.cancel.CancelToken`.
-The cost model that picks rows over pairs is
-:func:`planner.geodesic.bounds.one_to_many_rows`.
+destinations all at once, in distance order), one A* search per source for the
+remaining pairs (its targets in turn), or the traditional Dijkstra's bounds from each
+point; :func:`run_tasks` spreads them over threads (the kernels release the GIL) and
+stops them through a :class:`planner.cancel.CancelToken`.  The cost model that picks
+propagations over A* is :func:`planner.geodesic.bounds.one_to_many_rows`; the grouping
+of pairs into A* searches :func:`planner.geodesic.bounds.goal_rows`.
 """
 
 from __future__ import annotations
@@ -20,17 +21,20 @@ from numpy.typing import NDArray
 
 from planner.cancel import CancelToken
 from planner.errors import Cancelled, SolveTimeout
-from planner.geodesic.bounds import close_upper_bounds, one_to_many_rows
+from planner.geodesic.bounds import close_upper_bounds, ellipse_area, goal_rows, one_to_many_rows
 from planner.geodesic.exact import exact_search
 
 if TYPE_CHECKING:
     from planner.geodesic.solver import SurfaceSolver, _End, _Snapped
 
 __all__ = ["Ticker", "edge_bounds", "exact_matrix", "exact_pairs", "fast_pairs", "fill_unjoined",
-           "run_tasks"]
+           "goal_order", "run_tasks"]
 
 _EDGE_REACH = 1.3  # an edge search's bound, in chords to its point's farthest neighbour
 _EDGE_BATCH = 16  # points per csgraph call of the edge searches
+_PARTIAL_GOALS = 4  # targets per goal row when a deadline may cut the matrix short
+# targets per goal row otherwise: each next target keys the whole queue again
+_ROW_GOALS = 32
 
 _Task = TypeVar("_Task")
 _Result = TypeVar("_Result")
@@ -64,7 +68,7 @@ def exact_matrix(solver: SurfaceSolver, pts: _Snapped, want: NDArray[np.bool_],
     np.fill_diagonal(todo, False)
     xy = solver.topology.vertices[:, :2]
     chosen = one_to_many_rows(chord, todo, xy.min(axis=0), xy.max(axis=0), pts.xyz,
-                              pair_density=solver._density["pair"],
+                              pair_density=solver._goal_density(),
                               row_density=solver._row_density(), max_windows=solver.max_windows)
     rows: list[tuple[int, NDArray[np.int64]]] = []
     for u in np.flatnonzero(chosen)[np.argsort(-todo[chosen].sum(axis=1), kind="stable")]:
@@ -105,7 +109,7 @@ def _exact_row(solver: SurfaceSolver, pts: _Snapped, ends: list[_End], u: int,
     res = exact_search(t.vertices, t.faces, t.face_edges, t.edge_faces, t.vertex_faces_ptr,
                        t.vertex_faces, t.vertex_angle, t.corner_angles, t.rim_vertex,
                        first.faces, pts.xyz[u], first.vertex, t_face, t_bary, t_vertex,
-                       np.inf, np.full(3, np.nan), solver.max_windows, token.flag)
+                       np.inf, np.empty((0, 3)), solver.max_windows, token.flag)
     t_dist, v_dist = res[0], res[1]
     if np.isnan(t_dist).any():
         token.check()
@@ -120,33 +124,101 @@ def _exact_row(solver: SurfaceSolver, pts: _Snapped, ends: list[_End], u: int,
 def exact_pairs(solver: SurfaceSolver, pts: _Snapped, ends: list[_End], pairs: NDArray[np.int64],
                 token: CancelToken, *, partial: bool = False,
                 on_done: Callable[[], None] | None = None) -> NDArray[np.float64]:
-    """Exact distance of each pair of points (one A* search each, from its better end).
+    """Exact distance of each pair of points: A* searches, one per source taking its
+    targets in turn (:func:`planner.geodesic.bounds.goal_rows`); a lone pair from
+    its better end.
 
     With ``partial``, a set ``token`` ends the work early and the pairs not
-    answered are nan; otherwise it raises.
+    answered are nan; otherwise it raises.  ``on_done`` is called once a pair.
     """
-    if len(pairs) == 0:
-        return np.zeros(0)
-    a, b = pairs[:, 0], pairs[:, 1]
-    swap = solver._search_from_second(pts.xyz[a], pts.xyz[b])
-    first, second = np.where(swap, b, a), np.where(swap, a, b)
-
-    def solve(k: int) -> float:
-        qa, qb = int(first[k]), int(second[k])
-        return solver._exact_pair(int(pts.face[qa]), pts.xyz[qa], int(pts.face[qb]),
-                                  pts.xyz[qb], path=False, ends=(ends[qa], ends[qb]),
-                                  token=token)[0]
-
-    order = list(range(len(pairs)))
-    if not partial:  # farthest first: a pair's cost grows with its length squared
-        span = np.linalg.norm(pts.xyz[a] - pts.xyz[b], axis=1)
-        order = np.argsort(-span, kind="stable").tolist()
-    values = run_tasks(solver.threads, order, solve, token, partial=partial, on_done=on_done)
     out = np.full(len(pairs), np.nan)
-    for k, value in zip(order, values, strict=True):
-        if value is not None:
-            out[k] = value
+    if len(pairs) == 0:
+        return out
+    a, b = pairs[:, 0], pairs[:, 1]
+    joined = solver._same_piece(pts)[a, b]
+    out[~joined] = np.inf
+    live = np.flatnonzero(joined)
+    rows = [(u, live[r]) for u, r in _goal_rows(solver, pts, pairs[live], partial)]
+    lone = np.array([r[0] for _, r in rows if len(r) == 1], dtype=np.int64)
+    swap = np.zeros(len(pairs), dtype=bool)
+    swap[lone] = solver._search_from_second(pts.xyz[a[lone]], pts.xyz[b[lone]])
+
+    def solve(row: tuple[int, NDArray[np.int64]]) -> NDArray[np.float64]:
+        u, ks = row
+        targets = np.where(a[ks] == u, b[ks], a[ks])
+        values = np.full(len(ks), np.nan)
+        if len(ks) > 1:
+            values = _goal_row(solver, pts, ends, u, targets, token)
+        for m in np.flatnonzero(np.isnan(values)):  # a lone pair, or past the window cap
+            if token.cancelled:
+                if partial:
+                    break
+                token.check()
+            p, q = (int(targets[m]), u) if swap[ks[m]] else (u, int(targets[m]))
+            try:
+                values[m] = solver._exact_pair(int(pts.face[p]), pts.xyz[p], int(pts.face[q]),
+                                               pts.xyz[q], path=False, ends=(ends[p], ends[q]),
+                                               token=token)[0]
+            except (SolveTimeout, Cancelled):
+                if not partial:
+                    raise
+                break
+        if on_done is not None:
+            for _ in range(int((~np.isnan(values)).sum())):
+                on_done()
+        return values
+
+    answers = run_tasks(solver.threads, rows, solve, token, partial=partial)
+    for (_, ks), values in zip(rows, answers, strict=True):
+        if values is not None:
+            out[ks] = values
     return out
+
+
+def goal_order(solver: SurfaceSolver, pts: _Snapped, pairs: NDArray[np.int64]
+               ) -> NDArray[np.int64]:
+    """The pairs of a matrix that a deadline may cut short, in the order to hand them to
+    searches elsewhere in runs of consecutive pairs: the pieces of :func:`exact_pairs`
+    (one source's few nearest targets each, the likeliest legs first) one after another,
+    so a run holds whole pieces."""
+    if len(pairs) == 0:
+        return np.zeros(0, dtype=np.int64)
+    return np.concatenate([r for _, r in _goal_rows(solver, pts, pairs, True)])
+
+
+def _goal_rows(solver: SurfaceSolver, pts: _Snapped, pairs: NDArray[np.int64], partial: bool
+               ) -> list[tuple[int, NDArray[np.int64]]]:
+    """:func:`planner.geodesic.bounds.goal_rows` of these pairs, sized by this solver's
+    window density and cap; with ``partial``, in pieces of a few targets."""
+    span = np.linalg.norm(pts.xyz[pairs[:, 0]] - pts.xyz[pairs[:, 1]], axis=1)
+    return goal_rows(pairs[:, 0], pairs[:, 1], span,
+                     solver._density["pair"] * ellipse_area(span), solver.max_windows,
+                     _PARTIAL_GOALS if partial else _ROW_GOALS, near_first=partial)
+
+
+def _goal_row(solver: SurfaceSolver, pts: _Snapped, ends: list[_End], u: int,
+              targets: NDArray[np.int64], token: CancelToken) -> NDArray[np.float64]:
+    """One A* search from point ``u`` towards each of ``targets`` in turn.
+
+    Returns their distances, nan for those not final when the search gave up (past
+    the window cap, or ``token`` set: the caller asks the token which).
+    """
+    t = solver.topology
+    first = ends[u]
+    t_face = np.concatenate([ends[j].face for j in targets])
+    t_bary = np.concatenate([ends[j].bary for j in targets])
+    t_vertex = np.concatenate([ends[j].vertices for j in targets])
+    res = exact_search(t.vertices, t.faces, t.face_edges, t.edge_faces, t.vertex_faces_ptr,
+                       t.vertex_faces, t.vertex_angle, t.corner_angles, t.rim_vertex,
+                       first.faces, pts.xyz[u], first.vertex, t_face, t_bary, t_vertex,
+                       np.inf, pts.xyz[targets], solver.max_windows, token.flag)
+    t_dist, v_dist = res[0], res[1]
+    on_vertex = t_vertex >= 0
+    t_dist[on_vertex] = np.minimum(t_dist[on_vertex], v_dist[t_vertex[on_vertex]])
+    if not np.isnan(t_dist).any():
+        span = np.linalg.norm(pts.xyz[targets] - pts.xyz[u], axis=1)
+        solver._learn_density("goal", len(res[6]), float(ellipse_area(span).sum()))
+    return t_dist
 
 
 def fast_pairs(solver: SurfaceSolver, pts: _Snapped, pairs: NDArray[np.int64],

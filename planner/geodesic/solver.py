@@ -224,8 +224,9 @@ class SurfaceSolver:
         self._edge_length = float(weights.mean()) if len(weights) else 0.0
         box = np.ptp(verts[:, :2], axis=0)
         pair = _WINDOWS_PER_VERTEX * len(verts) / max(float(box[0] * box[1]), 1e-300)
-        # windows per unit area; a row's is _ROW_PENALTY times the pairs' until one is seen
-        self._density = {"pair": pair, "row": 0.0}
+        # windows per unit area; a row's is _ROW_PENALTY times the pairs' until one is seen,
+        # a goal row's (per unit of its ellipses' summed area) the pairs'
+        self._density = {"pair": pair, "row": 0.0, "goal": 0.0}
         # the seeded paths serve only fast matrices and the window-cap fallback; their
         # Steiner graph is built on first use (most of the memory per vertex)
         self._seeded = SeededRefiner(
@@ -534,6 +535,7 @@ class SurfaceSolver:
                         found = side.submit(matrix.exact_pairs, self, pts, ends, pairs, limit,
                                             partial=True)
                     else:
+                        pairs = pairs[matrix.goal_order(self, pts, pairs)]
                         found = side.submit(pair_search, pts.xyz[pairs[:, 0]],
                                             pts.xyz[pairs[:, 1]], limit)
                     upper = np.minimum(upper, matrix.edge_bounds(self, pts, chord, neighbours,
@@ -598,11 +600,17 @@ class SurfaceSolver:
 
     def _learn_density(self, kind: str, windows: int, area: float) -> None:
         """Fold one search's windows per unit of area into the running estimate of its
-        kind (``"pair"``: A* over an ellipse, ``"row"``: a propagation over a disc)."""
+        kind (``"pair"``: A* over an ellipse, ``"row"``: a propagation over a disc,
+        ``"goal"``: A* towards several targets in turn, over their ellipses' summed
+        area, which they share)."""
         if area > 0.0 and windows > 0:
             seen = windows / area
             old = self._density[kind]
             self._density[kind] = seen if old == 0.0 else 0.8 * old + 0.2 * seen
+
+    def _goal_density(self) -> float:
+        """Windows per unit of summed ellipse area of A* towards targets in turn."""
+        return self._density["goal"] or self._density["pair"]
 
     def _row_density(self) -> float:
         """Windows per unit area of a propagation: measured, or a multiple of the pairs'."""
@@ -674,7 +682,7 @@ class SurfaceSolver:
         res = exact_search(t.vertices, t.faces, t.face_edges, t.edge_faces, t.vertex_faces_ptr,
                            t.vertex_faces, t.vertex_angle, t.corner_angles, t.rim_vertex,
                            first.faces, a, src_vertex, second.face, second.bary,
-                           second.vertices, np.inf, b, self.max_windows, token.flag)
+                           second.vertices, np.inf, b[None, :], self.max_windows, token.flag)
         t_dist, v_dist, t_win, t_src, v_win, v_src, w_edge, w_parent = res
         if np.isnan(t_dist[0]):
             token.check()

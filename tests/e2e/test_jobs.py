@@ -99,7 +99,7 @@ def test_cancelled_plan_stops_its_solver_process(server: Server, terrain: dict) 
 
 def test_cancelled_matrix_stops_its_searches(server: Server) -> None:
     body = {"name": "rough", "heightmap": {"z": _rough(97, 3), "spacing": 1.0}}
-    points = np.random.default_rng(5).uniform(1.0, 95.0, (60, 2)).round(3).tolist()
+    points = np.random.default_rng(5).uniform(1.0, 95.0, (120, 2)).round(3).tolist()
     with server.client() as c:
         map_id = c.post("/v1/maps", json=body).json()["map_id"]
         job = c.post("/v1/jobs", json={"kind": "matrix", "map_id": map_id,

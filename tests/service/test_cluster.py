@@ -242,7 +242,9 @@ def test_a_bounded_matrix_on_the_cluster_equals_the_embedded_one(
     here = solver.bounded_matrix(pts)
     assert_array_equal(far.exact, here.exact)
     assert far.exact.sum() > len(pts)  # the neighbours were searched, not only the diagonal
-    assert_array_equal(far.upper, here.upper)
+    # the tasks group the pairs into searches otherwise than one process does, so a pair
+    # may be searched from its other end: the same distance up to rounding
+    assert_allclose(far.upper, here.upper, rtol=1e-13)
 
 
 def test_cancelled_pairs_cancel_their_tasks(dask: tuple[Any, Any],

@@ -164,7 +164,7 @@ def test_cancelled_jobs_stop_running_and_queued(make_app, body) -> None:
         rough = np.round(np.random.default_rng(3).uniform(0.0, 3.0, (97, 97)), 1).tolist()
         mid = c.post("/v1/maps", json={"name": "rough", "heightmap": {"z": rough,
                                                                      "spacing": 1.0}}).json()
-        points = np.random.default_rng(5).uniform(1.0, 95.0, (60, 2)).round(3).tolist()
+        points = np.random.default_rng(5).uniform(1.0, 95.0, (120, 2)).round(3).tolist()
         long = submit(c, "matrix", {"sources": points}, map_id=mid["map_id"])
         for _ in range(3000):
             if c.get(f"/v1/jobs/{long['job_id']}").json()["phase"] == "matrix":

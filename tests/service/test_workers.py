@@ -121,7 +121,7 @@ def test_timed_out_matrix_stops_and_frees_its_worker(make_app, error) -> None:
         assert c.post(f"/v1/maps/{mid}/route", json=route).status_code == 200
     with TestClient(make_app(workers=1, queue_size=2, compute_timeout_s=0.6)) as c:
         assert c.post(f"/v1/maps/{mid}/route", json=route).status_code == 200  # cached
-        points = np.random.default_rng(5).uniform(1.0, 95.0, (60, 2)).tolist()
+        points = np.random.default_rng(5).uniform(1.0, 95.0, (120, 2)).tolist()
         r = c.post(f"/v1/maps/{mid}/matrix", json={"sources": points})
         assert error(r, 503, "Timeout")["detail"]["reason"] == "time_bound"
         follow = c.post(f"/v1/maps/{mid}/route", json=route)

@@ -1,8 +1,8 @@
 """The exact window search on its own: orders and modes must agree exactly.
 
-``SurfaceSolver`` runs one A* search per pair; :func:`planner.geodesic.exact_search`
-can also answer one source against many targets in plain Dijkstra order.  Both
-are exact, so they must give the same distances; a window cap must give up
+:func:`planner.geodesic.exact_search` answers one source against one target by A*,
+against many in plain Dijkstra order, or against many by A* towards each in turn.
+All are exact, so they must give the same distances; a window cap must give up
 cleanly (nan) rather than return a wrong number.
 """
 
@@ -16,7 +16,7 @@ from planner.geodesic import SurfaceSolver, exact_search
 from planner.geodesic.solver import _bary
 from planner.terrain import TerrainMesh
 
-NO_GOAL = np.full(3, np.nan)
+NO_GOAL = np.empty((0, 3))
 
 
 def _targets(solver: SurfaceSolver, xy: np.ndarray
@@ -28,15 +28,21 @@ def _targets(solver: SurfaceSolver, xy: np.ndarray
     return snapped.face, snapped.xyz, bary, np.full(len(xy), -1, dtype=np.int64)
 
 
-def _search(solver: SurfaceSolver, face: int, point: np.ndarray, t_face: np.ndarray,
-            t_bary: np.ndarray, t_vertex: np.ndarray, goal: np.ndarray,
-            max_windows: int = 10**9) -> np.ndarray:
+def _search_all(solver: SurfaceSolver, face: int, point: np.ndarray, t_face: np.ndarray,
+                t_bary: np.ndarray, t_vertex: np.ndarray, goals: np.ndarray,
+                max_windows: int = 10**9) -> tuple[np.ndarray, ...]:
     t = solver.topology
     source = solver._end(face, point)
     return exact_search(t.vertices, t.faces, t.face_edges, t.edge_faces, t.vertex_faces_ptr,
                         t.vertex_faces, t.vertex_angle, t.corner_angles, t.rim_vertex,
-                        source.faces, point, source.vertex, t_face, t_bary, t_vertex, np.inf, goal,
-                        max_windows, np.zeros(1, dtype=np.int8))[0]
+                        source.faces, point, source.vertex, t_face, t_bary, t_vertex, np.inf,
+                        goals, max_windows, np.zeros(1, dtype=np.int8))
+
+
+def _search(solver: SurfaceSolver, face: int, point: np.ndarray, t_face: np.ndarray,
+            t_bary: np.ndarray, t_vertex: np.ndarray, goals: np.ndarray,
+            max_windows: int = 10**9) -> np.ndarray:
+    return _search_all(solver, face, point, t_face, t_bary, t_vertex, goals, max_windows)[0]
 
 
 @pytest.mark.parametrize("count", [10, 5])  # past _FEW_TARGETS a table over the faces
@@ -59,8 +65,54 @@ def test_window_cap_gives_up_with_nan(rough: tuple[TerrainMesh, SurfaceSolver]) 
     _, solver = rough
     xy = np.array([[0.5, 0.5], [7.5, 7.5]])
     faces, xyz, bary, none = _targets(solver, xy)
-    capped = _search(solver, int(faces[0]), xyz[0], faces[1:], bary[1:], none[1:], xyz[1],
+    capped = _search(solver, int(faces[0]), xyz[0], faces[1:], bary[1:], none[1:], xyz[1:],
                      max_windows=5)
     assert np.isnan(capped).all()
-    full = _search(solver, int(faces[0]), xyz[0], faces[1:], bary[1:], none[1:], xyz[1])
+    full = _search(solver, int(faces[0]), xyz[0], faces[1:], bary[1:], none[1:], xyz[1:])
     assert_allclose(full, solver.matrix(xy[:1], xy[1:])[0], rtol=1e-9)
+
+
+@pytest.mark.parametrize("count", [12, 5])  # past _FEW_TARGETS a table over the faces
+def test_a_star_towards_each_target_in_turn_equals_a_star_per_pair(
+        rough: tuple[TerrainMesh, SurfaceSolver], count: int) -> None:
+    _, solver = rough
+    rng = np.random.default_rng(41)
+    cand = rng.uniform(0.0, 8.0, (60, 2))
+    xy = cand[np.array(solver.classify(cand)[1]) == "ok"][:count]
+    t = solver.topology
+    corner = t.vertices[t.faces[solver._snap(xy[2:3], "p").face[0], 0], :2]
+    xy = np.vstack([xy, xy[1] + 1e-4, corner])  # two targets in one face; one on a vertex
+    faces, xyz, bary, _ = _targets(solver, xy)
+    ends = [solver._end(int(f), p) for f, p in zip(faces, xyz, strict=True)]
+    on_vertex = np.array([e.vertices[0] for e in ends])
+    assert (on_vertex >= 0).sum() >= 1
+    want = solver.matrix(xy)
+    src = 0
+    for order in (np.arange(1, len(xy)), np.arange(len(xy) - 1, 0, -1)):  # near or far first
+        source = solver._end(int(faces[src]), xyz[src])
+        res = exact_search(t.vertices, t.faces, t.face_edges, t.edge_faces, t.vertex_faces_ptr,
+                           t.vertex_faces, t.vertex_angle, t.corner_angles, t.rim_vertex,
+                           source.faces, xyz[src], source.vertex, faces[order], bary[order],
+                           on_vertex[order], np.inf, xyz[order], 10**9,
+                           np.zeros(1, dtype=np.int8))
+        got = res[0].copy()
+        hit = on_vertex[order] >= 0
+        got[hit] = np.minimum(got[hit], res[1][on_vertex[order][hit]])
+        assert_allclose(got, want[src, order], rtol=1e-9, atol=1e-12)
+
+
+def test_window_cap_keeps_the_targets_already_final(
+        rough: tuple[TerrainMesh, SurfaceSolver]) -> None:
+    _, solver = rough
+    xy = np.array([[0.5, 0.5], [0.9, 0.8], [1.6, 1.2], [7.5, 7.5]])
+    faces, xyz, bary, none = _targets(solver, xy)
+    want = solver.matrix(xy[:1], xy[1:])[0]
+    full = _search(solver, int(faces[0]), xyz[0], faces[1:], bary[1:], none[1:], xyz[1:])
+    assert_allclose(full, want, rtol=1e-9)
+    # a cap between the near targets and the far one: the near ones stay answered
+    windows = [len(_search_all(solver, int(faces[0]), xyz[0], faces[1:k], bary[1:k],
+                               none[1:k], xyz[1:k])[6]) for k in (3, 4)]
+    capped = _search(solver, int(faces[0]), xyz[0], faces[1:], bary[1:], none[1:], xyz[1:],
+                     max_windows=(windows[0] + windows[1]) // 2)
+    assert_allclose(capped[:2], want[:2], rtol=1e-9)
+    assert np.isnan(capped[2])

@@ -12,6 +12,7 @@ from numpy.testing import assert_allclose
 import planner.geodesic.matrix as matrix_module
 import planner.geodesic.solver as solver_module
 from planner.geodesic import SurfaceSolver
+from planner.geodesic.bounds import goal_rows, neighbour_pairs
 from planner.terrain import TerrainMesh, terrain_from_heightmap
 
 
@@ -34,7 +35,8 @@ def _count_searches(monkeypatch: pytest.MonkeyPatch) -> list[str]:
     kinds: list[str] = []
 
     def counted(*args: Any) -> Any:
-        kinds.append("row" if np.isnan(args[16][0]) else "pair")
+        goals = len(args[16])  # none: a propagation in distance order; one: A* of a pair
+        kinds.append("row" if goals == 0 else "pair" if goals == 1 else "goals")
         return real(*args)
 
     monkeypatch.setattr(solver_module, "exact_search", counted)  # pairs
@@ -52,33 +54,43 @@ def test_a_source_with_many_destinations_is_one_propagation(
     # map's rim) costs less than 80 long ellipses
     centre = np.array([[7.4, 0.6]])
     reference = _pairwise(solver, np.vstack([centre, ring]))[0, 1:]
+    # the model's densities as a fresh solver has them (other tests leave theirs)
+    monkeypatch.setattr(solver, "_density", {"pair": solver._density["pair"], "row": 0.0,
+                                             "goal": 0.0})
     kinds = _count_searches(monkeypatch)
     got = solver.matrix(centre, ring)[0]
     assert kinds == ["row"]
     assert_allclose(got, reference, rtol=1e-9)
 
 
-def test_two_far_destinations_are_searched_pair_by_pair(
+def test_two_far_destinations_are_searched_by_a_star(
         rough: tuple[TerrainMesh, SurfaceSolver], monkeypatch: pytest.MonkeyPatch) -> None:
     _, solver = rough
     points = np.array([[0.4, 0.5], [7.5, 7.3], [7.6, 0.6]])
     reference = _pairwise(solver, points)
     kinds = _count_searches(monkeypatch)
     got = solver.matrix(points)
-    assert kinds == ["pair"] * 3
+    # one point's two pairs in one search, its targets in turn; the last pair alone
+    assert kinds == ["goals", "pair"]
     assert_allclose(got, reference, rtol=1e-9)
 
 
+@pytest.mark.parametrize("row_density", [1e-9, 1e9])  # propagations preferred, or A*
 def test_exact_matrix_with_rows_and_pairs_equals_routes(
-        rough: tuple[TerrainMesh, SurfaceSolver], monkeypatch: pytest.MonkeyPatch) -> None:
+        rough: tuple[TerrainMesh, SurfaceSolver], monkeypatch: pytest.MonkeyPatch,
+        row_density: float) -> None:
     _, solver = rough
     points = _passable(solver, np.random.default_rng(2).uniform(0.3, 7.7, (24, 2)))
     reference = _pairwise(solver, points)
     kinds = _count_searches(monkeypatch)
+    monkeypatch.setitem(solver._density, "row", row_density)  # what the cost model reads
     got = solver.matrix(points)
-    assert "pair" in kinds  # whatever the model chose, every pair is exact
     assert_allclose(got, reference, rtol=1e-9)
     assert_allclose(solver.matrix(points[:5], points[5:]), reference[:5, 5:], rtol=1e-9)
+    if row_density < 1.0:
+        assert kinds.count("row") >= 16  # then the last few points' pairs by A*
+    else:
+        assert "row" not in kinds and "goals" in kinds
 
 
 def test_bounded_matrix_is_an_upper_bound_and_exact_where_it_says(
@@ -130,3 +142,29 @@ def test_pair_distances_equal_the_matrix(rough: tuple[TerrainMesh, SurfaceSolver
     got = solver.pair_distances(a, b)
     assert_allclose(got, np.diag(solver.matrix(a, b)), rtol=1e-12)
     assert got[2] == 0.0
+
+
+@pytest.mark.parametrize("most", [None, 3])
+def test_goal_rows_take_each_pair_once_from_the_busiest_point(most: int | None) -> None:
+    rng = np.random.default_rng(5)
+    xy = rng.uniform(0.0, 10.0, (25, 2))
+    chord = np.linalg.norm(xy[:, None] - xy[None], axis=2)
+    pairs = neighbour_pairs(chord, 6)
+    a, b = pairs[:, 0], pairs[:, 1]
+    span = chord[a, b]
+    cost = span ** 2
+    budget = 4.0 * float(np.median(cost))
+    rows = goal_rows(a, b, span, cost, budget, most, near_first=most is not None)
+    taken = np.concatenate([r for _, r in rows])
+    assert sorted(taken.tolist()) == list(range(len(pairs)))  # each pair once
+    busiest = int(np.argmax(np.bincount(np.concatenate([a, b]))))
+    mine = {k for u, r in rows if u == busiest for k in r.tolist()}
+    assert mine == set(np.flatnonzero((a == busiest) | (b == busiest)).tolist())
+    for u, r in rows:
+        assert ((a[r] == u) | (b[r] == u)).all()  # one source's pairs
+        assert (np.diff(span[r]) >= 0).all()  # nearest first
+        assert len(r) == 1 or cost[r].sum() <= budget
+        assert most is None or len(r) <= most
+    if most is not None:  # every source's first piece before any second one
+        firsts = [k for k, (u, _) in enumerate(rows) if u not in {v for v, _ in rows[:k]}]
+        assert firsts == list(range(len(firsts)))
