@@ -93,13 +93,17 @@ class PreparedStore:
     def put(self, map_id: str, arrays: Mapping[str, NDArray[Any]]) -> bool:
         """Write the arrays of ``map_id`` atomically; False (logged) if the disk refused."""
         map_sha = self._store.payload_sha256(map_id)
-        index, chunks, offset = [], [], 0
+        index: list[list[object]] = []
+        chunks: list[memoryview] = []
+        offset = 0
         for name, value in arrays.items():
             data = np.asarray(value, order="C")  # 0-d stays 0-d
-            raw = data.tobytes()
+            # the arrays' own bytes, not copies: a 1M-vertex map's are 650 MB, and
+            # copying them holds the interpreter's lock from the requests beside it
+            raw = data.reshape(-1).view(np.uint8).data
             pad = -len(raw) % _ALIGN
             index.append([name, data.dtype.str, list(data.shape), offset, len(raw)])
-            chunks.append(raw + b"\0" * pad)
+            chunks += [raw, memoryview(b"\0" * pad)]
             offset += len(raw) + pad
         h = blake3()
         for chunk in chunks:

@@ -19,10 +19,12 @@ sharing the data directory is not served (and its solvers are dropped).
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 from collections import OrderedDict
 from collections.abc import Callable
+from contextlib import suppress
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -44,6 +46,7 @@ __all__ = ["SolverCache"]
 log = logging.getLogger("surfplan.solvers")
 
 _Key = tuple[str, Profile | None]  # (map id, profile); None: the map as stored
+_KEEPER_NICE = 10  # the niceness of a thread writing a prepared file
 
 
 class SolverCache:
@@ -222,6 +225,10 @@ class SolverCache:
         return solver
 
     def _keep(self, map_id: str, solver: SurfaceSolver) -> None:
+        """Write ``map_id``'s prepared arrays (its own thread), letting the requests
+        beside it go first for the processors: on Linux a thread has its own niceness."""
+        with suppress(AttributeError, OSError):
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), _KEEPER_NICE)
         try:
             if self._store.exists(map_id):
                 self._prepared.put(map_id, solver.prepared_arrays())
