@@ -118,7 +118,7 @@ def _warm_workers(client: Any, data_dir: str, map_id: str, pts: NDArray[np.float
                   effort: str) -> None:
     """A 2-point matrix task on each worker: the map prepared, the kernels loaded and the
     task thread's scratch allocated there, as on a worker that has served a request."""
-    from service.cluster import matrix_block
+    from service.cluster_worker import matrix_block
 
     futures = [client.submit(matrix_block, data_dir, map_id, pts[:2], pts[:2], "extended",
                              effort, None, workers=[address], pure=False)
@@ -133,7 +133,7 @@ def plan_rows(args: argparse.Namespace) -> list[str]:
     from local_cluster import local_cluster
 
     from service.app import create_app
-    from service.cluster import worker_stats
+    from service.cluster_worker import worker_stats
     from service.metrics import Metrics
     from service.settings import Settings
     from service.solvers import SolverCache

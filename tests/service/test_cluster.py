@@ -24,7 +24,8 @@ from planner.errors import SolveTimeout
 from planner.geodesic import SurfaceSolver
 from planner.terrain import Profile
 from service.app import create_app
-from service.cluster import Cluster, split_matrix, worker_stats
+from service.cluster import Cluster, split_matrix
+from service.cluster_worker import worker_stats
 from service.errors import ClusterUnavailable
 from service.metrics import Metrics
 from service.settings import Settings
