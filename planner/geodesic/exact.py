@@ -32,18 +32,40 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-__all__ = ["exact_search"]
+__all__ = ["SearchStore", "exact_search"]
 
 _F1 = NDArray[np.float64]
 _F2 = NDArray[np.float64]
 _I1 = NDArray[np.int64]
 _I2 = NDArray[np.int64]
 _I32 = NDArray[np.int32]
+_Store = tuple[_F2, _I32, _F1, _I1]  # windows, their cold part, heap keys, heap items
 
 _INF = np.inf
+_STORE_START = 4096  # windows a fresh store has room for
 _RAY_TOL = 1e-12  # relative slack of the inside-the-cone tests
 _FEW_TARGETS = 8  # up to this many targets, no table over the faces is built
 _STOP_EVERY = 1024  # steps between two looks at the stop flag (a power of two; ~0.1 ms)
+
+
+class SearchStore:
+    """The window and queue arrays of one thread's searches, reused from one to the
+    next: a search of millions of windows otherwise maps, faults in and zeroes a few
+    hundred megabytes afresh (on the real DEM's matrix a sixth of the CPU time).  It
+    holds the memory of the largest search so far (about 90 bytes a window), so it
+    lives as long as one matrix's work, not longer."""
+
+    def __init__(self) -> None:
+        self.arrays = self.fresh()
+
+    @staticmethod
+    def fresh() -> _Store:
+        return (np.empty((_STORE_START, 8)), np.empty((_STORE_START, 2), dtype=np.int32),
+                np.empty(_STORE_START), np.empty(_STORE_START, dtype=np.int64))
+
+    def keep(self, grown: _Store) -> None:
+        """Take a search's grown arrays for the next one."""
+        self.arrays = grown
 
 
 @njit(cache=True, fastmath={"contract"}, nogil=True, inline="always")
@@ -544,10 +566,10 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                  src_point: NDArray[np.float64], src_vertex: int, t_face: NDArray[np.int64],
                  t_bary: NDArray[np.float64], t_vertex: NDArray[np.int64],
                  limit: float, goals: NDArray[np.float64], max_windows: int,
-                 stop: NDArray[np.int8]
+                 stop: NDArray[np.int8], store: _Store
                  ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64],
                             NDArray[np.int64], NDArray[np.int64], NDArray[np.int64],
-                            NDArray[np.int64], NDArray[np.int64]]:
+                            NDArray[np.int32], NDArray[np.int32], _Store]:
     """Exact distances from one surface point to target points (and vertices).
 
     Parameters
@@ -569,6 +591,8 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
     stop : (1,) int8, a :class:`planner.cancel.CancelToken`'s flag: read every
         ``_STOP_EVERY`` steps; once it is non-zero the search gives up like past
         ``max_windows`` and the caller asks the token why
+    store : the window and queue arrays to start from (:class:`SearchStore`); the
+        search grows them as it needs and returns them, for the next search
 
     Returns
     -------
@@ -578,8 +602,9 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
         from the pseudo-source inside one face)
     t_src, v_src : the pseudo-source each target / vertex was reached from (-1: the
         source point)
-    win_edge, win_parent : (W,) edge crossed by each window, and the window it came
-        from (-1 at a pseudo-source)
+    win_edge, win_parent : (W,) int32, edge crossed by each window, and the window it
+        came from (-1 at a pseudo-source): views of the store, valid until its next search
+    store : the arrays, grown
     """
     n_v = verts.shape[0]
     n_t = t_face.shape[0]
@@ -602,13 +627,11 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
         for f in range(faces.shape[0]):
             t_ptr[f + 1] += t_ptr[f]
 
-    cap = 4096
     # per window: A, B (portal, A on the left), the interval's fractions of AB, and as
     # int32 the portal vertices a, b, the face entered and the pseudo-source (see
     # _add_window); its distance is the pseudo-source's, whose distance is final
-    win = np.empty((cap, 8))
+    win, cold, hkeys, hitems = store  # cold: edge crossed, parent window
     wint = win.view(np.int32)
-    cold = np.empty((cap, 2), dtype=np.int32)  # edge crossed, parent window
     v_in = np.full((n_v, 2), -1, dtype=np.int64)  # arrival face, reference neighbour
     v_ang = np.zeros(n_v)  # arrival direction: angle from the reference neighbour
     emitted = np.zeros(n_v, dtype=np.bool_)  # pivots that have been pseudo-sources
@@ -616,8 +639,6 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
     at_goal = 0
     goal = goals[0] if n_goals > 0 else np.full(3, np.nan)
     n_win = 0
-    hkeys = np.empty(cap)
-    hitems = np.empty(cap, dtype=np.int64)
     n_heap = 0
     pos = np.empty((3, 2))
     child = np.empty((2, 6))  # A, B, the interval's fractions
@@ -872,5 +893,5 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                 continue
             n_win, n_heap = _add_window(win, wint, cold, hkeys, hitems, n_win, n_heap, ca, cb,
                                         e, g2, w, w_src, c_ax, c_ay, c_bx, c_by, ctl, ctr, key)
-    return (t_dist, v_dist, t_win, t_src, v_win, v_src, cold[:n_win, 0].astype(np.int64),
-            cold[:n_win, 1].astype(np.int64))
+    return (t_dist, v_dist, t_win, t_src, v_win, v_src, cold[:n_win, 0], cold[:n_win, 1],
+            (win, cold, hkeys, hitems))

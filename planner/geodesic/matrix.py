@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 from planner.cancel import CancelToken
 from planner.errors import Cancelled, SolveTimeout
 from planner.geodesic.bounds import close_upper_bounds, ellipse_area, goal_rows, one_to_many_rows
-from planner.geodesic.exact import exact_search
+from planner.geodesic.exact import SearchStore, exact_search
 
 if TYPE_CHECKING:
     from planner.geodesic.solver import SurfaceSolver, _End, _Snapped
@@ -79,9 +79,10 @@ def exact_matrix(solver: SurfaceSolver, pts: _Snapped, want: NDArray[np.bool_],
             todo[:, u] = False
     if tick is not None:
         tick.total = len(rows) + int(np.triu(todo, 1).sum())
+    stores = threading.local()
     answers = run_tasks(solver.threads, rows,
-                        lambda row: _exact_row(solver, pts, ends, row[0], row[1], token), token,
-                        on_done=tick)
+                        lambda row: _exact_row(solver, pts, ends, row[0], row[1], token,
+                                               _store(stores)), token, on_done=tick)
     for (u, targets), values in zip(rows, answers, strict=True):
         if values is None:  # past the window cap: the row's pairs one by one
             todo[u, targets] = todo[targets, u] = True
@@ -95,8 +96,17 @@ def exact_matrix(solver: SurfaceSolver, pts: _Snapped, want: NDArray[np.bool_],
     return full
 
 
+def _store(stores: threading.local) -> SearchStore:
+    """This thread's search arrays among ``stores`` (one matrix's threads)."""
+    store: SearchStore | None = getattr(stores, "store", None)
+    if store is None:
+        store = stores.store = SearchStore()
+    return store
+
+
 def _exact_row(solver: SurfaceSolver, pts: _Snapped, ends: list[_End], u: int,
-               targets: NDArray[np.int64], token: CancelToken) -> NDArray[np.float64] | None:
+               targets: NDArray[np.int64], token: CancelToken, store: SearchStore
+               ) -> NDArray[np.float64] | None:
     """One propagation from point ``u`` in distance order, until every target is final.
 
     Returns the targets' distances, or None past the window cap.
@@ -109,7 +119,9 @@ def _exact_row(solver: SurfaceSolver, pts: _Snapped, ends: list[_End], u: int,
     res = exact_search(t.vertices, t.faces, t.face_edges, t.edge_faces, t.vertex_faces_ptr,
                        t.vertex_faces, t.vertex_angle, t.corner_angles, t.rim_vertex,
                        first.faces, pts.xyz[u], first.vertex, t_face, t_bary, t_vertex,
-                       np.inf, np.empty((0, 3)), solver.max_windows, token.flag)
+                       np.inf, np.empty((0, 3)), solver.max_windows, token.flag,
+                       store.arrays)
+    store.keep(res[8])
     t_dist, v_dist = res[0], res[1]
     if np.isnan(t_dist).any():
         token.check()
@@ -143,12 +155,15 @@ def exact_pairs(solver: SurfaceSolver, pts: _Snapped, ends: list[_End], pairs: N
     swap = np.zeros(len(pairs), dtype=bool)
     swap[lone] = solver._search_from_second(pts.xyz[a[lone]], pts.xyz[b[lone]])
 
+    stores = threading.local()
+
     def solve(row: tuple[int, NDArray[np.int64]]) -> NDArray[np.float64]:
         u, ks = row
         targets = np.where(a[ks] == u, b[ks], a[ks])
         values = np.full(len(ks), np.nan)
+        store = _store(stores)
         if len(ks) > 1:
-            values = _goal_row(solver, pts, ends, u, targets, token)
+            values = _goal_row(solver, pts, ends, u, targets, token, store)
         for m in np.flatnonzero(np.isnan(values)):  # a lone pair, or past the window cap
             if token.cancelled:
                 if partial:
@@ -158,7 +173,7 @@ def exact_pairs(solver: SurfaceSolver, pts: _Snapped, ends: list[_End], pairs: N
             try:
                 values[m] = solver._exact_pair(int(pts.face[p]), pts.xyz[p], int(pts.face[q]),
                                                pts.xyz[q], path=False, ends=(ends[p], ends[q]),
-                                               token=token)[0]
+                                               token=token, store=store)[0]
             except (SolveTimeout, Cancelled):
                 if not partial:
                     raise
@@ -197,7 +212,8 @@ def _goal_rows(solver: SurfaceSolver, pts: _Snapped, pairs: NDArray[np.int64], p
 
 
 def _goal_row(solver: SurfaceSolver, pts: _Snapped, ends: list[_End], u: int,
-              targets: NDArray[np.int64], token: CancelToken) -> NDArray[np.float64]:
+              targets: NDArray[np.int64], token: CancelToken, store: SearchStore
+              ) -> NDArray[np.float64]:
     """One A* search from point ``u`` towards each of ``targets`` in turn.
 
     Returns their distances, nan for those not final when the search gave up (past
@@ -211,7 +227,9 @@ def _goal_row(solver: SurfaceSolver, pts: _Snapped, ends: list[_End], u: int,
     res = exact_search(t.vertices, t.faces, t.face_edges, t.edge_faces, t.vertex_faces_ptr,
                        t.vertex_faces, t.vertex_angle, t.corner_angles, t.rim_vertex,
                        first.faces, pts.xyz[u], first.vertex, t_face, t_bary, t_vertex,
-                       np.inf, pts.xyz[targets], solver.max_windows, token.flag)
+                       np.inf, pts.xyz[targets], solver.max_windows, token.flag,
+                       store.arrays)
+    store.keep(res[8])
     t_dist, v_dist = res[0], res[1]
     on_vertex = t_vertex >= 0
     t_dist[on_vertex] = np.minimum(t_dist[on_vertex], v_dist[t_vertex[on_vertex]])

@@ -52,7 +52,7 @@ from planner.geodesic.bounds import (
     neighbour_pairs,
 )
 from planner.geodesic.channel import channel_from_nodes
-from planner.geodesic.exact import exact_search
+from planner.geodesic.exact import SearchStore, exact_search
 from planner.geodesic.refine import refine, route_length
 from planner.geodesic.seeded import SeededRefiner
 from planner.geodesic.steiner import SearchGraph, edge_graph
@@ -664,7 +664,7 @@ class SurfaceSolver:
 
     def _exact_pair(self, fa: int, a: NDArray[np.float64], fb: int, b: NDArray[np.float64], *,
                     path: bool, ends: tuple[_End, _End] | None = None,
-                    token: CancelToken | None = None
+                    token: CancelToken | None = None, store: SearchStore | None = None
                     ) -> tuple[float, NDArray[np.int64] | list[_Leg] | None]:
         """Exact distance from ``a`` (in face ``fa``) to ``b`` and, if asked, its channel
         (or its legs, when the path passes a vertex where two passable pieces meet).
@@ -672,6 +672,7 @@ class SurfaceSolver:
         ``ends``: the two points' :meth:`_end`, when the caller has them already;
         ``token``: the computation's cancel token (default :func:`planner.cancel.current`),
         whose flag the search reads; a set token raises instead of an answer.
+        ``store``: the calling thread's search arrays, when it runs many searches.
         """
         token = token if token is not None else cancel.current()
         t = self.topology
@@ -682,8 +683,11 @@ class SurfaceSolver:
         res = exact_search(t.vertices, t.faces, t.face_edges, t.edge_faces, t.vertex_faces_ptr,
                            t.vertex_faces, t.vertex_angle, t.corner_angles, t.rim_vertex,
                            first.faces, a, src_vertex, second.face, second.bary,
-                           second.vertices, np.inf, b[None, :], self.max_windows, token.flag)
-        t_dist, v_dist, t_win, t_src, v_win, v_src, w_edge, w_parent = res
+                           second.vertices, np.inf, b[None, :], self.max_windows, token.flag,
+                           SearchStore.fresh() if store is None else store.arrays)
+        t_dist, v_dist, t_win, t_src, v_win, v_src, w_edge, w_parent, grown = res
+        if store is not None:
+            store.keep(grown)
         if np.isnan(t_dist[0]):
             token.check()
             return self._seeded.pair(fa, a, fb, b)

@@ -13,6 +13,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from planner.geodesic import SurfaceSolver, exact_search
+from planner.geodesic.exact import SearchStore
 from planner.geodesic.solver import _bary
 from planner.terrain import TerrainMesh
 
@@ -36,7 +37,7 @@ def _search_all(solver: SurfaceSolver, face: int, point: np.ndarray, t_face: np.
     return exact_search(t.vertices, t.faces, t.face_edges, t.edge_faces, t.vertex_faces_ptr,
                         t.vertex_faces, t.vertex_angle, t.corner_angles, t.rim_vertex,
                         source.faces, point, source.vertex, t_face, t_bary, t_vertex, np.inf,
-                        goals, max_windows, np.zeros(1, dtype=np.int8))
+                        goals, max_windows, np.zeros(1, dtype=np.int8), SearchStore.fresh())
 
 
 def _search(solver: SurfaceSolver, face: int, point: np.ndarray, t_face: np.ndarray,
@@ -94,7 +95,7 @@ def test_a_star_towards_each_target_in_turn_equals_a_star_per_pair(
                            t.vertex_faces, t.vertex_angle, t.corner_angles, t.rim_vertex,
                            source.faces, xyz[src], source.vertex, faces[order], bary[order],
                            on_vertex[order], np.inf, xyz[order], 10**9,
-                           np.zeros(1, dtype=np.int8))
+                           np.zeros(1, dtype=np.int8), SearchStore.fresh())
         got = res[0].copy()
         hit = on_vertex[order] >= 0
         got[hit] = np.minimum(got[hit], res[1][on_vertex[order][hit]])
@@ -116,3 +117,31 @@ def test_window_cap_keeps_the_targets_already_final(
                      max_windows=(windows[0] + windows[1]) // 2)
     assert_allclose(capped[:2], want[:2], rtol=1e-9)
     assert np.isnan(capped[2])
+
+
+def test_a_store_reused_from_search_to_search_changes_no_answer(
+        rough: tuple[TerrainMesh, SurfaceSolver]) -> None:
+    _, solver = rough
+    t = solver.topology
+    xy = np.array([[0.5, 0.5], [7.5, 7.5], [1.0, 6.5], [6.8, 1.2], [4.0, 7.6]])
+    faces, xyz, bary, none = _targets(solver, xy)
+    store = SearchStore()
+    store.arrays = (np.empty((8, 8)), np.empty((8, 2), dtype=np.int32), np.empty(8),
+                    np.empty(8, dtype=np.int64))  # room for little: the searches grow it
+
+    def run(k: int, arrays: tuple[np.ndarray, ...]) -> tuple[np.ndarray, ...]:
+        source = solver._end(int(faces[k]), xyz[k])
+        rest = np.array([j for j in range(len(xy)) if j != k])
+        return exact_search(t.vertices, t.faces, t.face_edges, t.edge_faces,
+                            t.vertex_faces_ptr, t.vertex_faces, t.vertex_angle,
+                            t.corner_angles, t.rim_vertex, source.faces, xyz[k], source.vertex,
+                            faces[rest], bary[rest], none[rest], np.inf, xyz[rest], 10**9,
+                            np.zeros(1, dtype=np.int8), arrays)
+
+    for k in range(len(xy)):
+        shared = run(k, store.arrays)
+        store.keep(shared[8])
+        alone = run(k, SearchStore.fresh())
+        for got, want in zip(shared[:8], alone[:8], strict=True):
+            assert_allclose(got, want, rtol=0, atol=0)
+    assert store.arrays[0].shape[0] > 8  # it grew, and was kept
