@@ -111,6 +111,24 @@ def _exact_row(solver: SurfaceSolver, pts: _Snapped, ends: list[_End], u: int,
 
     Returns the targets' distances, or None past the window cap.
     """
+    t_dist, windows = _search(solver, pts, ends, u, targets, np.empty((0, 3)), token, store)
+    if np.isnan(t_dist).any():
+        token.check()
+        return None
+    solver._learn_density("row", windows, float(np.pi * np.max(
+        np.linalg.norm(pts.xyz[targets] - pts.xyz[u], axis=1)) ** 2))
+    return t_dist
+
+
+def _search(solver: SurfaceSolver, pts: _Snapped, ends: list[_End], u: int,
+            targets: NDArray[np.int64], goals: NDArray[np.float64], token: CancelToken,
+            store: SearchStore) -> tuple[NDArray[np.float64], int]:
+    """One exact search from point ``u`` to ``targets`` (``goals``: none for distance
+    order, or each target's point for A* towards each in turn).
+
+    Returns their distances (nan where the search gave up before one was final) and
+    the windows it used.
+    """
     t = solver.topology
     first = ends[u]
     t_face = np.concatenate([ends[j].face for j in targets])
@@ -119,18 +137,12 @@ def _exact_row(solver: SurfaceSolver, pts: _Snapped, ends: list[_End], u: int,
     res = exact_search(t.vertices, t.faces, t.face_edges, t.edge_faces, t.vertex_faces_ptr,
                        t.vertex_faces, t.vertex_angle, t.corner_angles, t.rim_vertex,
                        first.faces, pts.xyz[u], first.vertex, t_face, t_bary, t_vertex,
-                       np.inf, np.empty((0, 3)), solver.max_windows, token.flag,
-                       store.arrays)
+                       np.inf, goals, solver.max_windows, token.flag, store.arrays)
     store.keep(res[8])
     t_dist, v_dist = res[0], res[1]
-    if np.isnan(t_dist).any():
-        token.check()
-        return None
     on_vertex = t_vertex >= 0
     t_dist[on_vertex] = np.minimum(t_dist[on_vertex], v_dist[t_vertex[on_vertex]])
-    solver._learn_density("row", len(res[6]), float(np.pi * np.max(
-        np.linalg.norm(pts.xyz[targets] - pts.xyz[u], axis=1)) ** 2))
-    return t_dist
+    return t_dist, len(res[6])
 
 
 def exact_pairs(solver: SurfaceSolver, pts: _Snapped, ends: list[_End], pairs: NDArray[np.int64],
@@ -219,23 +231,10 @@ def _goal_row(solver: SurfaceSolver, pts: _Snapped, ends: list[_End], u: int,
     Returns their distances, nan for those not final when the search gave up (past
     the window cap, or ``token`` set: the caller asks the token which).
     """
-    t = solver.topology
-    first = ends[u]
-    t_face = np.concatenate([ends[j].face for j in targets])
-    t_bary = np.concatenate([ends[j].bary for j in targets])
-    t_vertex = np.concatenate([ends[j].vertices for j in targets])
-    res = exact_search(t.vertices, t.faces, t.face_edges, t.edge_faces, t.vertex_faces_ptr,
-                       t.vertex_faces, t.vertex_angle, t.corner_angles, t.rim_vertex,
-                       first.faces, pts.xyz[u], first.vertex, t_face, t_bary, t_vertex,
-                       np.inf, pts.xyz[targets], solver.max_windows, token.flag,
-                       store.arrays)
-    store.keep(res[8])
-    t_dist, v_dist = res[0], res[1]
-    on_vertex = t_vertex >= 0
-    t_dist[on_vertex] = np.minimum(t_dist[on_vertex], v_dist[t_vertex[on_vertex]])
+    t_dist, windows = _search(solver, pts, ends, u, targets, pts.xyz[targets], token, store)
     if not np.isnan(t_dist).any():
         span = np.linalg.norm(pts.xyz[targets] - pts.xyz[u], axis=1)
-        solver._learn_density("goal", len(res[6]), float(ellipse_area(span).sum()))
+        solver._learn_density("goal", windows, float(ellipse_area(span).sum()))
     return t_dist
 
 
