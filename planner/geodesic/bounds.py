@@ -159,7 +159,11 @@ def goal_rows(a: NDArray[np.int64], b: NDArray[np.int64], span: NDArray[np.float
     source, instead of their sum; the union grows slower than the count, so few
     large groups beat many middling ones (on a real DEM's 30-point matrix, 29
     groups of 29 down to 1 pairs took 12 s, 30 groups of 3-26 pairs 16 s).  So the
-    point with the most pairs left takes them all, and so on.  A group's targets are
+    point with the most pairs left takes them all, and so on; between points with as
+    many, the one whose pairs are longest in sum, on the rim of the points: its
+    ellipses fan out over a half-plane and overlap more (the same matrix with the
+    outermost points first took 0.95x the time of an arbitrary order, with the
+    innermost first 1.6x).  A group's targets are
     nearest first, cut into pieces whose predicted windows (``cost``, the sum: the
     union is less) stay within ``budget``, of at most ``most`` targets.  Pieces come
     largest first, for threads that share them out; with ``near_first`` (a deadline
@@ -184,7 +188,7 @@ def goal_rows(a: NDArray[np.int64], b: NDArray[np.int64], span: NDArray[np.float
     >>> rows = goal_rows(np.array([0, 0, 1, 0]), np.array([1, 2, 2, 3]),
     ...                  np.array([3.0, 1.0, 2.0, 2.0]), np.ones(4), budget=2.0)
     >>> [(u, r.tolist()) for u, r in rows]
-    [(0, [1, 3]), (0, [0]), (1, [2])]
+    [(0, [1, 3]), (0, [0]), (2, [2])]
     """
     p = int(max(a.max(), b.max())) + 1 if len(a) else 0
     left = np.ones(len(a), dtype=bool)
@@ -192,7 +196,9 @@ def goal_rows(a: NDArray[np.int64], b: NDArray[np.int64], span: NDArray[np.float
     rank: list[int] = []
     while left.any():
         degree = np.bincount(a[left], minlength=p) + np.bincount(b[left], minlength=p)
-        u = int(np.argmax(degree))
+        reach = np.bincount(a[left], span[left], minlength=p) + \
+            np.bincount(b[left], span[left], minlength=p)
+        u = int(np.lexsort((reach, degree))[-1])  # the most pairs, then the longest
         mine = np.flatnonzero(left & ((a == u) | (b == u)))
         left[mine] = False
         mine = mine[np.argsort(span[mine], kind="stable")]

@@ -166,6 +166,7 @@ def exact_pairs(solver: SurfaceSolver, pts: _Snapped, ends: list[_End], pairs: N
     lone = np.array([r[0] for _, r in rows if len(r) == 1], dtype=np.int64)
     swap = np.zeros(len(pairs), dtype=bool)
     swap[lone] = solver._search_from_second(pts.xyz[a[lone]], pts.xyz[b[lone]])
+    start, end = np.where(swap, b, a), np.where(swap, a, b)  # a lone pair's better order
 
     stores = threading.local()
 
@@ -181,7 +182,8 @@ def exact_pairs(solver: SurfaceSolver, pts: _Snapped, ends: list[_End], pairs: N
                 if partial:
                     break
                 token.check()
-            p, q = (int(targets[m]), u) if swap[ks[m]] else (u, int(targets[m]))
+            p, q = (int(start[ks[m]]), int(end[ks[m]])) if len(ks) == 1 else \
+                (u, int(targets[m]))
             try:
                 values[m] = solver._exact_pair(int(pts.face[p]), pts.xyz[p], int(pts.face[q]),
                                                pts.xyz[q], path=False, ends=(ends[p], ends[q]),

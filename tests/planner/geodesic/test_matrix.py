@@ -157,7 +157,9 @@ def test_goal_rows_take_each_pair_once_from_the_busiest_point(most: int | None) 
     rows = goal_rows(a, b, span, cost, budget, most, near_first=most is not None)
     taken = np.concatenate([r for _, r in rows])
     assert sorted(taken.tolist()) == list(range(len(pairs)))  # each pair once
-    busiest = int(np.argmax(np.bincount(np.concatenate([a, b]))))
+    degree = np.bincount(np.concatenate([a, b]))
+    reach = np.bincount(np.concatenate([a, b]), np.concatenate([span, span]))
+    busiest = int(np.lexsort((reach, degree))[-1])  # the most pairs, then the longest
     mine = {k for u, r in rows if u == busiest for k in r.tolist()}
     assert mine == set(np.flatnonzero((a == busiest) | (b == busiest)).tolist())
     for u, r in rows:
