@@ -142,24 +142,29 @@ def _heap_pop(keys: NDArray[np.float64], items: NDArray[np.int64], n: int
     key, item = keys[0], items[0]
     n -= 1
     if n > 0:
-        lk, li = keys[n], items[n]
-        i = 0
-        while True:
-            c = 4 * i + 1
-            if c >= n:
-                break
-            last = min(c + 4, n)
-            for cc in range(c + 1, last):
-                if keys[cc] < keys[c]:
-                    c = cc
-            if keys[c] >= lk:
-                break
-            keys[i] = keys[c]
-            items[i] = items[c]
-            i = c
-        keys[i] = lk
-        items[i] = li
+        _sift_down(keys, items, n, 0, keys[n], items[n])
     return key, item, n
+
+
+@njit(cache=True, fastmath={"contract"}, nogil=True, inline="always")
+def _sift_down(keys: NDArray[np.float64], items: NDArray[np.int64], n: int, i: int,
+               key: float, item: int) -> None:
+    """Put ``(key, item)`` in slot ``i`` of the heap's first ``n`` entries, moving the
+    smallest child up while it is smaller."""
+    while True:
+        c = 4 * i + 1
+        if c >= n:
+            break
+        for cc in range(c + 1, min(c + 4, n)):
+            if keys[cc] < keys[c]:
+                c = cc
+        if keys[c] >= key:
+            break
+        keys[i] = keys[c]
+        items[i] = items[c]
+        i = c
+    keys[i] = key
+    items[i] = item
 
 
 @njit(cache=True, fastmath={"contract"}, nogil=True)
@@ -181,22 +186,7 @@ def _rekey(verts: _F2, win: _F2, wint: _I32, v_dist: _F1, hkeys: _F1, hitems: _I
                                    0.0 if src < 0 else v_dist[src], win[item, 0], win[item, 1],
                                    win[item, 2], win[item, 3], win[item, 4], win[item, 5], goal)
     for top in range((n - 2) // 4, -1, -1):  # sift each parent down, the last one first
-        lk, li = hkeys[top], hitems[top]
-        i = top
-        while True:
-            c = 4 * i + 1
-            if c >= n:
-                break
-            for cc in range(c + 1, min(c + 4, n)):
-                if hkeys[cc] < hkeys[c]:
-                    c = cc
-            if hkeys[c] >= lk:
-                break
-            hkeys[i] = hkeys[c]
-            hitems[i] = hitems[c]
-            i = c
-        hkeys[i] = lk
-        hitems[i] = li
+        _sift_down(hkeys, hitems, n, top, hkeys[top], hitems[top])
 
 
 @njit(cache=True, fastmath={"contract"}, nogil=True, inline="always")

@@ -31,13 +31,15 @@ def _targets(solver: SurfaceSolver, xy: np.ndarray
 
 def _search_all(solver: SurfaceSolver, face: int, point: np.ndarray, t_face: np.ndarray,
                 t_bary: np.ndarray, t_vertex: np.ndarray, goals: np.ndarray,
-                max_windows: int = 10**9) -> tuple[np.ndarray, ...]:
+                max_windows: int = 10**9, store: tuple[np.ndarray, ...] | None = None
+                ) -> tuple[np.ndarray, ...]:
     t = solver.topology
     source = solver._end(face, point)
     return exact_search(t.vertices, t.faces, t.face_edges, t.edge_faces, t.vertex_faces_ptr,
                         t.vertex_faces, t.vertex_angle, t.corner_angles, t.rim_vertex,
                         source.faces, point, source.vertex, t_face, t_bary, t_vertex, np.inf,
-                        goals, max_windows, np.zeros(1, dtype=np.int8), SearchStore.fresh())
+                        goals, max_windows, np.zeros(1, dtype=np.int8),
+                        SearchStore.fresh() if store is None else store)
 
 
 def _search(solver: SurfaceSolver, face: int, point: np.ndarray, t_face: np.ndarray,
@@ -90,12 +92,8 @@ def test_a_star_towards_each_target_in_turn_equals_a_star_per_pair(
     want = solver.matrix(xy)
     src = 0
     for order in (np.arange(1, len(xy)), np.arange(len(xy) - 1, 0, -1)):  # near or far first
-        source = solver._end(int(faces[src]), xyz[src])
-        res = exact_search(t.vertices, t.faces, t.face_edges, t.edge_faces, t.vertex_faces_ptr,
-                           t.vertex_faces, t.vertex_angle, t.corner_angles, t.rim_vertex,
-                           source.faces, xyz[src], source.vertex, faces[order], bary[order],
-                           on_vertex[order], np.inf, xyz[order], 10**9,
-                           np.zeros(1, dtype=np.int8), SearchStore.fresh())
+        res = _search_all(solver, int(faces[src]), xyz[src], faces[order], bary[order],
+                          on_vertex[order], xyz[order])
         got = res[0].copy()
         hit = on_vertex[order] >= 0
         got[hit] = np.minimum(got[hit], res[1][on_vertex[order][hit]])
@@ -122,7 +120,6 @@ def test_window_cap_keeps_the_targets_already_final(
 def test_a_store_reused_from_search_to_search_changes_no_answer(
         rough: tuple[TerrainMesh, SurfaceSolver]) -> None:
     _, solver = rough
-    t = solver.topology
     xy = np.array([[0.5, 0.5], [7.5, 7.5], [1.0, 6.5], [6.8, 1.2], [4.0, 7.6]])
     faces, xyz, bary, none = _targets(solver, xy)
     store = SearchStore()
@@ -130,13 +127,9 @@ def test_a_store_reused_from_search_to_search_changes_no_answer(
                     np.empty(8, dtype=np.int64))  # room for little: the searches grow it
 
     def run(k: int, arrays: tuple[np.ndarray, ...]) -> tuple[np.ndarray, ...]:
-        source = solver._end(int(faces[k]), xyz[k])
         rest = np.array([j for j in range(len(xy)) if j != k])
-        return exact_search(t.vertices, t.faces, t.face_edges, t.edge_faces,
-                            t.vertex_faces_ptr, t.vertex_faces, t.vertex_angle,
-                            t.corner_angles, t.rim_vertex, source.faces, xyz[k], source.vertex,
-                            faces[rest], bary[rest], none[rest], np.inf, xyz[rest], 10**9,
-                            np.zeros(1, dtype=np.int8), arrays)
+        return _search_all(solver, int(faces[k]), xyz[k], faces[rest], bary[rest], none[rest],
+                           xyz[rest], store=arrays)
 
     for k in range(len(xy)):
         shared = run(k, store.arrays)
