@@ -36,6 +36,7 @@ from typing import Any, ParamSpec, TypeVar
 
 from planner import cancel
 from planner.cancel import CancelToken
+from planner.errors import SolveTimeout
 from planner.parallel import exit_with_parent
 from service.errors import Timeout
 from service.kernels import KernelGate
@@ -137,13 +138,21 @@ class WorkerPool:
             future.cancel()
             if not isinstance(sys.exc_info()[1], TimeoutError):
                 raise
-            if self._on_timeout is not None:
-                self._on_timeout()
-            raise Timeout(
-                f"the request did not finish within {timeout_s:g} s",
-                {"reason": "time_bound", "timeout_s": timeout_s},
-                headers={"Retry-After": str(self.retry_after_s)},
-            ) from None
+            raise self._past_bound(timeout_s) from None
+        except SolveTimeout:
+            # the computation saw its own token expire (the same bound) a moment before
+            # the wait did: the same answer
+            if token.deadline is not None and time.monotonic() >= token.deadline:
+                raise self._past_bound(timeout_s) from None
+            raise
+
+    def _past_bound(self, timeout_s: float) -> Timeout:
+        """The answer of a computation that did not finish within its bound."""
+        if self._on_timeout is not None:
+            self._on_timeout()
+        return Timeout(f"the request did not finish within {timeout_s:g} s",
+                       {"reason": "time_bound", "timeout_s": timeout_s},
+                       headers={"Retry-After": str(self.retry_after_s)})
 
     async def compute(self, timeout_s: float, fn: Callable[P, T], /,
                       *args: P.args, **kwargs: P.kwargs) -> T:
