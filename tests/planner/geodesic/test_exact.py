@@ -48,13 +48,17 @@ def _search(solver: SurfaceSolver, face: int, point: np.ndarray, t_face: np.ndar
     return _search_all(solver, face, point, t_face, t_bary, t_vertex, goals, max_windows)[0]
 
 
+def _passable(solver: SurfaceSolver, seed: int, n: int) -> np.ndarray:
+    """Those of ``n`` seeded random points of the 8 x 8 map that are passable."""
+    cand = np.random.default_rng(seed).uniform(0.0, 8.0, (n, 2))
+    return cand[np.array(solver.classify(cand)[1]) == "ok"]
+
+
 @pytest.mark.parametrize("count", [10, 5])  # past _FEW_TARGETS a table over the faces
 def test_one_search_for_many_targets_equals_a_star_per_pair(
         rough: tuple[TerrainMesh, SurfaceSolver], count: int) -> None:
     _, solver = rough
-    rng = np.random.default_rng(31)
-    cand = rng.uniform(0.0, 8.0, (40, 2))
-    xy = cand[np.array(solver.classify(cand)[1]) == "ok"][:count]
+    xy = _passable(solver, 31, 40)[:count]
     xy = np.vstack([xy, xy[1] + 1e-4])  # two targets in one face
     faces, xyz, bary, none = _targets(solver, xy)
     assert faces[-1] == faces[1]
@@ -79,9 +83,7 @@ def test_window_cap_gives_up_with_nan(rough: tuple[TerrainMesh, SurfaceSolver]) 
 def test_a_star_towards_each_target_in_turn_equals_a_star_per_pair(
         rough: tuple[TerrainMesh, SurfaceSolver], count: int) -> None:
     _, solver = rough
-    rng = np.random.default_rng(41)
-    cand = rng.uniform(0.0, 8.0, (60, 2))
-    xy = cand[np.array(solver.classify(cand)[1]) == "ok"][:count]
+    xy = _passable(solver, 41, 60)[:count]
     t = solver.topology
     corner = t.vertices[t.faces[solver._snap(xy[2:3], "p").face[0], 0], :2]
     xy = np.vstack([xy, xy[1] + 1e-4, corner])  # two targets in one face; one on a vertex
