@@ -12,11 +12,58 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import TypeVar
 
 import httpx
+from prometheus_client.parser import text_string_to_metric_families
 
-__all__ = ["Server", "console_script", "free_port"]
+__all__ = ["Server", "console_script", "free_port", "refused_address", "unread_bytes",
+           "wait_for"]
+
+T = TypeVar("T")
+
+
+def wait_for(check: Callable[[], T], what: str, timeout_s: float = 60.0,
+             interval_s: float = 0.05) -> T:
+    """Poll ``check`` until it returns something truthy (returned); fail loudly, naming
+    ``what``, after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = check()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}")
+        time.sleep(interval_s)
+
+
+def unread_bytes(sock: socket.socket, server_port: int) -> int | None:
+    """Bytes sent on ``sock`` (a loopback connection to ``server_port``) that the server
+    process has not read yet: what waits in either end's kernel queue, from the kernel's
+    TCP table (None while the table has no such connection)."""
+    client_port = sock.getsockname()[1]
+    ours = theirs = None
+    for line in Path("/proc/net/tcp").read_text().splitlines()[1:]:
+        fields = line.split()
+        local, remote = (int(f.split(":")[1], 16) for f in fields[1:3])
+        tx_queue, rx_queue = (int(q, 16) for q in fields[4].split(":"))
+        if (local, remote) == (client_port, server_port):
+            ours = tx_queue  # sent, not yet taken by the server's kernel
+        elif (local, remote) == (server_port, client_port):
+            theirs = rx_queue  # arrived, not yet read by the server process
+    return None if ours is None or theirs is None else ours + theirs
+
+
+@contextmanager
+def refused_address() -> Iterator[str]:
+    """``127.0.0.1:PORT`` of a port held bound but not listening: connecting to it is
+    refused, and no other process can take the port while the block runs."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        yield f"127.0.0.1:{s.getsockname()[1]}"
 
 
 def free_port() -> int:
@@ -114,3 +161,28 @@ class Server:
 
     def client(self, timeout: float = 60.0) -> httpx.Client:
         return httpx.Client(base_url=self.url, timeout=timeout)
+
+    def metric(self, name: str, **labels: str) -> float:
+        """The sum of the samples of metric ``name`` (with these labels) in ``/metrics``."""
+        text = httpx.get(f"{self.url}/metrics", timeout=30.0).text
+        return sum(sample.value for family in text_string_to_metric_families(text)
+                   for sample in family.samples if sample.name == name
+                   and all(sample.labels.get(k) == v for k, v in labels.items()))
+
+    def freeze(self, timeout_s: float = 30.0) -> None:
+        """SIGSTOP the server process; return once every one of its threads is stopped
+        (nothing it does changes after this returns)."""
+        assert self.proc is not None
+        pid = self.proc.pid
+        os.kill(pid, signal.SIGSTOP)
+
+        def stopped() -> bool:
+            states = []
+            for task in Path(f"/proc/{pid}/task").iterdir():
+                try:
+                    states.append((task / "stat").read_text().rsplit(")", 1)[1].split()[0])
+                except (FileNotFoundError, ProcessLookupError):
+                    continue  # a thread that just ended
+            return all(state in "TtZX" for state in states)
+
+        wait_for(stopped, "the server's threads to stop", timeout_s, interval_s=0.001)

@@ -6,14 +6,13 @@ import json
 import re
 import signal
 import subprocess
-import time
 from pathlib import Path
 from typing import Any
 
 import httpx
 import numpy as np
 import pytest
-from server_process import console_script
+from server_process import console_script, wait_for
 
 Server = Any  # the ``server`` fixture's class lives in conftest.py
 
@@ -71,12 +70,18 @@ def test_ctrl_c_cancels_the_job(server: Server, terrain: dict, tmp_path: Path) -
     plan = {"map_id": map_id, "robots": ROBOTS, "targets": targets, "method": "dijkstra",
             "time_limit_ms": 30000, "geometry": False}
     (tmp_path / "long.json").write_text(json.dumps(plan))
+    polls = server.metric("surfplan_http_requests_total", method="GET",
+                          route="/v1/jobs/{job_id}")
     proc = subprocess.Popen([console_script(), "plan", str(tmp_path / "long.json"),
                              "--url", server.url], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
-        time.sleep(2.0)  # the job is submitted and followed
-        assert proc.poll() is None
+        # Ctrl-C once the command follows the job: the service has answered its first
+        # poll of the job (the module's other tests poll no job meanwhile)
+        wait_for(lambda: proc.poll() is not None or server.metric(
+            "surfplan_http_requests_total", method="GET", route="/v1/jobs/{job_id}") > polls,
+            "the command's first poll of its job", timeout_s=120)
+        assert proc.poll() is None, proc.communicate()
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=30)
     finally:
@@ -101,17 +106,9 @@ def _ply(vertices: np.ndarray, faces: np.ndarray) -> str:
 
 
 def test_import_command_uploads_a_terrain_file(server: Server, tmp_path: Path) -> None:
-    if "/v1/maps/import" not in httpx.get(server.url + "/openapi.json").json()["paths"]:
-        # POST /v1/maps/import comes with the terrain-file work; until it is merged
-        # the command can only report the service's 404, which is checked here
-        done = surfplan("import", str(tmp_path / "x.ply"), url=server.url)
-        assert done.returncode == 2 and "x.ply" in done.stderr  # no such file
-        (tmp_path / "x.ply").write_text("ply\n")
-        done = surfplan("import", str(tmp_path / "x.ply"), "--quiet", url=server.url)
-        assert done.returncode == 1
-        code = json.loads(done.stderr.strip().splitlines()[-1])["code"]
-        assert code in ("NotFound", "MethodNotAllowed")  # the path matches GET /v1/maps/{id}
-        pytest.skip("this build has no POST /v1/maps/import")
+    assert "/v1/maps/import" in httpx.get(server.url + "/openapi.json").json()["paths"]
+    done = surfplan("import", str(tmp_path / "absent.ply"), url=server.url)
+    assert done.returncode == 2 and "absent.ply" in done.stderr  # no such file
     xs, ys = np.meshgrid(np.arange(6.0), np.arange(5.0))
     vertices = np.column_stack([xs.ravel(), ys.ravel(), 0.1 * np.sin(xs.ravel())])
     faces = np.array([[r * 6 + c, r * 6 + c + 1, (r + 1) * 6 + c + 1] for r in range(4)

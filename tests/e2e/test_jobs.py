@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from server_process import wait_for
 
 from service.workers import _descendants
 
@@ -51,6 +52,14 @@ def _cpu_in_second_after(server: Server, answered: float) -> float:
     return used / (time.monotonic() - began)  # per second of wall time
 
 
+def _wait_for_work(server: Server, cpu_s: float = 0.3) -> None:
+    """Return once the server's tree has spent ``cpu_s`` more CPU seconds: the job's
+    search is really running (not merely announced)."""
+    start = _tree_cpu_s(server.proc.pid)
+    wait_for(lambda: _tree_cpu_s(server.proc.pid) - start >= cpu_s,
+             f"the job to use {cpu_s} s of CPU", timeout_s=120)
+
+
 def _wait_for_phase(c: Any, job_id: str, phase: str, timeout_s: float = 120.0) -> dict:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -81,7 +90,7 @@ def test_cancelled_plan_stops_its_solver_process(server: Server, terrain: dict) 
         plan["map_id"] = c.post("/v1/maps", json=terrain).json()["map_id"]
         job_id = c.post("/v1/jobs", json={"kind": "plan", "request": plan}).json()["job_id"]
         _wait_for_phase(c, job_id, "solving")
-        time.sleep(0.3)
+        _wait_for_work(server)
         r = c.delete(f"/v1/jobs/{job_id}")
         answered = time.monotonic()
         assert r.status_code == 200, r.text
@@ -105,7 +114,7 @@ def test_cancelled_matrix_stops_its_searches(server: Server) -> None:
         job = c.post("/v1/jobs", json={"kind": "matrix", "map_id": map_id,
                                        "request": {"sources": points}}).json()
         seen = _wait_for_phase(c, job["job_id"], "matrix")
-        time.sleep(0.5)
+        _wait_for_work(server)
         r = c.delete(f"/v1/jobs/{job['job_id']}")
         answered = time.monotonic()
         view = r.json()

@@ -5,8 +5,9 @@ from __future__ import annotations
 import json
 import os
 import socket
-import time
 from typing import Any
+
+from server_process import unread_bytes, wait_for
 
 Server = Any  # the ``server`` fixture's class lives in conftest.py
 
@@ -67,6 +68,17 @@ def _start_upload(server: Server, body: bytes) -> socket.socket:
     return sock
 
 
+def _answered(sock: socket.socket) -> bool:
+    """Whether the server has sent anything back on ``sock`` (without reading it)."""
+    sock.setblocking(False)
+    try:
+        return bool(sock.recv(1, socket.MSG_PEEK))
+    except BlockingIOError:
+        return False
+    finally:
+        sock.setblocking(True)
+
+
 def _assert_store_intact(server: Server, meta: dict, terrain: dict) -> None:
     maps_dir = server.data_dir / "maps"
     with server.client() as c:
@@ -85,21 +97,26 @@ def test_sigkill_during_uploads_leaves_the_store_intact(server: Server, terrain:
     big = big_terrain
     body = json.dumps(big).encode()
 
-    # 1. Killed in the middle of receiving a large body, sent slowly.
+    # 1. Killed in the middle of receiving a large body: half of it read by the server.
     sock = _start_upload(server, body)
-    for i in range(0, len(body) // 2, 16 * 1024):
-        sock.sendall(body[i:i + 16 * 1024])
-        time.sleep(0.01)
+    sock.sendall(body[: len(body) // 2])
+    wait_for(lambda: unread_bytes(sock, server.port) == 0, "the server to read half the body")
     server.kill()
     sock.close()
     server.start()
     _assert_store_intact(server, meta, terrain)
 
-    # 2. Killed after the whole body arrived: while parsing, meshing or writing.
-    for delay in (0.05, 0.6):
+    # 2. Killed after the whole body arrived: once the server has read it all (parsing),
+    # and once the upload is in the worker pool (meshing or writing).
+    for stage in ("read", "in the pool"):
         sock = _start_upload(server, body)
         sock.sendall(body)
-        time.sleep(delay)
+        if stage == "read":
+            wait_for(lambda s=sock: unread_bytes(s, server.port) == 0,
+                     "the server to read the body")
+        else:
+            wait_for(lambda s=sock: server.metric("surfplan_worker_in_flight") >= 1 or
+                     _answered(s), "the upload to reach the worker pool")
         server.kill()
         sock.close()
         server.start()

@@ -19,9 +19,11 @@ import pytest
 from server_process import Server
 
 ROUTE = {"from": [1.0, 1.0], "to": [18.0, 17.0]}
+COMPILE_LIMIT_S = 900  # one to two minutes on two idle cores; far more on two busy ones
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(COMPILE_LIMIT_S + 300)
 def test_first_start_with_an_empty_numba_cache(tmp_path: Path, terrain: dict) -> None:
     cache = tmp_path / "numba-cache"  # empty: nothing compiled yet
     server = Server(tmp_path / "data", tmp_path, workers=1,
@@ -47,6 +49,7 @@ def test_first_start_with_an_empty_numba_cache(tmp_path: Path, terrain: dict) ->
             sender.start()
             # liveness stays prompt (a 5 s probe never times out) until the kernels are ready
             probes = 0
+            deadline = time.monotonic() + COMPILE_LIMIT_S
             while True:
                 assert httpx.get(f"{server.url}/healthz", timeout=5.0).status_code == 200
                 probes += 1
@@ -54,8 +57,10 @@ def test_first_start_with_an_empty_numba_cache(tmp_path: Path, terrain: dict) ->
                 if ready.status_code == 200:
                     break
                 assert ready.json()["code"] == "NotReady", ready.text
+                assert time.monotonic() < deadline, f"kernels not ready in {COMPILE_LIMIT_S} s"
                 time.sleep(0.5)
             sender.join(timeout=300)
+            assert not sender.is_alive(), "the early route did not answer"
             assert route, "the early route did not answer"
             if route["status"] == 503:
                 assert route["body"]["code"] == "Timeout" and "retry-after" in route["headers"]

@@ -14,7 +14,7 @@ import httpx
 import pytest
 from fastapi.testclient import TestClient
 from rel_helpers import GOOD_ROUTE, terrain
-from server_process import Server
+from server_process import Server, unread_bytes, wait_for
 
 from service.app import create_app
 from service.settings import Settings
@@ -45,61 +45,122 @@ def _assert_intact(server: Server, metas: list[dict[str, Any]]) -> None:
     assert len([n for n in names if n.endswith(".map")]) == len(ids)
 
 
-def test_sigkill_during_upload_leaves_store_intact(server: Server) -> None:
-    with server.client() as c:
-        metas = [_upload(c, terrain("a", seed=1)), _upload(c, terrain("b", seed=2))]
-    # 1) killed while the body is still arriving (headers and half the body sent)
-    body = httpx.Request("POST", "/", json=terrain("big", size=120, seed=3)).content
-    sock = socket.create_connection(("127.0.0.1", server.port), timeout=30)
-    sock.sendall((f"POST /v1/maps HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n"
-                  f"Content-Length: {len(body)}\r\n\r\n").encode() + body[: len(body) // 2])
-    time.sleep(0.3)
-    server.kill()
-    sock.close()
-    server.start()
-    _assert_intact(server, metas)
+def _writes_in_flight(maps: Path) -> list[str]:
+    """The store's temporary files of map writes (not the readiness probe's)."""
+    try:
+        return [n for n in os.listdir(maps) if n.startswith(".tmp-") and "-probe-" not in n]
+    except FileNotFoundError:
+        return []
 
-    # 2) killed while the full body is being meshed / written
+
+def _post_in_background(server: Server, body: bytes) -> threading.Thread:
     def send() -> None:
         try:
-            with httpx.Client(base_url=server.url, timeout=30) as c2:
+            with httpx.Client(base_url=server.url, timeout=120) as c2:
                 c2.post("/v1/maps", content=body, headers={"content-type": "application/json"})
         except httpx.HTTPError:
             pass
 
     t = threading.Thread(target=send)
     t.start()
-    time.sleep(0.4)
-    server.kill()
-    t.join(timeout=30)
+    return t
+
+
+def test_sigkill_while_the_body_arrives_leaves_store_intact(server: Server) -> None:
+    with server.client() as c:
+        metas = [_upload(c, terrain("a", seed=1)), _upload(c, terrain("b", seed=2))]
+    body = httpx.Request("POST", "/", json=terrain("big", size=120, seed=3)).content
+    sock = socket.create_connection(("127.0.0.1", server.port), timeout=30)
+    try:
+        sock.sendall((f"POST /v1/maps HTTP/1.1\r\nHost: x\r\nContent-Type: application/json"
+                      f"\r\nContent-Length: {len(body)}\r\n\r\n").encode()
+                     + body[: len(body) // 2])
+        # the server has read the headers and half the body; the rest never comes
+        wait_for(lambda: unread_bytes(sock, server.port) == 0,
+                 "the server to read the first half of the body")
+        server.kill()
+    finally:
+        sock.close()
     server.start()
     _assert_intact(server, metas)
+
+
+def test_sigkill_while_meshing_leaves_store_intact(server: Server) -> None:
+    with server.client() as c:
+        metas = [_upload(c, terrain("a", seed=1))]
+    wait_for(lambda: server.metric("surfplan_worker_in_flight") == 0, "an idle pool")
+    body = httpx.Request("POST", "/", json=terrain("big", size=120, seed=4)).content
+    t = _post_in_background(server, body)
+    # killed once the upload is in the worker pool (meshing) and before its file exists
+    wait_for(lambda: server.metric("surfplan_worker_in_flight") >= 1 or not t.is_alive(),
+             "the upload to reach the worker pool")
+    assert t.is_alive() and not _writes_in_flight(server.data_dir / "maps")
+    server.kill()
+    t.join(timeout=60)
+    server.start()
+    _assert_intact(server, metas)
+
+
+def test_sigkill_mid_write_leaves_store_intact(server: Server) -> None:
+    """The server is stopped (SIGSTOP) the moment its temporary map file appears and,
+    once it is seen to be still there, killed: a crash in the middle of the write.  A
+    write that ends before the server stops is tried again with another map."""
+    with server.client() as c:
+        metas = [_upload(c, terrain("a", seed=1))]
+    maps = server.data_dir / "maps"
+    caught = 0
+    for seed in range(10, 30):
+        body = httpx.Request("POST", "/", json=terrain("w", size=120, seed=seed)).content
+        t = _post_in_background(server, body)
+        while t.is_alive() and not _writes_in_flight(maps):
+            time.sleep(0.0005)
+        if _writes_in_flight(maps):
+            server.freeze()
+            caught += bool(_writes_in_flight(maps))
+            server.kill()
+        t.join(timeout=120)
+        if caught:
+            break
+        metas = _listed(server)  # the write ended: that map is stored whole
+    assert caught, "no write was caught in flight in 20 uploads"
+    print(f"a write caught in flight at upload {seed - 9}")
+    server.start()
+    _assert_intact(server, metas)
+    assert not _writes_in_flight(maps)  # the dead writer's file is gone
+
+
+def _listed(server: Server) -> list[dict[str, Any]]:
+    if server.proc is None or server.proc.poll() is not None:
+        server.start()
+    with server.client() as c:
+        maps: list[dict[str, Any]] = c.get("/v1/maps").json()["maps"]
+    return maps
 
 
 def test_sigkill_during_plan_leaves_store_intact(server: Server) -> None:
     with server.client() as c:
         metas = [_upload(c, terrain("p", size=40, obstacles=False))]
+    wait_for(lambda: server.metric("surfplan_worker_in_flight") == 0, "an idle pool")
     mid = metas[0]["map_id"]
     plan = {"map_id": mid, "time_limit_ms": 20000,
             "robots": [{"id": f"r{i}", "start": [1 + i, 1]} for i in range(4)],
             "targets": [{"id": f"t{j}", "location": [2 + (j * 7) % 36, 2 + (j * 11) % 36]}
                         for j in range(60)]}
-    started = threading.Event()
 
     def send() -> None:
-        started.set()
         try:
-            with httpx.Client(base_url=server.url, timeout=60) as c2:
+            with httpx.Client(base_url=server.url, timeout=120) as c2:
                 c2.post("/v1/plan", json=plan)
         except httpx.HTTPError:
             pass
 
     t = threading.Thread(target=send)
     t.start()
-    started.wait()
-    time.sleep(0.5)
+    wait_for(lambda: server.metric("surfplan_worker_in_flight") >= 1 or not t.is_alive(),
+             "the plan to start")
+    assert t.is_alive(), "the plan answered before the kill"
     server.kill()
-    t.join(timeout=30)
+    t.join(timeout=60)
     server.start()
     _assert_intact(server, metas)
 
@@ -114,15 +175,23 @@ def _three_maps(data: Path) -> tuple[list[dict[str, Any]], Settings]:
 
 
 def _damage(data: Path, metas: list[dict[str, Any]]) -> tuple[str, str, str]:
+    """Truncate the first map's file and flip one bit in the second's.  Each file's
+    mtime is then set one second past its old one, so the change shows in its mtime
+    however coarse the file system's clock is."""
     truncated, flipped, good = (m["map_id"] for m in metas)
-    path = data / "maps" / f"{truncated}.map"
-    raw = path.read_bytes()
-    path.write_bytes(raw[: len(raw) // 2])
-    path = data / "maps" / f"{flipped}.map"
-    raw = bytearray(path.read_bytes())
-    raw[len(raw) - 40] ^= 0x10  # one bit in the payload; the size stays the same
-    path.write_bytes(bytes(raw))
+    for map_id, damage in ((truncated, lambda raw: raw[: len(raw) // 2]),
+                           (flipped, _flip_a_payload_bit)):
+        path = data / "maps" / f"{map_id}.map"
+        before = path.stat()
+        path.write_bytes(damage(path.read_bytes()))
+        os.utime(path, ns=(before.st_atime_ns, before.st_mtime_ns + 1_000_000_000))
     return truncated, flipped, good
+
+
+def _flip_a_payload_bit(raw: bytes) -> bytes:
+    out = bytearray(raw)
+    out[len(out) - 40] ^= 0x10  # one bit in the payload; the size stays the same
+    return bytes(out)
 
 
 def _assert_damage_detected(c: TestClient, data: Path, truncated: str, flipped: str,
@@ -160,7 +229,6 @@ def test_damaged_files_detected_while_running(tmp_path: Path) -> None:
         for m in metas:
             assert c.post(f"/v1/maps/{m['map_id']}/route", json=GOOD_ROUTE).status_code == 200
         assert len(c.get("/v1/maps").json()["maps"]) == 3
-        time.sleep(0.01)  # so a rewrite gets a new mtime even on coarse clocks
         truncated, flipped, good = _damage(data, metas)
         # the flipped payload keeps the size: only an mtime change tells it apart, and a
         # warm solver may answer a route from memory, which is fine; the map must no

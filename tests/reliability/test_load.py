@@ -10,7 +10,7 @@ from typing import Any
 
 import httpx
 from rel_helpers import GOOD_ROUTE, terrain
-from server_process import Server
+from server_process import Server, wait_for
 
 
 def _points(n: int, extent: int) -> list[list[float]]:
@@ -54,7 +54,9 @@ def test_concurrent_clients_on_cached_map(server: Server) -> None:
     assert len(results) == 96
 
 
-def test_healthz_fast_while_heavy_work_runs(server: Server) -> None:
+def test_healthz_answers_while_heavy_work_runs(server: Server) -> None:
+    """The heavy work runs off the event loop: /healthz keeps answering while a matrix
+    and a plan compute, not after them (the order of events, not a speed)."""
     with server.client() as c:
         r = c.post("/v1/maps", json=terrain("heavy", size=40, obstacles=False))
         assert r.status_code == 201, r.text
@@ -63,7 +65,7 @@ def test_healthz_fast_while_heavy_work_runs(server: Server) -> None:
     answers: dict[str, int] = {}
 
     def heavy(kind: str) -> None:
-        with httpx.Client(base_url=server.url, timeout=120) as c2:
+        with httpx.Client(base_url=server.url, timeout=300) as c2:
             if kind == "matrix":
                 r = c2.post(f"/v1/maps/{mid}/matrix", json={"sources": pts})
             else:
@@ -76,69 +78,74 @@ def test_healthz_fast_while_heavy_work_runs(server: Server) -> None:
     threads = [threading.Thread(target=heavy, args=(k,)) for k in ("matrix", "plan")]
     for t in threads:
         t.start()
-    time.sleep(0.3)
-    polls = []
-    with httpx.Client(base_url=server.url, timeout=5) as c:
-        for _ in range(6):
-            busy = any(t.is_alive() for t in threads)
-            t0 = time.monotonic()
+    wait_for(lambda: server.metric("surfplan_worker_in_flight") >= 1 or answers,
+             "the heavy work to start")
+    during = []  # /healthz answers that came back while a heavy request was unanswered
+    with httpx.Client(base_url=server.url, timeout=30) as c:
+        while any(t.is_alive() for t in threads):
             r = c.get("/healthz")
-            polls.append((busy, r.status_code, time.monotonic() - t0))
-            time.sleep(0.2)
+            assert r.status_code == 200 and r.json() == {"status": "ok"}, r.text
+            if any(t.is_alive() for t in threads):
+                during.append(r.status_code)
+            time.sleep(0.05)
     for t in threads:
-        t.join(timeout=120)
-    assert polls[0][0], "the heavy requests finished before /healthz was polled"
-    assert all(status == 200 and dt < 1.0 for _busy, status, dt in polls), polls
+        t.join(timeout=300)
+    assert len(during) >= 3, f"only {len(during)} /healthz answers while the work ran"
     # both heavy requests answered: a result, or the contract's 503 Timeout for the plan
     assert answers.get("matrix") == 200, answers
     assert answers.get("plan") in (200, 503), answers
 
 
 def test_saturated_pool_answers_503_not_hang(tmp_path: Path) -> None:
+    """One worker, no queue: while a long matrix holds the worker, a route is refused
+    with 503 at once (before the matrix ends); the matrix itself stops at its bound."""
     srv = Server(tmp_path / "data", tmp_path, workers=1,
                  env={"SURFPLAN_QUEUE_SIZE": "0", "SURFPLAN_RETRY_AFTER_S": "1",
-                      "SURFPLAN_COMPUTE_TIMEOUT_S": "1.5"})
+                      "SURFPLAN_COMPUTE_TIMEOUT_S": "5"})
     srv.start()
     try:
         with srv.client() as c:
             small = c.post("/v1/maps", json=terrain("small")).json()["map_id"]
-            r = c.post("/v1/maps", json=terrain("big", size=40, obstacles=False))
+            r = c.post("/v1/maps", json=terrain("big", size=60, obstacles=False))
             assert r.status_code == 201, r.text
             big = r.json()["map_id"]
             assert c.post(f"/v1/maps/{small}/route", json=GOOD_ROUTE).status_code == 200
         heavy: dict[str, Any] = {}
 
         def run_heavy() -> None:
-            t0 = time.monotonic()
-            with httpx.Client(base_url=srv.url, timeout=60) as c2:
-                r = c2.post(f"/v1/maps/{big}/matrix", json={"sources": _spread(400, 40)})
-            heavy.update(status=r.status_code, body=r.json(), dt=time.monotonic() - t0)
+            # 500 x 500 pairs on 60 x 60: about a minute of work, past the 5 s bound
+            with httpx.Client(base_url=srv.url, timeout=300) as c2:
+                r = c2.post(f"/v1/maps/{big}/matrix", json={"sources": _spread(500, 60)})
+            heavy.update(status=r.status_code, body=r.json())
 
         t = threading.Thread(target=run_heavy)
         t.start()
-        time.sleep(0.4)
-        with httpx.Client(base_url=srv.url, timeout=10) as c:
-            t0 = time.monotonic()
+        wait_for(lambda: srv.metric("surfplan_worker_in_flight") >= 1 or heavy,
+                 "the matrix to take the worker")
+        assert not heavy, heavy
+        with httpx.Client(base_url=srv.url, timeout=30) as c:
             r = c.post(f"/v1/maps/{small}/route", json=GOOD_ROUTE)
-            dt = time.monotonic() - t0
+            refused_while_busy = t.is_alive()
             assert r.status_code == 503, r.text
             assert r.json()["code"] == "Timeout" and r.json()["message"]
+            assert r.json()["detail"]["reason"] == "overloaded", r.text
             assert r.headers.get("retry-after") == "1"
-            assert dt < 1.0, dt
+            assert refused_while_busy, "the refusal waited for the matrix to end"
             assert c.get("/healthz").status_code == 200
-        t.join(timeout=60)
-        # the heavy matrix itself hit its 1.5 s bound: 503 Timeout, not a hang
+        assert srv.metric("surfplan_worker_rejections_total") == 1
+        t.join(timeout=300)
+        assert not t.is_alive(), "the matrix never answered"
+        # the heavy matrix itself hit its bound: 503 Timeout, not a hang
         assert heavy["status"] == 503 and heavy["body"]["code"] == "Timeout", heavy
-        assert heavy["dt"] < 10, heavy
+        assert heavy["body"]["detail"]["reason"] == "time_bound", heavy
+
         # once the worker is free again the service serves normally
-        deadline = time.monotonic() + 60
-        with httpx.Client(base_url=srv.url, timeout=10) as c:
-            while True:
-                r = c.post(f"/v1/maps/{small}/route", json=GOOD_ROUTE)
-                if r.status_code == 200 or time.monotonic() > deadline:
-                    break
-                assert r.status_code == 503 and r.json()["code"] == "Timeout", r.text
-                time.sleep(0.5)
-            assert r.status_code == 200, r.text
+        def served() -> bool:
+            r = c.post(f"/v1/maps/{small}/route", json=GOOD_ROUTE)
+            assert r.status_code in (200, 503), r.text
+            return r.status_code == 200
+
+        with httpx.Client(base_url=srv.url, timeout=30) as c:
+            wait_for(served, "a route once the worker is free", interval_s=0.5)
     finally:
         srv.kill()
