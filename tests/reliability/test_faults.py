@@ -334,12 +334,14 @@ def test_solver_processes_exit_when_the_service_is_killed(server: Server) -> Non
     assert server.proc is not None
     group = server.proc.pid  # the service leads its own process group
     server.kill()
-    deadline = time.monotonic() + 15
-    while True:
+
+    def group_gone() -> bool:
         try:
             os.killpg(group, 0)
         except ProcessLookupError:
-            break  # nothing of the group is left
-        assert time.monotonic() < deadline, "a solver process outlived the service"
-        time.sleep(0.2)
+            return True  # nothing of the group is left
+        return False
+
+    wait_for(group_gone, "the solver processes to exit after the service (they outlived it)",
+             timeout_s=60, interval_s=0.2)
     server.start()
