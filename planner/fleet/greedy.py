@@ -5,23 +5,18 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from planner.fleet.problem import (
-    _TOL,
-    _Problem,
-    _route_distance,
-    _route_duration,
-    _violations,
-)
+from planner.fleet.model import FleetProblem
+from planner.fleet.timing import TOLERANCE, route_distance, route_duration, violations
 
-__all__ = []
+__all__ = ["solve_greedy"]
 
 
-def _first_service(prob: _Problem, come: NDArray[np.float64]
+def _first_service(prob: FleetProblem, come: NDArray[np.float64]
                    ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
     """(R, T) service start after arriving at ``come`` (R, T), and whether a window is open."""
     closes = prob.windows[None, :, :, 1]  # (1, T, K)
     opens = prob.windows[None, :, :, 0]
-    ok = closes * (1 + _TOL) + _TOL >= come[:, :, None]
+    ok = closes * (1 + TOLERANCE) + TOLERANCE >= come[:, :, None]
     first = np.argmax(ok, axis=2)
     found: NDArray[np.bool_] = np.asarray(ok.any(axis=2))
     open_at = np.take_along_axis(np.broadcast_to(opens, ok.shape), first[:, :, None],
@@ -30,7 +25,7 @@ def _first_service(prob: _Problem, come: NDArray[np.float64]
     return np.asarray(begin, dtype=np.float64), found
 
 
-def _solve_greedy(prob: _Problem, objective: str) -> list[list[int]]:
+def solve_greedy(prob: FleetProblem, objective: str) -> list[list[int]]:
     """Nearest-target baseline: repeatedly append the closest feasible target.
 
     Routes start with their fixed prefixes.  Among the (robot, target) pairs
@@ -75,12 +70,12 @@ def _solve_greedy(prob: _Problem, objective: str) -> list[list[int]]:
             come = now[:, None] + step / prob.speed[:, None]
         begin, in_window = _first_service(prob, np.where(np.isfinite(come), come, 0.0))
         finish = begin + prob.service[None, :] + end_leg / prob.speed[:, None]
-        ok &= in_window & (finish <= prob.shift[:, 1:] * (1 + _TOL) + _TOL)
+        ok &= in_window & (finish <= prob.shift[:, 1:] * (1 + TOLERANCE) + TOLERANCE)
         if n_d:
             d_new = delivered[:, None, :] + prob.delivery[None]
             c_new = change[:, None, :] + prob.change[None]
             top = d_new + np.maximum(peak[:, None, :], c_new)
-            ok &= np.all(top <= prob.capacity[:, None, :] * (1 + _TOL) + _TOL, axis=2)
+            ok &= np.all(top <= prob.capacity[:, None, :] * (1 + TOLERANCE) + TOLERANCE, axis=2)
         with np.errstate(invalid="ignore"):
             start = np.where(position[:, None] < 0, begin - step / prob.speed[:, None],
                              departed[:, None])
@@ -111,7 +106,7 @@ def _solve_greedy(prob: _Problem, objective: str) -> list[list[int]]:
     return routes
 
 
-def _advance(prob: _Problem, r: int, t: int, position: NDArray[np.int64],
+def _advance(prob: FleetProblem, r: int, t: int, position: NDArray[np.int64],
              length: NDArray[np.float64], now: NDArray[np.float64],
              departed: NDArray[np.float64], delivered: NDArray[np.float64],
              change: NDArray[np.float64], peak: NDArray[np.float64]) -> None:
@@ -130,7 +125,7 @@ def _advance(prob: _Problem, r: int, t: int, position: NDArray[np.int64],
         peak[r] = np.maximum(peak[r], change[r])
 
 
-def _pair_candidates(prob: _Problem, routes: list[list[int]], open_t: NDArray[np.bool_],
+def _pair_candidates(prob: FleetProblem, routes: list[list[int]], open_t: NDArray[np.bool_],
                      room: NDArray[np.int64], objective: str) -> list[tuple[int, int, float]]:
     """(robot, pickup, score) for every open shipment that fits at the end of a route."""
     out = []
@@ -140,10 +135,10 @@ def _pair_candidates(prob: _Problem, routes: list[list[int]], open_t: NDArray[np
             if room[r] < 2 or not (prob.reachable[r, t] and prob.reachable[r, d]):
                 continue
             route = [*routes[r], t, d]
-            if _violations(prob, r, route):
+            if violations(prob, r, route):
                 continue
             if objective == "makespan":
-                cost = _route_duration(prob, r, route, _route_distance(prob, r, route))
+                cost = route_duration(prob, r, route, route_distance(prob, r, route))
             else:
                 last = routes[r][-1] if routes[r] else -1
                 dist = prob.dist_of(r)

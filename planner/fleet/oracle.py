@@ -5,9 +5,10 @@ from __future__ import annotations
 import itertools
 
 from planner.errors import InvalidProblem
-from planner.fleet.problem import _Problem, _route_distance, _route_duration, _violations
+from planner.fleet.model import FleetProblem
+from planner.fleet.timing import route_distance, route_duration, violations
 
-__all__ = []
+__all__ = ["check_brute_force_size", "solve_brute_force"]
 
 
 _BRUTE_FORCE_MAX_TARGETS = 9
@@ -21,7 +22,7 @@ _BRUTE_FORCE_MAX_ASSIGNMENTS = 2_000_000
 _Front = list[tuple[float, float, tuple[int, ...]]]
 
 
-def _check_brute_force_size(prob: _Problem) -> None:
+def check_brute_force_size(prob: FleetProblem) -> None:
     n_t = prob.n_targets
     assignments = (prob.n_robots + 1) ** n_t
     if n_t > _BRUTE_FORCE_MAX_TARGETS or assignments > _BRUTE_FORCE_MAX_ASSIGNMENTS:
@@ -30,25 +31,25 @@ def _check_brute_force_size(prob: _Problem) -> None:
                              f"and {prob.n_robots} robots", {"field": "method"})
 
 
-def _orders(prob: _Problem, r: int, subset: tuple[int, ...], objective: str) -> _Front:
+def _orders(prob: FleetProblem, r: int, subset: tuple[int, ...], objective: str) -> _Front:
     """Feasible orders of ``subset`` for robot ``r`` (after its fixed prefix)."""
     prefix = prob.fixed[r]
     free = [t for t in subset if t not in prefix]
-    candidates = sorted((_route_distance(prob, r, route), route) for route in
+    candidates = sorted((route_distance(prob, r, route), route) for route in
                         (prefix + p for p in itertools.permutations(free)))
     front: _Front = []
     for distance, route in candidates:
-        if _violations(prob, r, route):
+        if violations(prob, r, route):
             continue
         if objective != "makespan" or not prob.timed:
-            return [(_route_duration(prob, r, route, distance), distance, route)]
-        duration = _route_duration(prob, r, route, distance)
+            return [(route_duration(prob, r, route, distance), distance, route)]
+        duration = route_duration(prob, r, route, distance)
         if not front or duration < min(d for d, _, _ in front):
             front.append((duration, distance, route))
     return sorted(front)
 
 
-def _solve_brute_force(prob: _Problem, objective: str) -> list[list[int]]:
+def solve_brute_force(prob: FleetProblem, objective: str) -> list[list[int]]:
     """Exact optimum by enumeration (the test oracle).
 
     Every subset of targets a robot may serve (with its fixed prefix, with both

@@ -13,9 +13,10 @@ from numpy.typing import NDArray
 from ortools.constraint_solver import pywrapcp, routing_enums_pb2
 
 from planner.errors import InvalidProblem
-from planner.fleet.problem import _TIME_MARGIN_S, _Problem, _schedule
+from planner.fleet.model import TIME_MARGIN_S, FleetProblem
+from planner.fleet.timing import schedule
 
-__all__ = []
+__all__ = ["enum_value", "priority_weights", "solve_ortools"]
 
 
 # Integer scaling for OR-Tools: every objective value the solver can meet (all
@@ -43,7 +44,7 @@ _MIN_UNITS = {"lexicographic": 2**16, "rank": 2**10, "count": 2**10}  # else com
 _MAX_MATRIX_ENTRIES = 25_000_000  # time matrices kept in OR-Tools (8 bytes each)
 
 
-def _single_trip(prob: _Problem) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+def _single_trip(prob: FleetProblem) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
     """(R, T) distance of the one-target route and whether it respects the bounds."""
     trip = prob.start_dist + prob.end_dist.T
     ok = prob.reachable & np.isfinite(trip)
@@ -56,7 +57,7 @@ def _single_trip(prob: _Problem) -> tuple[NDArray[np.float64], NDArray[np.bool_]
     return trip, ok
 
 
-def _priority_weights(priority: NDArray[np.int64], active: NDArray[np.int64],
+def priority_weights(priority: NDArray[np.int64], active: NDArray[np.int64],
                       scheme: str = "lexicographic") -> list[int]:
     """Weight of serving each target (0 outside ``active``).
 
@@ -126,7 +127,7 @@ def _scaling(objective: str, n_arcs: int, total_weight: int, longest: float,
     return _Scaling(scale, t_scale, span_coef, span_coef * span_max + span_coef, dist_units)
 
 
-def _solve_ortools(prob: _Problem, objective: str, *, deadline: float, first_solution: str,
+def solve_ortools(prob: FleetProblem, objective: str, *, deadline: float, first_solution: str,
                    metaheuristic: str, solution_limit: int | None,
                    warm_start: list[list[int]] | None = None,
                    duration_cap: float | None = None) -> list[list[int]] | None:
@@ -166,7 +167,7 @@ def _solve_ortools(prob: _Problem, objective: str, *, deadline: float, first_sol
     n_arcs = n + n_r
     horizon = _horizon(prob, active, longest_time)
     for scheme in ("lexicographic", "rank", "count"):
-        weights = _priority_weights(prob.priority, active, scheme)
+        weights = priority_weights(prob.priority, active, scheme)
         scaling = _scaling(objective, n_arcs, sum(weights), longest,
                            max(longest_time, horizon / n_arcs), _MIN_UNITS[scheme])
         if scaling is not None:
@@ -258,7 +259,7 @@ def _solve_ortools(prob: _Problem, objective: str, *, deadline: float, first_sol
             for i in before:
                 model.NextVar(i).SetValues(after if i == model.Start(r) else [*after, i])
 
-    remaining = max(deadline - time.perf_counter() - _TIME_MARGIN_S, 0.001)
+    remaining = max(deadline - time.perf_counter() - TIME_MARGIN_S, 0.001)
     params = _search_parameters(first_solution, metaheuristic, remaining, solution_limit)
     solution = None
     if warm_start is not None:
@@ -280,7 +281,7 @@ def _solve_ortools(prob: _Problem, objective: str, *, deadline: float, first_sol
     return routes
 
 
-def _window_copies(prob: _Problem, active: NDArray[np.int64]
+def _window_copies(prob: FleetProblem, active: NDArray[np.int64]
                    ) -> tuple[NDArray[np.int64], list[tuple[float, float] | None]]:
     """The target of each routing node and the one window it stands for (None: any time).
 
@@ -301,7 +302,7 @@ def _window_copies(prob: _Problem, active: NDArray[np.int64]
     return np.asarray(nodes, dtype=np.int64), node_window
 
 
-def _warm_nodes(prob: _Problem, routes: list[list[int]], copies: dict[int, list[int]],
+def _warm_nodes(prob: FleetProblem, routes: list[list[int]], copies: dict[int, list[int]],
                 nodes: NDArray[np.int64], node_window: list[tuple[float, float] | None],
                 index_of: list[int]) -> list[list[int]]:
     """Routing indices of ``routes``: for each stop the copy whose window holds its
@@ -310,7 +311,7 @@ def _warm_nodes(prob: _Problem, routes: list[list[int]], copies: dict[int, list[
     out = []
     for r, route in enumerate(routes):
         kept = [t for t in route if t in copies]
-        arrival = _schedule(prob, r, kept).arrival
+        arrival = schedule(prob, r, kept).arrival
         row = []
         for t, at in zip(kept, arrival.tolist(), strict=True):
             pick = copies[t][0]
@@ -324,7 +325,7 @@ def _warm_nodes(prob: _Problem, routes: list[list[int]], copies: dict[int, list[
     return out
 
 
-def _horizon(prob: _Problem, active: NDArray[np.int64], longest_time: float) -> float:
+def _horizon(prob: FleetProblem, active: NDArray[np.int64], longest_time: float) -> float:
     """An upper bound of every time a route of ``active`` targets can reach."""
     values = [prob.shift[np.isfinite(prob.shift)], prob.windows[active][
         np.isfinite(prob.windows[active])]]
@@ -332,7 +333,7 @@ def _horizon(prob: _Problem, active: NDArray[np.int64], longest_time: float) -> 
     return latest + (active.size + prob.n_robots) * longest_time
 
 
-def _add_loads(model: Any, prob: _Problem, active: NDArray[np.int64], n_r: int) -> None:
+def _add_loads(model: Any, prob: FleetProblem, active: NDArray[np.int64], n_r: int) -> None:
     """One load dimension per capacity dimension that some target uses.
 
     The load leaves the start with everything the route delivers: its start cumul
@@ -366,7 +367,7 @@ def _add_loads(model: Any, prob: _Problem, active: NDArray[np.int64], n_r: int) 
             solver.Add(load.CumulVar(model.Start(r)) == delivered.CumulVar(model.End(r)))
 
 
-def _add_time_dimension(model: Any, manager: Any, prob: _Problem, legs: NDArray[np.float64],
+def _add_time_dimension(model: Any, manager: Any, prob: FleetProblem, legs: NDArray[np.float64],
                         inf_legs: NDArray[np.bool_], vehicle_row: list[int],
                         nodes: NDArray[np.int64], node_window: list[tuple[float, float] | None],
                         time_scale: float, longest_time: float, horizon: float,
@@ -442,9 +443,9 @@ def _search_parameters(first_solution: str, metaheuristic: str, seconds: float,
                        solution_limit: int | None) -> Any:
     """OR-Tools search parameters for one solve."""
     params = pywrapcp.DefaultRoutingSearchParameters()
-    params.first_solution_strategy = _enum(routing_enums_pb2.FirstSolutionStrategy.Value,
+    params.first_solution_strategy = enum_value(routing_enums_pb2.FirstSolutionStrategy.Value,
                                            first_solution, "first_solution")
-    params.local_search_metaheuristic = _enum(routing_enums_pb2.LocalSearchMetaheuristic.Value,
+    params.local_search_metaheuristic = enum_value(routing_enums_pb2.LocalSearchMetaheuristic.Value,
                                               metaheuristic, "metaheuristic")
     params.time_limit.FromMilliseconds(max(1, int(seconds * 1000)))
     if solution_limit is not None:
@@ -452,7 +453,7 @@ def _search_parameters(first_solution: str, metaheuristic: str, seconds: float,
     return params
 
 
-def _enum(enum: Any, name: str, what: str) -> int:
+def enum_value(enum: Any, name: str, what: str) -> int:
     """The value of OR-Tools enum member ``name``, or InvalidProblem."""
     try:
         value = int(enum.Value(name))

@@ -11,36 +11,28 @@ from ortools.constraint_solver import routing_enums_pb2
 
 from planner import parallel
 from planner.errors import InvalidProblem
-from planner.fleet.greedy import _solve_greedy
-from planner.fleet.oracle import _check_brute_force_size, _solve_brute_force
-from planner.fleet.ortools_model import _enum
-from planner.fleet.problem import (
-    OBJECTIVES,
-    FleetPlan,
-    Robot,
-    Shipment,
-    Target,
-    _plan_key,
-    _Problem,
-    _repair,
-    _validate,
-)
-from planner.fleet.pyvrp_model import supports as _pyvrp_supports
-from planner.fleet.reasons import _assemble
+from planner.fleet.greedy import solve_greedy
+from planner.fleet.model import OBJECTIVES, FleetPlan, FleetProblem, Robot, Shipment, Target
+from planner.fleet.oracle import check_brute_force_size, solve_brute_force
+from planner.fleet.ortools_model import enum_value
+from planner.fleet.pyvrp_model import supports as pyvrp_supports
+from planner.fleet.reasons import assemble_plan
 from planner.fleet.search import (
-    _HELPER_MARGIN_S,
-    _HELPER_SEARCH,
-    _PORTFOLIO,
-    _PORTFOLIO_MAX_TARGETS,
-    _PYVRP_MARGIN_S,
-    _helper_search,
-    _pyvrp_rounds,
-    _Search,
-    _search_budget,
-    _solve_makespan,
-    _solve_portfolio,
-    _solve_pyvrp_search,
+    HELPER_MARGIN_S,
+    HELPER_SEARCH,
+    PORTFOLIO,
+    PORTFOLIO_MAX_TARGETS,
+    PYVRP_MARGIN_S,
+    Search,
+    helper_search,
+    pyvrp_rounds,
+    search_budget,
+    solve_makespan,
+    solve_portfolio,
+    solve_pyvrp_search,
 )
+from planner.fleet.timing import plan_key, repair
+from planner.fleet.validation import validate_problem
 
 __all__ = ["METHODS", "plan_fleet"]
 
@@ -166,7 +158,7 @@ def plan_fleet(
       On a problem without windows, shifts and loads this is ``max_targets``
       when its route is full and ``max_distance`` otherwise.
 
-    Time (:mod:`planner.fleet.problem`): a route leaves at its shift start,
+    Time (:mod:`planner.fleet.timing`): a route leaves at its shift start,
     waits at a target for the first of its windows still open on arrival, and
     its departure is then delayed as far as the waiting allows; duration is
     end minus start.
@@ -257,65 +249,65 @@ def plan_fleet(
         raise InvalidProblem(f"workers must be a positive integer, got {workers!r}",
                              {"field": "workers"})
     if first_solution is not None:
-        _enum(routing_enums_pb2.FirstSolutionStrategy.Value, first_solution, "first_solution")
+        enum_value(routing_enums_pb2.FirstSolutionStrategy.Value, first_solution, "first_solution")
     if metaheuristic is not None:
-        _enum(routing_enums_pb2.LocalSearchMetaheuristic.Value, metaheuristic, "metaheuristic")
-    prob = _validate(robot_to_target, target_to_target, target_to_end, robots, targets,
+        enum_value(routing_enums_pb2.LocalSearchMetaheuristic.Value, metaheuristic, "metaheuristic")
+    prob = validate_problem(robot_to_target, target_to_target, target_to_end, robots, targets,
                      shipments)
     if method == "brute_force":
-        _check_brute_force_size(prob)
-    if method == "pyvrp" and not _pyvrp_supports(prob, objective):
+        check_brute_force_size(prob)
+    if method == "pyvrp" and not pyvrp_supports(prob, objective):
         raise InvalidProblem("method 'pyvrp' plans total_distance without fixed targets (and "
                              "without max_targets beside shipments); use 'ortools'",
                              {"field": "method"})
     tuned = first_solution is not None or metaheuristic is not None or solution_limit is not None
     if method == "auto":
-        method = "pyvrp" if not tuned and _pyvrp_supports(prob, objective) else "ortools"
+        method = "pyvrp" if not tuned and pyvrp_supports(prob, objective) else "ortools"
 
     used = method
     routes: list[list[int]] | None
     if method == "greedy":
-        routes = _solve_greedy(prob, objective)
+        routes = solve_greedy(prob, objective)
     elif method == "brute_force":
-        routes = _solve_brute_force(prob, objective)
+        routes = solve_brute_force(prob, objective)
     elif method == "pyvrp":
         routes, used = _plan_pyvrp(prob, t0, float(time_limit_s), seed, workers)
     else:
         if first_solution is None and metaheuristic is None:
-            searches = _PORTFOLIO[objective]
+            searches = PORTFOLIO[objective]
         else:
-            default = _PORTFOLIO[objective][0]
-            searches = (_Search(first_solution or default.first_solution,
+            default = PORTFOLIO[objective][0]
+            searches = (Search(first_solution or default.first_solution,
                                 metaheuristic or default.metaheuristic, warm_start=False),)
-        budget = min(float(time_limit_s), _search_budget(len(targets)))
+        budget = min(float(time_limit_s), search_budget(len(targets)))
         # past the portfolio: one search (and its makespan rounds), plus another one in
         # a helper process when there are workers for it
         large = (first_solution is None and metaheuristic is None
-                 and len(targets) > _PORTFOLIO_MAX_TARGETS)
+                 and len(targets) > PORTFOLIO_MAX_TARGETS)
         helper = None
         if workers > 1 and large:
-            until = time.time() + budget - (time.perf_counter() - t0) - _HELPER_MARGIN_S
-            helper = parallel.submit(_helper_search, prob, objective,
-                                     _PORTFOLIO[objective][_HELPER_SEARCH], until,
+            until = time.time() + budget - (time.perf_counter() - t0) - HELPER_MARGIN_S
+            helper = parallel.submit(helper_search, prob, objective,
+                                     PORTFOLIO[objective][HELPER_SEARCH], until,
                                      solution_limit, helpers=workers - 1)
         # the span objective alone misleads on a timed problem (waiting counts): the
         # capped rounds measure each route's own span
         if objective == "makespan" and (large or (prob.timed and not tuned)):
-            routes = _solve_makespan(prob, searches[0], start=t0, budget=budget,
+            routes = solve_makespan(prob, searches[0], start=t0, budget=budget,
                                      solution_limit=solution_limit)
         else:
-            routes = _solve_portfolio(prob, objective, searches, deadline=t0 + budget,
+            routes = solve_portfolio(prob, objective, searches, deadline=t0 + budget,
                                       solution_limit=solution_limit)
         if helper is not None:
             wait = None if solution_limit is not None else \
-                t0 + budget + _HELPER_MARGIN_S - time.perf_counter()
+                t0 + budget + HELPER_MARGIN_S - time.perf_counter()
             other = parallel.result(helper, wait)
-            if other is not None and (routes is None or _plan_key(prob, other, objective)
-                                      < _plan_key(prob, routes, objective)):
+            if other is not None and (routes is None or plan_key(prob, other, objective)
+                                      < plan_key(prob, routes, objective)):
                 routes = other
         if routes is None:
-            routes, used = _solve_greedy(prob, objective), "greedy"
-    return _assemble(prob, robots, targets, _repair(prob, routes), t0, used)
+            routes, used = solve_greedy(prob, objective), "greedy"
+    return assemble_plan(prob, robots, targets, repair(prob, routes), t0, used)
 
 
 def _constrained_budget(n_targets: int) -> float:
@@ -324,28 +316,28 @@ def _constrained_budget(n_targets: int) -> float:
     return 0.25 + 0.05 * n_targets
 
 
-def _plan_pyvrp(prob: _Problem, t0: float, time_limit_s: float, seed: int,
+def _plan_pyvrp(prob: FleetProblem, t0: float, time_limit_s: float, seed: int,
                 workers: int) -> tuple[list[list[int]], str]:
     """PyVRP (in two rounds beside a helper process when there are workers for it),
     kept only when it beats the greedy routes."""
-    budget = min(time_limit_s, _search_budget(prob.n_targets) if prob.plain
+    budget = min(time_limit_s, search_budget(prob.n_targets) if prob.plain
                  else _constrained_budget(prob.n_targets))
-    deadline = t0 + budget - _PYVRP_MARGIN_S
+    deadline = t0 + budget - PYVRP_MARGIN_S
     greedy: list[list[int]] = []
 
-    def solve_greedy() -> None:
-        greedy.extend(_solve_greedy(prob, "total_distance"))
+    def run_greedy() -> None:
+        greedy.extend(solve_greedy(prob, "total_distance"))
 
-    if workers > 1 and prob.n_targets > _PORTFOLIO_MAX_TARGETS:
-        first, second = _pyvrp_rounds(prob, deadline=deadline, seed=seed,
-                                      helpers=workers - 1, before=solve_greedy)
+    if workers > 1 and prob.n_targets > PORTFOLIO_MAX_TARGETS:
+        first, second = pyvrp_rounds(prob, deadline=deadline, seed=seed,
+                                      helpers=workers - 1, before=run_greedy)
         candidates = first + second
     else:
-        solve_greedy()
-        routes = _solve_pyvrp_search(prob, deadline=deadline, seed=seed)
-        candidates = [] if routes is None else [_repair(prob, routes)]
+        run_greedy()
+        routes = solve_pyvrp_search(prob, deadline=deadline, seed=seed)
+        candidates = [] if routes is None else [repair(prob, routes)]
     best, used = greedy, "greedy"
     for routes in candidates:
-        if _plan_key(prob, routes, "total_distance") < _plan_key(prob, best, "total_distance"):
+        if plan_key(prob, routes, "total_distance") < plan_key(prob, best, "total_distance"):
             best, used = routes, "pyvrp"
     return best, used

@@ -23,10 +23,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from planner.fleet.ortools_model import _priority_weights
-from planner.fleet.problem import Shipment, _Problem
+from planner.fleet.model import FleetProblem, Shipment
+from planner.fleet.ortools_model import priority_weights
 
-__all__ = []
+__all__ = ["PyvrpModel", "build_model", "search_model", "solve_pyvrp", "supports"]
 
 
 _DIST_UNITS = 2**24  # resolution of the longest finite leg
@@ -47,7 +47,7 @@ _PRIZE_ROOM = 2**42  # every prize together stays below this
 _STOP_UNITS = 2**20  # one stop of max_targets: a violation PyVRP's penalties cannot ignore
 
 
-def supports(prob: _Problem, objective: str) -> bool:
+def supports(prob: FleetProblem, objective: str) -> bool:
     """Can this model express ``prob`` exactly?"""
     if objective != "total_distance" or any(prob.fixed):
         return False
@@ -61,7 +61,7 @@ def supports(prob: _Problem, objective: str) -> bool:
     return True
 
 
-def _amounts(prob: _Problem) -> NDArray[np.float64]:
+def _amounts(prob: FleetProblem) -> NDArray[np.float64]:
     """(T, D) the shipment amount at each shipment target (0 elsewhere)."""
     out = np.zeros_like(prob.change)
     for s in prob.shipments:
@@ -87,7 +87,7 @@ def _scale(units: float, longest: float) -> float:
 
 
 @dataclass(frozen=True)
-class _Model:
+class PyvrpModel:
     """``prob`` as PyVRP data, and how PyVRP's clients and shipments map back to it."""
 
     data: Any  # pyvrp.ProblemData; None when there is nothing to serve
@@ -110,7 +110,7 @@ class _Until:
         return time.perf_counter() >= self.deadline
 
 
-def _solve_pyvrp(prob: _Problem, *, deadline: float, seed: int = 0,
+def solve_pyvrp(prob: FleetProblem, *, deadline: float, seed: int = 0,
                  no_improvement: int | None = None,
                  initial: list[list[int]] | None = None) -> list[list[int]] | None:
     """Routes from PyVRP for ``total_distance``; None when it finds no feasible plan.
@@ -120,16 +120,17 @@ def _solve_pyvrp(prob: _Problem, *, deadline: float, seed: int = 0,
     starts from ``initial`` routes when given.  Legs are rounded up and bounds down,
     so a plan PyVRP accepts holds in floats (the caller still checks).
     """
-    model = _model(prob)
+    model = build_model(prob)
     if model is None:
         return None
-    return _search(model, deadline=deadline, seed=seed, no_improvement=no_improvement,
+    return search_model(model, deadline=deadline, seed=seed, no_improvement=no_improvement,
                    initial=initial)
 
 
-def _search(model: _Model, *, deadline: float, seed: int, no_improvement: int | None = None,
-            initial: list[list[int]] | None = None) -> list[list[int]] | None:
-    """One PyVRP search on a built model (see :func:`_solve_pyvrp`)."""
+def search_model(model: PyvrpModel, *, deadline: float, seed: int,
+                 no_improvement: int | None = None, initial: list[list[int]] | None = None
+                 ) -> list[list[int]] | None:
+    """One PyVRP search on a built model (see :func:`solve_pyvrp`)."""
     import pyvrp
     from pyvrp.stop import MultipleCriteria, NoImprovement
 
@@ -162,7 +163,7 @@ def _search(model: _Model, *, deadline: float, seed: int, no_improvement: int | 
     return routes
 
 
-def _model(prob: _Problem) -> _Model | None:
+def build_model(prob: FleetProblem) -> PyvrpModel | None:
     """PyVRP's data for ``prob`` (None when the priority weights do not fit its prizes)."""
     import pyvrp
 
@@ -174,7 +175,7 @@ def _model(prob: _Problem) -> _Model | None:
                  and capable[:, s.delivery].any()]
     singles = [int(t) for t in active if int(t) not in shipment_targets]
     if not singles and not shipments:
-        return _Model(None, [], [], n_r)
+        return PyvrpModel(None, [], [], n_r)
 
     # Locations: robot starts, robot ends, one free dummy end, then the targets used.
     stops = singles + [t for s in shipments for t in (s.pickup, s.delivery)]
@@ -255,7 +256,7 @@ def _model(prob: _Problem) -> _Model | None:
         # that is always worth collecting when some route has room for it
         unit = int(2 * (_DIST_UNITS + 1) + 1)
         for scheme in ("lexicographic", "rank", "count"):
-            weights = _priority_weights(prob.priority, stop_arr, scheme)
+            weights = priority_weights(prob.priority, stop_arr, scheme)
             if unit * (sum(weights) + 1) < _PRIZE_ROOM:
                 prize_unit = unit
                 break
@@ -345,7 +346,7 @@ def _model(prob: _Problem) -> _Model | None:
             **kwargs))
     data = pyvrp.ProblemData(locations, clients, depots, vehicles, dist_mats, time_mats,
                              group_objs, ship_objs)
-    return _Model(data, client_target, shipments, n_r)
+    return PyvrpModel(data, client_target, shipments, n_r)
 
 
 def _initial(pyvrp: Any, data: Any, routes: list[list[int]], client_target: list[int],

@@ -8,23 +8,13 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from planner.fleet.problem import (
-    _RULES,
-    FleetPlan,
-    Robot,
-    RoutePlan,
-    Stop,
-    Target,
-    _Problem,
-    _route_distance,
-    _schedule,
-    _violations,
-)
+from planner.fleet.model import RULES, FleetPlan, FleetProblem, Robot, RoutePlan, Stop, Target
+from planner.fleet.timing import route_distance, schedule, violations
 
-__all__ = []
+__all__ = ["assemble_plan"]
 
 
-def _insertion_distances(prob: _Problem, routes: list[list[int]],
+def _insertion_distances(prob: FleetProblem, routes: list[list[int]],
                          dropped: NDArray[np.int64]) -> NDArray[np.float64]:
     """(R, D): route distance after inserting each dropped target at its cheapest place."""
     best = np.full((prob.n_robots, dropped.size), np.inf)
@@ -39,16 +29,16 @@ def _insertion_distances(prob: _Problem, routes: list[list[int]],
         out_of = np.vstack([dist[np.ix_(dropped, stops)].T, prob.end_dist[dropped, r]])
         old = np.concatenate([[prob.start_dist[r, stops[0]]], dist[stops[:-1], stops[1:]],
                               [prob.end_dist[stops[-1], r]]])
-        base = _route_distance(prob, r, route)
+        base = route_distance(prob, r, route)
         best[r] = (base + into + out_of - old[:, None]).min(axis=0)
     return best
 
 
-def _drop_reasons(prob: _Problem, routes: list[list[int]],
+def _drop_reasons(prob: FleetProblem, routes: list[list[int]],
                   dropped: NDArray[np.int64]) -> list[str]:
     """Why each dropped target is in no route (the rule of :func:`plan_fleet`'s Notes)."""
     inserted = _insertion_distances(prob, routes, dropped)
-    base = np.array([_route_distance(prob, r, route) for r, route in enumerate(routes)])
+    base = np.array([route_distance(prob, r, route) for r, route in enumerate(routes)])
     full = np.array([mt is not None and len(route) >= mt
                      for mt, route in zip(prob.max_targets, routes, strict=True)])
     max_d = np.array([np.inf if md is None else md for md in prob.max_distance])
@@ -68,7 +58,7 @@ def _drop_reasons(prob: _Problem, routes: list[list[int]],
     return reasons
 
 
-def _constrained_reason(prob: _Problem, routes: list[list[int]], stops: list[int]) -> str:
+def _constrained_reason(prob: FleetProblem, routes: list[list[int]], stops: list[int]) -> str:
     """Why the dropped ``stops`` (one target, or a shipment's pickup and delivery) are in
     no route, on a problem with windows, shifts, loads, shipments or fixed prefixes."""
     if not all(prob.skilled[:, s].any() for s in stops):
@@ -80,15 +70,15 @@ def _constrained_reason(prob: _Problem, routes: list[list[int]], stops: list[int
     found: dict[int, list[tuple[float, tuple[str, ...]]]] = {}
     for r in candidates.tolist():
         route = routes[r]
-        base = _route_distance(prob, r, route)
+        base = route_distance(prob, r, route)
         tried = []
         for new in _insertions(route, stops, len(prob.fixed[r])):
-            broken = _violations(prob, r, new)
+            broken = violations(prob, r, new)
             if not broken:
                 return "time_limit"
             if "unreachable" in broken:
                 continue
-            delta = _route_distance(prob, r, new) - base
+            delta = route_distance(prob, r, new) - base
             tried.append((delta, broken))
             if best is None or (delta, r) < best:
                 best = (delta, r)
@@ -96,11 +86,11 @@ def _constrained_reason(prob: _Problem, routes: list[list[int]], stops: list[int
     if best is None:
         return "unreachable"
     tried = found[best[1]]
-    for rule in _RULES[1:]:
+    for rule in RULES[1:]:
         if all(rule in broken for _, broken in tried):
             return rule
     cheapest = min(tried, key=lambda item: item[0])[1]
-    return next((rule for rule in _RULES if rule in cheapest), cheapest[0])
+    return next((rule for rule in RULES if rule in cheapest), cheapest[0])
 
 
 def _insertions(route: list[int], stops: list[int], keep: int) -> list[list[int]]:
@@ -113,7 +103,7 @@ def _insertions(route: list[int], stops: list[int], keep: int) -> list[list[int]
             for p in range(keep, n + 1) for q in range(p, n + 1)]
 
 
-def _reasons(prob: _Problem, routes: list[list[int]], dropped: NDArray[np.int64]) -> list[str]:
+def _reasons(prob: FleetProblem, routes: list[list[int]], dropped: NDArray[np.int64]) -> list[str]:
     """Reason of each dropped target; both targets of a shipment get the shipment's."""
     if prob.plain:
         return _drop_reasons(prob, routes, dropped)
@@ -129,13 +119,13 @@ def _reasons(prob: _Problem, routes: list[list[int]], dropped: NDArray[np.int64]
     return [out[t] for t in dropped.tolist()]
 
 
-def _assemble(prob: _Problem, robots: Sequence[Robot], targets: Sequence[Target],
+def assemble_plan(prob: FleetProblem, robots: Sequence[Robot], targets: Sequence[Target],
               routes: list[list[int]], t0: float, method: str) -> FleetPlan:
     plans = []
     served: set[int] = set()
     for r, route in enumerate(routes):
-        distance = _route_distance(prob, r, route)
-        sched = _schedule(prob, r, route)
+        distance = route_distance(prob, r, route)
+        sched = schedule(prob, r, route)
         stops = [Stop(arrival=float(sched.arrival[k]), waiting=float(sched.waiting[k]),
                       load=tuple(float(x) for x in sched.load[k])) for k in range(len(route))]
         plans.append(RoutePlan(robot=robots[r].id, targets=[targets[t].id for t in route],

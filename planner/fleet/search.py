@@ -10,23 +10,19 @@ from dataclasses import dataclass
 from typing import Any
 
 from planner import parallel
-from planner.fleet.greedy import _solve_greedy
-from planner.fleet.ortools_model import _solve_ortools
-from planner.fleet.problem import (
-    _TIME_MARGIN_S,
-    _plan_key,
-    _Problem,
-    _repair,
-    _route_distance,
-    _route_duration,
-)
-from planner.fleet.pyvrp_model import _Model, _model, _search, _solve_pyvrp
+from planner.fleet.greedy import solve_greedy
+from planner.fleet.model import TIME_MARGIN_S, FleetProblem
+from planner.fleet.ortools_model import solve_ortools
+from planner.fleet.pyvrp_model import PyvrpModel, build_model, search_model, solve_pyvrp
+from planner.fleet.timing import plan_key, repair, route_distance, route_duration
 
-__all__ = []
+__all__ = ["HELPER_MARGIN_S", "HELPER_SEARCH", "PORTFOLIO", "PORTFOLIO_MAX_TARGETS",
+           "PYVRP_MARGIN_S", "Search", "helper_search", "pyvrp_rounds", "search_budget",
+           "solve_makespan", "solve_portfolio", "solve_pyvrp_search", "tighten_makespan"]
 
 
 @dataclass(frozen=True)
-class _Search:
+class Search:
     """One OR-Tools search: how the first solution is found and improved."""
 
     first_solution: str  # FirstSolutionStrategy name
@@ -37,28 +33,28 @@ class _Search:
 # Default OR-Tools searches per objective, tuned with bench/planning.py on seeded
 # terrain-like instances up to 10 robots x 100 targets and on the random small
 # cases of tests/planner/fleet/test_fleet.py.  Large problems run the first search
-# for the whole time limit; problems of at most _PORTFOLIO_MAX_TARGETS targets
+# for the whole time limit; problems of at most PORTFOLIO_MAX_TARGETS targets
 # split the time between all of them (each converges in a fraction of it, and
 # different starts escape different local optima) and keep the best plan.
 # For makespan the span landscape is flat and a cheapest-arc start (one long
 # route) takes the local search too long to spread out: the greedy routes are a
 # balanced start, and tabu search moves along plateaus where guided local
 # search stalls.
-_PORTFOLIO: dict[str, tuple[_Search, ...]] = {
+PORTFOLIO: dict[str, tuple[Search, ...]] = {
     "total_distance": (
-        _Search("PATH_CHEAPEST_ARC", "GUIDED_LOCAL_SEARCH", warm_start=False),
-        _Search("PARALLEL_CHEAPEST_INSERTION", "TABU_SEARCH", warm_start=False),
-        _Search("PARALLEL_CHEAPEST_INSERTION", "GUIDED_LOCAL_SEARCH", warm_start=True),
+        Search("PATH_CHEAPEST_ARC", "GUIDED_LOCAL_SEARCH", warm_start=False),
+        Search("PARALLEL_CHEAPEST_INSERTION", "TABU_SEARCH", warm_start=False),
+        Search("PARALLEL_CHEAPEST_INSERTION", "GUIDED_LOCAL_SEARCH", warm_start=True),
     ),
     "makespan": (
-        _Search("PARALLEL_CHEAPEST_INSERTION", "TABU_SEARCH", warm_start=True),
-        _Search("PARALLEL_CHEAPEST_INSERTION", "GUIDED_LOCAL_SEARCH", warm_start=False),
-        _Search("PATH_CHEAPEST_ARC", "TABU_SEARCH", warm_start=False),
+        Search("PARALLEL_CHEAPEST_INSERTION", "TABU_SEARCH", warm_start=True),
+        Search("PARALLEL_CHEAPEST_INSERTION", "GUIDED_LOCAL_SEARCH", warm_start=False),
+        Search("PATH_CHEAPEST_ARC", "TABU_SEARCH", warm_start=False),
     ),
 }
 
 
-_PORTFOLIO_MAX_TARGETS = 12
+PORTFOLIO_MAX_TARGETS = 12
 
 
 # The search a helper process runs beside the default one (plan_fleet's workers): the
@@ -68,15 +64,15 @@ _PORTFOLIO_MAX_TARGETS = 12
 # the two within 0.9 %).  Makespan: the cheapest-arc start with tabu search, then the
 # same capped rounds (it finds balanced plans the greedy start misses on a few 3x20
 # and 5x50 instances).
-_HELPER_SEARCH = 2
+HELPER_SEARCH = 2
 
 
-_HELPER_MARGIN_S = 0.05  # the helper stops this long before the deadline, and may be late by it
+HELPER_MARGIN_S = 0.05  # the helper stops this long before the deadline, and may be late by it
 
 
 # Makespan on larger problems: the first searches get _TIGHTEN_AFTER of the time,
 # then rounds of _TIGHTEN_ROUND of it each minimise total distance with every route
-# capped at _TIGHTEN_FIRST of the best makespan (see _tighten_makespan).  Tuned
+# capped at _TIGHTEN_FIRST of the best makespan (see tighten_makespan).  Tuned
 # with bench/planning.py --seeds 4 and further 5x50 seeds.
 _TIGHTEN_AFTER = 0.4
 
@@ -93,19 +89,19 @@ _TIGHTEN_LAST = 0.999  # give up once the cap asks for less than this
 _TIGHTEN_MAX_ROUNDS = 16
 
 
-def _solve_makespan(prob: _Problem, search: _Search, *, start: float, budget: float,
+def solve_makespan(prob: FleetProblem, search: Search, *, start: float, budget: float,
                     solution_limit: int | None) -> list[list[int]] | None:
-    """``search`` for ``_TIGHTEN_AFTER`` of the budget, then :func:`_tighten_makespan`."""
-    routes = _solve_portfolio(prob, "makespan", (search,),
+    """``search`` for ``_TIGHTEN_AFTER`` of the budget, then :func:`tighten_makespan`."""
+    routes = solve_portfolio(prob, "makespan", (search,),
                               deadline=start + budget * _TIGHTEN_AFTER,
                               solution_limit=solution_limit)
     if routes is None:
         return None
-    return _tighten_makespan(prob, routes, deadline=start + budget,
+    return tighten_makespan(prob, routes, deadline=start + budget,
                              round_s=budget * _TIGHTEN_ROUND, solution_limit=solution_limit)
 
 
-def _helper_search(prob: _Problem, objective: str, search: _Search, until: float,
+def helper_search(prob: FleetProblem, objective: str, search: Search, until: float,
                    solution_limit: int | None) -> list[list[int]] | None:
     """One search in a helper process, ending at wall-clock time ``until``.
 
@@ -113,17 +109,17 @@ def _helper_search(prob: _Problem, objective: str, search: _Search, until: float
     and gives up at once when nothing is.
     """
     seconds = until - time.time()
-    if seconds < 2 * _TIME_MARGIN_S:
+    if seconds < 2 * TIME_MARGIN_S:
         return None
     start = time.perf_counter()
     if objective == "makespan":
-        return _solve_makespan(prob, search, start=start, budget=seconds,
+        return solve_makespan(prob, search, start=start, budget=seconds,
                                solution_limit=solution_limit)
-    return _solve_portfolio(prob, objective, (search,), deadline=start + seconds,
+    return solve_portfolio(prob, objective, (search,), deadline=start + seconds,
                             solution_limit=solution_limit)
 
 
-def _search_budget(n_targets: int) -> float:
+def search_budget(n_targets: int) -> float:
     """Seconds of search a problem of this size is given at most.
 
     ``time_limit_s`` is an upper bound, not a target: small problems converge in a
@@ -132,29 +128,29 @@ def _search_budget(n_targets: int) -> float:
     return 0.25 + 0.02 * n_targets
 
 
-def _solve_portfolio(prob: _Problem, objective: str, searches: tuple[_Search, ...], *,
+def solve_portfolio(prob: FleetProblem, objective: str, searches: tuple[Search, ...], *,
                      deadline: float, solution_limit: int | None) -> list[list[int]] | None:
     """Run the searches one after the other and keep the best plan (None if none found)."""
-    if prob.n_targets > _PORTFOLIO_MAX_TARGETS:
+    if prob.n_targets > PORTFOLIO_MAX_TARGETS:
         searches = searches[:1]
     best: list[list[int]] | None = None
     for k, search in enumerate(searches):
         now = time.perf_counter()
         share = now + (deadline - now) / (len(searches) - k)
-        warm = _solve_greedy(prob, objective) if search.warm_start else None
-        routes = _solve_ortools(prob, objective, deadline=share,
+        warm = solve_greedy(prob, objective) if search.warm_start else None
+        routes = solve_ortools(prob, objective, deadline=share,
                                 first_solution=search.first_solution,
                                 metaheuristic=search.metaheuristic,
                                 solution_limit=solution_limit, warm_start=warm)
         if routes is not None:
-            routes = _repair(prob, routes)
-        if routes is not None and (best is None or _plan_key(prob, routes, objective)
-                                   < _plan_key(prob, best, objective)):
+            routes = repair(prob, routes)
+        if routes is not None and (best is None or plan_key(prob, routes, objective)
+                                   < plan_key(prob, best, objective)):
             best = routes
     return best
 
 
-def _tighten_makespan(prob: _Problem, routes: list[list[int]], *, deadline: float,
+def tighten_makespan(prob: FleetProblem, routes: list[list[int]], *, deadline: float,
                       round_s: float, solution_limit: int | None) -> list[list[int]]:
     """Shorten the longest route by solving for total distance under a duration cap.
 
@@ -169,22 +165,22 @@ def _tighten_makespan(prob: _Problem, routes: list[list[int]], *, deadline: floa
     the current makespan.  Returns the best plan found (``routes`` itself when
     nothing beat it).
     """
-    best, best_key = routes, _plan_key(prob, routes, "makespan")
+    best, best_key = routes, plan_key(prob, routes, "makespan")
     shrink = _TIGHTEN_FIRST
     for k in range(_TIGHTEN_MAX_ROUNDS):
         now = time.perf_counter()
-        if deadline - now < _TIME_MARGIN_S + 0.02 or best_key[1] <= 0.0:
+        if deadline - now < TIME_MARGIN_S + 0.02 or best_key[1] <= 0.0:
             break
         cap = best_key[1] * shrink
-        candidate = _solve_ortools(prob, "total_distance", deadline=min(deadline, now + round_s),
+        candidate = solve_ortools(prob, "total_distance", deadline=min(deadline, now + round_s),
                                    first_solution="PARALLEL_CHEAPEST_INSERTION",
                                    metaheuristic="GUIDED_LOCAL_SEARCH",
                                    solution_limit=solution_limit,
                                    warm_start=_cut_to(prob, best, cap) if k % 2 else None,
                                    duration_cap=cap)
         if candidate is not None:
-            candidate = _repair(prob, candidate)
-        key = None if candidate is None else _plan_key(prob, candidate, "makespan")
+            candidate = repair(prob, candidate)
+        key = None if candidate is None else plan_key(prob, candidate, "makespan")
         if candidate is not None and key is not None and key < best_key:
             best, best_key = candidate, key
         else:
@@ -194,29 +190,29 @@ def _tighten_makespan(prob: _Problem, routes: list[list[int]], *, deadline: floa
     return best
 
 
-def _cut_to(prob: _Problem, routes: list[list[int]], cap: float) -> list[list[int]]:
+def _cut_to(prob: FleetProblem, routes: list[list[int]], cap: float) -> list[list[int]]:
     """``routes`` with targets taken off the end of each route until it lasts at most
     ``cap`` (the removed ones left unserved): a start that meets a duration cap."""
     out = []
     for r, route in enumerate(routes):
         kept = list(route)
         while len(kept) > len(prob.fixed[r]) and \
-                _route_duration(prob, r, kept, _route_distance(prob, r, kept)) > cap:
+                route_duration(prob, r, kept, route_distance(prob, r, kept)) > cap:
             kept.pop()
         out.append(kept)
-    return _repair(prob, out)
+    return repair(prob, out)
 
 
-def _solve_pyvrp_search(prob: _Problem, *, deadline: float, seed: int
+def solve_pyvrp_search(prob: FleetProblem, *, deadline: float, seed: int
                         ) -> list[list[int]] | None:
     """PyVRP until ``deadline`` (or convergence on a small problem)."""
-    return _solve_pyvrp(prob, deadline=deadline, seed=seed,
+    return solve_pyvrp(prob, deadline=deadline, seed=seed,
                         no_improvement=_pyvrp_patience(prob.n_targets))
 
 
 def _pyvrp_patience(n_targets: int) -> int | None:
     """Iterations without improvement after which a small problem is taken as solved."""
-    return None if n_targets > _PORTFOLIO_MAX_TARGETS else 2000 + 200 * n_targets
+    return None if n_targets > PORTFOLIO_MAX_TARGETS else 2000 + 200 * n_targets
 
 
 # PyVRP in two processes (plan_fleet's workers) runs two rounds: each process searches
@@ -232,25 +228,25 @@ def _pyvrp_patience(n_targets: int) -> int | None:
 _PYVRP_FIRST_ROUND = 0.5
 
 
-_PYVRP_MARGIN_S = 0.04  # PyVRP's searches end this long before the budget: collecting,
+PYVRP_MARGIN_S = 0.04  # PyVRP's searches end this long before the budget: collecting,
 # checking and assembling the plans take about 10 ms, 20 ms on a loaded machine
 
 
 _PYVRP_GRACE_S = 0.02  # how long the caller waits for a helper's round past its end
 
 
-def _helper_pyvrp(prob: _Problem, until: float, seed: int,
+def _helper_pyvrp(prob: FleetProblem, until: float, seed: int,
                   initial: list[list[int]] | None) -> list[list[int]] | None:
     """PyVRP with another seed in a helper process until wall-clock time ``until``,
     from ``initial`` routes when given."""
     seconds = until - time.time()
-    if seconds < 2 * _TIME_MARGIN_S:
+    if seconds < 2 * TIME_MARGIN_S:
         return None
-    return _solve_pyvrp(prob, deadline=time.perf_counter() + seconds, seed=seed,
+    return solve_pyvrp(prob, deadline=time.perf_counter() + seconds, seed=seed,
                         initial=initial)
 
 
-def _pyvrp_rounds(prob: _Problem, *, deadline: float, seed: int, helpers: int,
+def pyvrp_rounds(prob: FleetProblem, *, deadline: float, seed: int, helpers: int,
                   before: Callable[[], None] = lambda: None
                   ) -> tuple[list[list[list[int]]], list[list[list[int]]]]:
     """PyVRP here and in a helper process until ``deadline``, in two rounds (see
@@ -266,24 +262,24 @@ def _pyvrp_rounds(prob: _Problem, *, deadline: float, seed: int, helpers: int,
     helper = parallel.submit(_helper_pyvrp, prob, _wall(middle), seed + 1, None,
                              helpers=helpers)
     before()
-    model = _model(prob)
+    model = build_model(prob)
     if model is None:  # not expressible (the helper finds that out too)
         return [], []
     first = _round(prob, model, helper, until=middle, seed=seed, start=None)
-    start = min(first, key=lambda routes: _plan_key(prob, routes, "total_distance")) \
+    start = min(first, key=lambda routes: plan_key(prob, routes, "total_distance")) \
         if first else None
     helper = parallel.submit(_helper_pyvrp, prob, _wall(deadline), seed + 3, start,
                              helpers=helpers)
     return first, _round(prob, model, helper, until=deadline, seed=seed + 2, start=start)
 
 
-def _round(prob: _Problem, model: _Model, helper: Future[Any] | None, *, until: float,
+def _round(prob: FleetProblem, model: PyvrpModel, helper: Future[Any] | None, *, until: float,
            seed: int, start: list[list[int]] | None) -> list[list[list[int]]]:
     """This process's search of a round, then the helper's plan if it arrives in time."""
-    plans = [_search(model, deadline=until, seed=seed, initial=start)]
+    plans = [search_model(model, deadline=until, seed=seed, initial=start)]
     if helper is not None:
         plans.append(parallel.result(helper, until + _PYVRP_GRACE_S - time.perf_counter()))
-    return [_repair(prob, routes) for routes in plans if routes is not None]
+    return [repair(prob, routes) for routes in plans if routes is not None]
 
 
 def _wall(at: float) -> float:

@@ -20,10 +20,11 @@ from plan_checker import Case, check_fleet_plan
 import planner.fleet.ortools_model as ortools_model
 from planner.errors import InvalidProblem
 from planner.fleet import REASONS, FleetPlan, Robot, Target, plan_fleet
-from planner.fleet.greedy import _solve_greedy
-from planner.fleet.ortools_model import _solve_ortools
-from planner.fleet.problem import _plan_key, _validate
-from planner.fleet.search import _tighten_makespan
+from planner.fleet.greedy import solve_greedy
+from planner.fleet.ortools_model import solve_ortools
+from planner.fleet.search import tighten_makespan
+from planner.fleet.timing import plan_key
+from planner.fleet.validation import validate_problem
 
 # Time for each OR-Tools call on the tiny random cases; they converge in a
 # fraction of it.
@@ -461,12 +462,12 @@ def test_tightening_never_loses_and_shortens_a_greedy_plan() -> None:
     dist = np.linalg.norm(points[:, None] - points[None], axis=-1)
     robots, targets = [Robot(f"r{r}") for r in range(3)], [Target(f"t{t}") for t in range(20)]
     inst: Instance = (dist[:3, 3:], dist[3:, 3:], None, robots, targets)
-    prob = _validate(*inst)
-    greedy = _solve_greedy(prob, "makespan")
-    start = _plan_key(prob, greedy, "makespan")
-    tightened = _tighten_makespan(prob, greedy, deadline=time.perf_counter() + 1.0,
+    prob = validate_problem(*inst)
+    greedy = solve_greedy(prob, "makespan")
+    start = plan_key(prob, greedy, "makespan")
+    tightened = tighten_makespan(prob, greedy, deadline=time.perf_counter() + 1.0,
                                         round_s=0.2, solution_limit=None)
-    key = _plan_key(prob, tightened, "makespan")
+    key = plan_key(prob, tightened, "makespan")
     assert key[0] == start[0]  # every target still served
     assert key[1] < start[1]  # the greedy routes are far from balanced
     assert sorted(t for route in tightened for t in route) == list(range(20))
@@ -475,8 +476,8 @@ def test_tightening_never_loses_and_shortens_a_greedy_plan() -> None:
 def test_regression_duration_cap_far_above_every_route() -> None:
     # A cap beyond any route must not overflow OR-Tools' int64 capacity.
     inst = make_instance(0, "all", size=(3, 15))
-    prob = _validate(*inst)
-    routes = _solve_ortools(prob, "total_distance", deadline=time.perf_counter() + 0.3,
+    prob = validate_problem(*inst)
+    routes = solve_ortools(prob, "total_distance", deadline=time.perf_counter() + 0.3,
                                   first_solution="PATH_CHEAPEST_ARC",
                                   metaheuristic="GUIDED_LOCAL_SEARCH", solution_limit=None,
                                   duration_cap=1e300)
