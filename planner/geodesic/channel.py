@@ -13,7 +13,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from planner.geodesic.refine import _corner, _fan, _remove_loops, _shared_edge
+from planner.geodesic.refine import corner_angle, remove_loops, shared_edge, vertex_fan
 from planner.terrain import MeshTopology
 
 __all__ = ["channel_from_nodes"]
@@ -96,7 +96,7 @@ def _seed_channel(nodes: NDArray[np.int64], n_vertices: int, k: int,
         f = out[no - 1]
         if g == f:
             continue
-        if _shared_edge(face_edges, f, g) >= 0:
+        if shared_edge(face_edges, f, g) >= 0:
             out[no] = g
             no += 1
             continue
@@ -115,12 +115,12 @@ def _seed_channel(nodes: NDArray[np.int64], n_vertices: int, k: int,
             e = face_edges[f, s]
             if edges[e, 0] != v and edges[e, 1] != v:
                 continue
-            fan = _fan(face_edges, edge_faces, edges, v, f, g, e)
+            fan = vertex_fan(face_edges, edge_faces, edges, v, f, g, e)
             if fan.shape[0] == 1 and fan[0] < 0:
                 continue
             angle = 0.0
             for h in fan:
-                angle += _corner(faces, corner_angles, h, v)
+                angle += corner_angle(faces, corner_angles, h, v)
             if angle < best_angle:
                 best, best_angle = fan, angle
         if best.shape[0] == 1 and best[0] < 0:
@@ -132,7 +132,7 @@ def _seed_channel(nodes: NDArray[np.int64], n_vertices: int, k: int,
             no += 1
         out[no] = g
         no += 1
-    return _remove_loops(out[:no], mark)
+    return remove_loops(out[:no], mark)
 
 
 def channel_from_nodes(topo: MeshTopology, n_vertices: int, k: int, nodes: list[int],

@@ -14,21 +14,30 @@ from __future__ import annotations
 import threading
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from typing import TYPE_CHECKING, TypeVar
+from typing import Protocol, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
+from planner import cancel
 from planner.cancel import CancelToken
 from planner.errors import Cancelled, SolveTimeout
-from planner.geodesic.bounds import close_upper_bounds, ellipse_area, goal_rows, one_to_many_rows
-from planner.geodesic.exact import SearchStore, exact_search
+from planner.geodesic.bounds import (
+    close_upper_bounds,
+    ellipse_area,
+    goal_rows,
+    neighbour_pairs,
+    one_to_many_rows,
+)
+from planner.geodesic.density import WindowDensity
+from planner.geodesic.ends import End, Leg, Snapped
+from planner.geodesic.exact import SearchStore, run_exact_search
+from planner.geodesic.seeded import SeededRefiner
+from planner.geodesic.steiner import SearchGraph
+from planner.terrain import MeshTopology
 
-if TYPE_CHECKING:
-    from planner.geodesic.solver import SurfaceSolver, _End, _Snapped
-
-__all__ = ["Ticker", "edge_bounds", "exact_matrix", "exact_pairs", "fast_pairs", "fill_unjoined",
-           "goal_order", "run_tasks"]
+__all__ = ["MatrixContext", "Ticker", "bounded", "edge_bounds", "exact_matrix", "exact_pairs",
+           "fast_pairs", "fill_unjoined", "goal_order", "run_tasks"]
 
 _EDGE_REACH = 1.3  # an edge search's bound, in chords to its point's farthest neighbour
 _EDGE_BATCH = 16  # points per csgraph call of the edge searches
@@ -38,6 +47,57 @@ _ROW_GOALS = 32
 
 _Task = TypeVar("_Task")
 _Result = TypeVar("_Result")
+
+
+class MatrixContext(Protocol):
+    """What a matrix needs of a prepared surface (:class:`planner.geodesic.SurfaceSolver`
+    provides it).
+
+    Attributes
+    ----------
+    topology : MeshTopology
+        The passable surface's topology.
+    max_windows : int
+        Window cap of one exact search.
+    threads : int
+        Threads a matrix may use.
+    density : WindowDensity
+        The window-density model, which the matrix's searches teach.
+    seeded : SeededRefiner
+        Seeded (fast) paths over the Steiner graph.
+    vertex_graph : SearchGraph
+        The graph of the mesh's vertices and edges.
+    edge_length : float
+        Mean edge length.
+    """
+
+    topology: MeshTopology
+    max_windows: int
+    threads: int
+    density: WindowDensity
+    seeded: SeededRefiner
+    vertex_graph: SearchGraph
+    edge_length: float
+
+    def ends(self, pts: Snapped) -> list[End]:
+        """How each point enters an exact search."""
+        ...
+
+    def same_piece(self, pts: Snapped) -> NDArray[np.bool_]:
+        """``(P, P)``: whether two points lie in one passable piece."""
+        ...
+
+    def search_from_second(self, a: NDArray[np.float64], b: NDArray[np.float64]
+                           ) -> NDArray[np.bool_]:
+        """Whether the exact search of each pair should start at its second point."""
+        ...
+
+    def exact_pair(self, fa: int, a: NDArray[np.float64], fb: int, b: NDArray[np.float64], *,
+                   path: bool, ends: tuple[End, End] | None = None,
+                   token: CancelToken | None = None, store: SearchStore | None = None
+                   ) -> tuple[float, NDArray[np.int64] | list[Leg] | None]:
+        """Exact distance from ``a`` (in face ``fa``) to ``b`` and, if asked, its channel."""
+        ...
 
 
 class Ticker:
@@ -57,19 +117,19 @@ class Ticker:
             self.progress(share)
 
 
-def exact_matrix(solver: SurfaceSolver, pts: _Snapped, want: NDArray[np.bool_],
+def exact_matrix(solver: MatrixContext, pts: Snapped, want: NDArray[np.bool_],
                  token: CancelToken, tick: Ticker | None = None) -> NDArray[np.float64]:
     """Exact distances of the wanted pairs ``i < j``, by rows and pairs (see matrix)."""
     n = len(pts.face)
     full = np.full((n, n), np.inf)
-    ends = solver._ends(pts)
+    ends = solver.ends(pts)
     chord = np.linalg.norm(pts.xyz[:, None, :] - pts.xyz[None, :, :], axis=2)
-    todo = (want | want.T) & solver._same_piece(pts)
+    todo = (want | want.T) & solver.same_piece(pts)
     np.fill_diagonal(todo, False)
     xy = solver.topology.vertices[:, :2]
     chosen = one_to_many_rows(chord, todo, xy.min(axis=0), xy.max(axis=0), pts.xyz,
-                              pair_density=solver._goal_density(),
-                              row_density=solver._row_density(), max_windows=solver.max_windows)
+                              pair_density=solver.density.goal_rate(),
+                              row_density=solver.density.row_rate(), max_windows=solver.max_windows)
     rows: list[tuple[int, NDArray[np.int64]]] = []
     for u in np.flatnonzero(chosen)[np.argsort(-todo[chosen].sum(axis=1), kind="stable")]:
         targets = np.flatnonzero(todo[u])
@@ -104,7 +164,7 @@ def _store(stores: threading.local) -> SearchStore:
     return store
 
 
-def _exact_row(solver: SurfaceSolver, pts: _Snapped, ends: list[_End], u: int,
+def _exact_row(solver: MatrixContext, pts: Snapped, ends: list[End], u: int,
                targets: NDArray[np.int64], token: CancelToken, store: SearchStore
                ) -> NDArray[np.float64] | None:
     """One propagation from point ``u`` in distance order, until every target is final.
@@ -115,12 +175,12 @@ def _exact_row(solver: SurfaceSolver, pts: _Snapped, ends: list[_End], u: int,
     if np.isnan(t_dist).any():
         token.check()
         return None
-    solver._learn_density("row", windows, float(np.pi * np.max(
+    solver.density.learn("row", windows, float(np.pi * np.max(
         np.linalg.norm(pts.xyz[targets] - pts.xyz[u], axis=1)) ** 2))
     return t_dist
 
 
-def _search(solver: SurfaceSolver, pts: _Snapped, ends: list[_End], u: int,
+def _search(solver: MatrixContext, pts: Snapped, ends: list[End], u: int,
             targets: NDArray[np.int64], goals: NDArray[np.float64], token: CancelToken,
             store: SearchStore) -> tuple[NDArray[np.float64], int]:
     """One exact search from point ``u`` to ``targets`` (``goals``: none for distance
@@ -134,18 +194,15 @@ def _search(solver: SurfaceSolver, pts: _Snapped, ends: list[_End], u: int,
     t_face = np.concatenate([ends[j].face for j in targets])
     t_bary = np.concatenate([ends[j].bary for j in targets])
     t_vertex = np.concatenate([ends[j].vertices for j in targets])
-    res = exact_search(t.vertices, t.faces, t.face_edges, t.edge_faces, t.vertex_faces_ptr,
-                       t.vertex_faces, t.vertex_angle, t.corner_angles, t.rim_vertex,
-                       first.faces, pts.xyz[u], first.vertex, t_face, t_bary, t_vertex,
-                       np.inf, goals, solver.max_windows, token.flag, store.arrays)
-    store.keep(res[8])
-    t_dist, v_dist = res[0], res[1]
+    res = run_exact_search(t, first, pts.xyz[u], t_face, t_bary, t_vertex, goals=goals,
+                           max_windows=solver.max_windows, stop=token.flag, store=store)
+    t_dist = res.t_dist
     on_vertex = t_vertex >= 0
-    t_dist[on_vertex] = np.minimum(t_dist[on_vertex], v_dist[t_vertex[on_vertex]])
-    return t_dist, len(res[6])
+    t_dist[on_vertex] = np.minimum(t_dist[on_vertex], res.v_dist[t_vertex[on_vertex]])
+    return t_dist, len(res.win_edge)
 
 
-def exact_pairs(solver: SurfaceSolver, pts: _Snapped, ends: list[_End], pairs: NDArray[np.int64],
+def exact_pairs(solver: MatrixContext, pts: Snapped, ends: list[End], pairs: NDArray[np.int64],
                 token: CancelToken, *, partial: bool = False,
                 on_done: Callable[[], None] | None = None) -> NDArray[np.float64]:
     """Exact distance of each pair of points: A* searches, one per source taking its
@@ -159,13 +216,13 @@ def exact_pairs(solver: SurfaceSolver, pts: _Snapped, ends: list[_End], pairs: N
     if len(pairs) == 0:
         return out
     a, b = pairs[:, 0], pairs[:, 1]
-    joined = solver._same_piece(pts)[a, b]
+    joined = solver.same_piece(pts)[a, b]
     out[~joined] = np.inf
     live = np.flatnonzero(joined)
     rows = [(u, live[r]) for u, r in _goal_rows(solver, pts, pairs[live], partial)]
     lone = np.array([r[0] for _, r in rows if len(r) == 1], dtype=np.int64)
     swap = np.zeros(len(pairs), dtype=bool)
-    swap[lone] = solver._search_from_second(pts.xyz[a[lone]], pts.xyz[b[lone]])
+    swap[lone] = solver.search_from_second(pts.xyz[a[lone]], pts.xyz[b[lone]])
     start, end = np.where(swap, b, a), np.where(swap, a, b)  # a lone pair's better order
 
     stores = threading.local()
@@ -185,7 +242,7 @@ def exact_pairs(solver: SurfaceSolver, pts: _Snapped, ends: list[_End], pairs: N
             p, q = (int(start[ks[m]]), int(end[ks[m]])) if len(ks) == 1 else \
                 (u, int(targets[m]))
             try:
-                values[m] = solver._exact_pair(int(pts.face[p]), pts.xyz[p], int(pts.face[q]),
+                values[m] = solver.exact_pair(int(pts.face[p]), pts.xyz[p], int(pts.face[q]),
                                                pts.xyz[q], path=False, ends=(ends[p], ends[q]),
                                                token=token, store=store)[0]
             except (SolveTimeout, Cancelled):
@@ -204,7 +261,7 @@ def exact_pairs(solver: SurfaceSolver, pts: _Snapped, ends: list[_End], pairs: N
     return out
 
 
-def goal_order(solver: SurfaceSolver, pts: _Snapped, pairs: NDArray[np.int64]
+def goal_order(solver: MatrixContext, pts: Snapped, pairs: NDArray[np.int64]
                ) -> NDArray[np.int64]:
     """The pairs of a matrix that a deadline may cut short, in the order to hand them to
     searches elsewhere in runs of consecutive pairs: the pieces of :func:`exact_pairs`
@@ -215,17 +272,17 @@ def goal_order(solver: SurfaceSolver, pts: _Snapped, pairs: NDArray[np.int64]
     return np.concatenate([r for _, r in _goal_rows(solver, pts, pairs, True)])
 
 
-def _goal_rows(solver: SurfaceSolver, pts: _Snapped, pairs: NDArray[np.int64], partial: bool
+def _goal_rows(solver: MatrixContext, pts: Snapped, pairs: NDArray[np.int64], partial: bool
                ) -> list[tuple[int, NDArray[np.int64]]]:
     """:func:`planner.geodesic.bounds.goal_rows` of these pairs, sized by this solver's
     window density and cap; with ``partial``, in pieces of a few targets."""
     span = np.linalg.norm(pts.xyz[pairs[:, 0]] - pts.xyz[pairs[:, 1]], axis=1)
     return goal_rows(pairs[:, 0], pairs[:, 1], span,
-                     solver._density["pair"] * ellipse_area(span), solver.max_windows,
+                     solver.density.pair * ellipse_area(span), solver.max_windows,
                      _PARTIAL_GOALS if partial else _ROW_GOALS, near_first=partial)
 
 
-def _goal_row(solver: SurfaceSolver, pts: _Snapped, ends: list[_End], u: int,
+def _goal_row(solver: MatrixContext, pts: Snapped, ends: list[End], u: int,
               targets: NDArray[np.int64], token: CancelToken, store: SearchStore
               ) -> NDArray[np.float64]:
     """One A* search from point ``u`` towards each of ``targets`` in turn.
@@ -236,20 +293,20 @@ def _goal_row(solver: SurfaceSolver, pts: _Snapped, ends: list[_End], u: int,
     t_dist, windows = _search(solver, pts, ends, u, targets, pts.xyz[targets], token, store)
     if not np.isnan(t_dist).any():
         span = np.linalg.norm(pts.xyz[targets] - pts.xyz[u], axis=1)
-        solver._learn_density("goal", windows, float(ellipse_area(span).sum()))
+        solver.density.learn("goal", windows, float(ellipse_area(span).sum()))
     return t_dist
 
 
-def fast_pairs(solver: SurfaceSolver, pts: _Snapped, pairs: NDArray[np.int64],
+def fast_pairs(solver: MatrixContext, pts: Snapped, pairs: NDArray[np.int64],
                token: CancelToken, tick: Ticker | None = None) -> NDArray[np.float64]:
     """``effort="fast"``: the refined Steiner seeds of each pair (a true path length)."""
     n = len(pts.face)
     full = np.full((n, n), np.inf)
-    dist, pred = solver._seeded.graph.search(pts.face, pts.xyz)
+    dist, pred = solver.seeded.graph.search(pts.face, pts.xyz)
     assert pred is not None
 
     def solve(k: int) -> float:
-        route = solver._seeded.refine_pair(dist, pred, pts.face, pts.xyz, int(pairs[k, 0]),
+        route = solver.seeded.refine_pair(dist, pred, pts.face, pts.xyz, int(pairs[k, 0]),
                                            int(pairs[k, 1]), full=False)
         return np.inf if route is None else route.length
 
@@ -304,7 +361,7 @@ def run_tasks(threads: int, tasks: list[_Task], solve: Callable[[_Task], _Result
     return results
 
 
-def edge_bounds(solver: SurfaceSolver, pts: _Snapped, chord: NDArray[np.float64], reach: int,
+def edge_bounds(solver: MatrixContext, pts: Snapped, chord: NDArray[np.float64], reach: int,
                 token: CancelToken) -> NDArray[np.float64]:
     """Edge-graph (traditional Dijkstra) distances from each point to the others
     within about its ``reach``-th nearest: upper bounds, ``np.inf`` beyond.
@@ -313,30 +370,74 @@ def edge_bounds(solver: SurfaceSolver, pts: _Snapped, chord: NDArray[np.float64]
     """
     n = len(pts.face)
     near = np.sort(chord, axis=1)[:, min(reach, n - 1)]
-    limit = near * _EDGE_REACH + 2.0 * solver._edge_length
+    limit = near * _EDGE_REACH + 2.0 * solver.edge_length
     out = np.full((n, n), np.inf)
     for c in range(0, n, _EDGE_BATCH):
         if token.cancelled:
             break
         rows = slice(c, c + _EDGE_BATCH)
-        dist, _ = solver._edges.search(pts.face[rows], pts.xyz[rows], predecessors=False,
+        dist, _ = solver.vertex_graph.search(pts.face[rows], pts.xyz[rows], predecessors=False,
                                        limit=limit[rows])
-        out[rows] = solver._edges.gather(dist, pts.face, pts.xyz)[0]
+        out[rows] = solver.vertex_graph.gather(dist, pts.face, pts.xyz)[0]
     return np.minimum(out, out.T)
 
 
-def fill_unjoined(solver: SurfaceSolver, pts: _Snapped, upper: NDArray[np.float64],
+def fill_unjoined(solver: MatrixContext, pts: Snapped, upper: NDArray[np.float64],
                   token: CancelToken) -> NDArray[np.float64]:
     """Full edge searches for pairs in one passable piece that no chain joined."""
-    joinable = solver._same_piece(pts)
+    joinable = solver.same_piece(pts)
     missing = ~np.isfinite(upper) & joinable
     while missing.any():
         token.check()
         u = int(np.argmax(missing.sum(axis=1)))
-        dist, _ = solver._edges.search(pts.face[u:u + 1], pts.xyz[u:u + 1],
+        dist, _ = solver.vertex_graph.search(pts.face[u:u + 1], pts.xyz[u:u + 1],
                                        predecessors=False)
-        row = solver._edges.gather(dist, pts.face, pts.xyz)[0][0]
+        row = solver.vertex_graph.gather(dist, pts.face, pts.xyz)[0][0]
         upper[u] = upper[:, u] = np.minimum(upper[u], row)
         upper = close_upper_bounds(upper)
         missing = ~np.isfinite(upper) & joinable
     return upper
+
+
+def bounded(solver: MatrixContext, pts: Snapped, *, neighbours: int, exact_until: float | None,
+            deadline: float | None,
+            pair_search: Callable[[NDArray[np.float64], NDArray[np.float64], CancelToken],
+                                  NDArray[np.float64]] | None
+            ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Upper bounds of every pair of distinct points and where they are exact (see
+    :meth:`planner.geodesic.SurfaceSolver.bounded_matrix`)."""
+    n = len(pts.face)
+    token = cancel.current().child(deadline)
+    try:
+        upper = np.full((n, n), np.inf)
+        exact = np.eye(n, dtype=bool)
+        np.fill_diagonal(upper, 0.0)
+        if n > 1:
+            chord = np.linalg.norm(pts.xyz[:, None, :] - pts.xyz[None, :, :], axis=2)
+            pairs = neighbour_pairs(chord, neighbours)
+            pairs = pairs[solver.same_piece(pts)[pairs[:, 0], pairs[:, 1]]]
+            ends = solver.ends(pts)
+            limit = token.child(exact_until)
+            # the exact searches run on their threads (the kernels release the GIL)
+            # while this thread runs the edge searches (csgraph holds it)
+            with ThreadPoolExecutor(max_workers=1) as side:
+                if pair_search is None:
+                    found = side.submit(exact_pairs, solver, pts, ends, pairs, limit,
+                                        partial=True)
+                else:
+                    pairs = pairs[goal_order(solver, pts, pairs)]
+                    found = side.submit(pair_search, pts.xyz[pairs[:, 0]],
+                                        pts.xyz[pairs[:, 1]], limit)
+                upper = np.minimum(upper, edge_bounds(solver, pts, chord, neighbours, limit))
+                values = found.result()
+            limit.close()
+            token.check()
+            done = ~np.isnan(values)
+            i, j = pairs[done, 0], pairs[done, 1]
+            upper[i, j] = upper[j, i] = values[done]
+            exact[i, j] = exact[j, i] = True
+            upper = close_upper_bounds(upper)
+            upper = fill_unjoined(solver, pts, upper, token)
+    finally:
+        token.close()
+    return upper, exact

@@ -18,13 +18,14 @@ from numpy.typing import NDArray
 
 from planner.geodesic.funnel import funnel, unfold
 
-__all__ = ["improve_sides", "refine", "route_length"]
+__all__ = ["corner_angle", "improve_sides", "refine", "remove_loops", "route_length", "shared_edge",
+           "vertex_fan"]
 
 _TOL = 1e-12
 
 
 @njit(cache=True, nogil=True)
-def _shared_edge(face_edges: NDArray[np.int64], f: int, g: int) -> int:
+def shared_edge(face_edges: NDArray[np.int64], f: int, g: int) -> int:
     for a in range(3):
         for b in range(3):
             if face_edges[f, a] == face_edges[g, b]:
@@ -38,7 +39,7 @@ def _has(faces: NDArray[np.int64], f: int, v: int) -> bool:
 
 
 @njit(cache=True, nogil=True)
-def _fan(face_edges: NDArray[np.int64], edge_faces: NDArray[np.int64],
+def vertex_fan(face_edges: NDArray[np.int64], edge_faces: NDArray[np.int64],
          edges: NDArray[np.int64], v: int, f: int, g: int, avoid: int
          ) -> NDArray[np.int64]:
     """Faces strictly between f and g round v, leaving f away from edge ``avoid``.
@@ -74,7 +75,7 @@ def _fan(face_edges: NDArray[np.int64], edge_faces: NDArray[np.int64],
 
 
 @njit(cache=True, nogil=True)
-def _remove_loops(channel: NDArray[np.int64], mark: NDArray[np.int64]) -> NDArray[np.int64]:
+def remove_loops(channel: NDArray[np.int64], mark: NDArray[np.int64]) -> NDArray[np.int64]:
     out = np.empty(channel.shape[0], dtype=np.int64)
     n = 0
     for f in channel:
@@ -199,7 +200,7 @@ def _angle(u: NDArray[np.float64], w: NDArray[np.float64]) -> float:
 
 
 @njit(cache=True, nogil=True)
-def _corner(faces: NDArray[np.int64], corner_angles: NDArray[np.float64], f: int,
+def corner_angle(faces: NDArray[np.int64], corner_angles: NDArray[np.float64], f: int,
             v: int) -> float:
     for k in range(3):
         if faces[f, k] == v:
@@ -213,12 +214,12 @@ def _reroute(faces: NDArray[np.int64], face_edges: NDArray[np.int64],
              channel: NDArray[np.int64], i: int, j: int, vid: int,
              mark: NDArray[np.int64]) -> NDArray[np.int64]:
     """Channel with faces i..j round ``vid`` replaced by the other side (or [-1])."""
-    shared = _shared_edge(face_edges, channel[i], channel[i + 1])
-    fan = _fan(face_edges, edge_faces, edges, vid, channel[i], channel[j], shared)
+    shared = shared_edge(face_edges, channel[i], channel[i + 1])
+    fan = vertex_fan(face_edges, edge_faces, edges, vid, channel[i], channel[j], shared)
     if fan.shape[0] == 1 and fan[0] < 0:
         return fan
     new = np.concatenate((channel[:i + 1], fan, channel[j:]))
-    return _remove_loops(new, mark)
+    return remove_loops(new, mark)
 
 
 @njit(cache=True, nogil=True)
@@ -269,7 +270,7 @@ def refine(verts: NDArray[np.float64], faces: NDArray[np.int64],
                 continue
             beta = a_in + a_out
             for q in range(i + 1, j):
-                beta += _corner(faces, corner_angles, ch[q], vid)
+                beta += corner_angle(faces, corner_angles, ch[q], vid)
             walls[k] = vertex_angle[vid] - beta
             runs[k, 0] = i
             runs[k, 1] = j
@@ -283,15 +284,15 @@ def refine(verts: NDArray[np.float64], faces: NDArray[np.int64],
             if not walls[k] < np.pi - 1e-9 or runs[k, 0] < pos:
                 continue
             i, j = runs[k, 0], runs[k, 1]
-            shared = _shared_edge(face_edges, ch[i], ch[i + 1])
-            fan = _fan(face_edges, edge_faces, edges, bv[k], ch[i], ch[j], shared)
+            shared = shared_edge(face_edges, ch[i], ch[i + 1])
+            fan = vertex_fan(face_edges, edge_faces, edges, bv[k], ch[i], ch[j], shared)
             if fan.shape[0] == 1 and fan[0] < 0:
                 continue
             pieces = np.concatenate((pieces, ch[pos:i + 1], fan))
             pos = j
             n_fix += 1
         if n_fix > 1:
-            new = _remove_loops(np.concatenate((pieces, ch[pos:])), mark)
+            new = remove_loops(np.concatenate((pieces, ch[pos:])), mark)
             new = _trim(verts, faces, new, start, end)
             res = route_length(verts, faces, new, start, end)
             if res[0] < length - _TOL * max(length, 1.0):
@@ -380,7 +381,7 @@ def _flip_candidates(verts: NDArray[np.float64], faces: NDArray[np.int64],
             continue
         beta = a_in + a_out
         for q in range(first + 1, last):
-            beta += _corner(faces, corner_angles, channel[q], w)
+            beta += corner_angle(faces, corner_angles, channel[q], w)
         gain[c] = 2.0 * beta - vertex_angle[w]
         runs[c, 0] = first
         runs[c, 1] = last

@@ -30,6 +30,7 @@ from planner.terrain.validation import check_grid, check_mesh, check_points, che
 
 __all__ = [
     "TerrainMesh",
+    "cut_obstacles",
     "face_slopes_deg",
     "grid_faces",
     "terrain_from_heightmap",
@@ -273,7 +274,7 @@ def _finish(vertices: NDArray[np.float64], faces: NDArray[np.int64],
         blocked = shapely.union_all(polys)
         if robot_radius > 0:
             blocked = blocked.buffer(robot_radius)
-        vertices, faces, cut, owner = _cut_obstacles(vertices, faces, blocked)
+        vertices, faces, cut, owner = cut_obstacles(vertices, faces, blocked)
         passable = cut & passable[owner]  # a piece keeps its face's passability
     if max_slope_deg is not None:
         passable &= face_slopes_deg(vertices, faces) <= float(max_slope_deg) + 1e-9
@@ -281,7 +282,7 @@ def _finish(vertices: NDArray[np.float64], faces: NDArray[np.int64],
                        max_slope_deg=None if max_slope_deg is None else float(max_slope_deg))
 
 
-def _cut_obstacles(vertices: NDArray[np.float64], faces: NDArray[np.int64],
+def cut_obstacles(vertices: NDArray[np.float64], faces: NDArray[np.int64],
                    blocked: shapely.Geometry
                    ) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.bool_],
                               NDArray[np.int64]]:

@@ -16,7 +16,7 @@ import numpy as np
 import shapely
 
 from planner.errors import InvalidInput
-from planner.terrain.mesh import TerrainMesh, _cut_obstacles, face_slopes_deg
+from planner.terrain.mesh import TerrainMesh, cut_obstacles, face_slopes_deg
 
 __all__ = ["Profile", "profile_surface"]
 
@@ -145,7 +145,7 @@ def profile_surface(terrain: TerrainMesh, *, max_slope_deg: float | None = None,
     if profile.clearance > 0.0 and terrain.obstacles:
         blocked = shapely.union_all([shapely.Polygon(r) for r in terrain.obstacles])
         grown = _grown(blocked, profile.clearance)
-        vertices, faces, outside, owner = _cut_obstacles(vertices, faces, grown)
+        vertices, faces, outside, owner = cut_obstacles(vertices, faces, grown)
         passable = passable[owner] & outside
     limit = terrain.max_slope_deg
     if profile.max_slope_deg is not None and profile.max_slope_deg < 90.0:

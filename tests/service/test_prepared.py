@@ -11,7 +11,7 @@ from typing import Any
 import pytest
 from fastapi.testclient import TestClient
 
-import planner.geodesic.solver as solver_module
+import planner.geodesic.preparation as preparation_module
 
 ROUTE = {"from": [1.0, 1.0], "to": [17.0, 15.0]}
 
@@ -39,7 +39,7 @@ def _no_rebuild(monkeypatch: pytest.MonkeyPatch) -> None:
     def refuse(*_: Any) -> Any:
         raise AssertionError("the solver was prepared afresh")
 
-    monkeypatch.setattr(solver_module, "build_topology", refuse)
+    monkeypatch.setattr(preparation_module, "build_topology", refuse)
 
 
 def test_a_restart_loads_the_prepared_arrays(make_app, body, tmp_path, monkeypatch) -> None:

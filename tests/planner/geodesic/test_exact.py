@@ -1,6 +1,6 @@
 """The exact window search on its own: orders and modes must agree exactly.
 
-:func:`planner.geodesic.exact_search` answers one source against one target by A*,
+:func:`planner.geodesic.exact.run_exact_search` answers one source against one target by A*,
 against many in plain Dijkstra order, or against many by A* towards each in turn.
 All are exact, so they must give the same distances; a window cap must give up
 cleanly (nan) rather than return a wrong number.
@@ -12,34 +12,28 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from planner.geodesic import SurfaceSolver, exact_search
-from planner.geodesic.exact import SearchStore
-from planner.geodesic.solver import _bary
+from planner.geodesic import SurfaceSolver
+from planner.geodesic.ends import Snapped
+from planner.geodesic.exact import NO_GOALS, SearchResult, SearchStore, run_exact_search
 from planner.terrain import TerrainMesh
 
-NO_GOAL = np.empty((0, 3))
+NO_GOAL = NO_GOALS
 
 
 def _targets(solver: SurfaceSolver, xy: np.ndarray
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     snapped = solver._snap(xy, "points")
-    t = solver.topology
-    bary = np.array([_bary(t.vertices[t.faces[f]], p) for f, p in zip(snapped.face, snapped.xyz,
-                                                                          strict=True)])
+    bary = np.concatenate([end.bary for end in solver.ends(snapped)])
     return snapped.face, snapped.xyz, bary, np.full(len(xy), -1, dtype=np.int64)
 
 
 def _search_all(solver: SurfaceSolver, face: int, point: np.ndarray, t_face: np.ndarray,
                 t_bary: np.ndarray, t_vertex: np.ndarray, goals: np.ndarray,
-                max_windows: int = 10**9, store: tuple[np.ndarray, ...] | None = None
-                ) -> tuple[np.ndarray, ...]:
-    t = solver.topology
-    source = solver._end(face, point)
-    return exact_search(t.vertices, t.faces, t.face_edges, t.edge_faces, t.vertex_faces_ptr,
-                        t.vertex_faces, t.vertex_angle, t.corner_angles, t.rim_vertex,
-                        source.faces, point, source.vertex, t_face, t_bary, t_vertex, np.inf,
-                        goals, max_windows, np.zeros(1, dtype=np.int8),
-                        SearchStore.fresh() if store is None else store)
+                max_windows: int = 10**9, store: SearchStore | None = None) -> SearchResult:
+    source = solver.ends(Snapped(np.array([face]), point[None, :]))[0]
+    return run_exact_search(solver.topology, source, point, t_face, t_bary, t_vertex,
+                            goals=goals, max_windows=max_windows,
+                            stop=np.zeros(1, dtype=np.int8), store=store)
 
 
 def _search(solver: SurfaceSolver, face: int, point: np.ndarray, t_face: np.ndarray,
@@ -88,7 +82,7 @@ def test_a_star_towards_each_target_in_turn_equals_a_star_per_pair(
     corner = t.vertices[t.faces[solver._snap(xy[2:3], "p").face[0], 0], :2]
     xy = np.vstack([xy, xy[1] + 1e-4, corner])  # two targets in one face; one on a vertex
     faces, xyz, bary, _ = _targets(solver, xy)
-    ends = [solver._end(int(f), p) for f, p in zip(faces, xyz, strict=True)]
+    ends = solver.ends(Snapped(faces, xyz))
     on_vertex = np.array([e.vertices[0] for e in ends])
     assert (on_vertex >= 0).sum() >= 1
     want = solver.matrix(xy)
@@ -96,9 +90,9 @@ def test_a_star_towards_each_target_in_turn_equals_a_star_per_pair(
     for order in (np.arange(1, len(xy)), np.arange(len(xy) - 1, 0, -1)):  # near or far first
         res = _search_all(solver, int(faces[src]), xyz[src], faces[order], bary[order],
                           on_vertex[order], xyz[order])
-        got = res[0].copy()
+        got = res.t_dist.copy()
         hit = on_vertex[order] >= 0
-        got[hit] = np.minimum(got[hit], res[1][on_vertex[order][hit]])
+        got[hit] = np.minimum(got[hit], res.v_dist[on_vertex[order][hit]])
         assert_allclose(got, want[src, order], rtol=1e-9, atol=1e-12)
 
 
@@ -112,7 +106,7 @@ def test_window_cap_keeps_the_targets_already_final(
     assert_allclose(full, want, rtol=1e-9)
     # a cap between the near targets and the far one: the near ones stay answered
     windows = [len(_search_all(solver, int(faces[0]), xyz[0], faces[1:k], bary[1:k],
-                               none[1:k], xyz[1:k])[6]) for k in (3, 4)]
+                               none[1:k], xyz[1:k]).win_edge) for k in (3, 4)]
     capped = _search(solver, int(faces[0]), xyz[0], faces[1:], bary[1:], none[1:], xyz[1:],
                      max_windows=(windows[0] + windows[1]) // 2)
     assert_allclose(capped[:2], want[:2], rtol=1e-9)
@@ -128,15 +122,14 @@ def test_a_store_reused_from_search_to_search_changes_no_answer(
     store.arrays = (np.empty((8, 8)), np.empty((8, 2), dtype=np.int32), np.empty(8),
                     np.empty(8, dtype=np.int64))  # room for little: the searches grow it
 
-    def run(k: int, arrays: tuple[np.ndarray, ...]) -> tuple[np.ndarray, ...]:
+    def run(k: int, kept: SearchStore | None) -> SearchResult:
         rest = np.array([j for j in range(len(xy)) if j != k])
         return _search_all(solver, int(faces[k]), xyz[k], faces[rest], bary[rest], none[rest],
-                           xyz[rest], store=arrays)
+                           xyz[rest], store=kept)
 
     for k in range(len(xy)):
-        shared = run(k, store.arrays)
-        store.keep(shared[8])
-        alone = run(k, SearchStore.fresh())
-        for got, want in zip(shared[:8], alone[:8], strict=True):
+        shared = run(k, store)
+        alone = run(k, None)
+        for got, want in zip(shared, alone, strict=True):
             assert_allclose(got, want, rtol=0, atol=0)
     assert store.arrays[0].shape[0] > 8  # it grew, and was kept

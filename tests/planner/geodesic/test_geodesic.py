@@ -628,17 +628,18 @@ def test_matrix_searches_from_the_end_where_the_surface_leaves_the_chord(
     z = 4.0 * np.exp(-((x - 31.0) ** 2 + (y - 20.0) ** 2) / 18.0) + rng.normal(0.0, 0.01, x.shape)
     solver = SurfaceSolver(terrain_from_heightmap(z, 1.0), threads=1)
     flat, hilly = solver.locate([[4.0, 20.0], [36.0, 20.0]])
-    assert solver._search_from_second(np.array([flat]), np.array([hilly])).tolist() == [True]
-    assert solver._search_from_second(np.array([hilly]), np.array([flat])).tolist() == [False]
+    assert solver.search_from_second(np.array([flat]), np.array([hilly])).tolist() == [True]
+    assert solver.search_from_second(np.array([hilly]), np.array([flat])).tolist() == [False]
     plane = SurfaceSolver(terrain_from_heightmap(np.zeros((5, 5)), 1.0))
     ends = plane.locate([[0.5, 0.5], [3.5, 3.0]])
     for first, second in ((ends[:1], ends[1:]), (ends[1:], ends[:1])):  # a tie: by coordinates
-        assert plane._search_from_second(first, second).tolist() == [
+        assert plane.search_from_second(first, second).tolist() == [
             geodesic._canonical_flip(first[0], second[0])]
     there, back = solver.route(flat, hilly), solver.route(hilly, flat)
     assert_allclose(back.points, there.points[::-1], rtol=0, atol=0)
 
-    real = geodesic.exact_search
+    import planner.geodesic.exact as exact_module
+    real = exact_module.exact_search
     windows: list[int] = []
     starts: list[tuple[float, ...]] = []
 
@@ -648,10 +649,10 @@ def test_matrix_searches_from_the_end_where_the_surface_leaves_the_chord(
         starts.append(tuple(np.round(args[10], 6)))
         return out
 
-    monkeypatch.setattr(geodesic, "exact_search", counted)
+    monkeypatch.setattr(exact_module, "exact_search", counted)  # what run_exact_search runs
     chosen = solver.matrix([flat, hilly])[0, 1]
     assert starts == [tuple(np.round(hilly, 6))]
-    other = solver._exact_pair(int(solver._snap([flat[:2]], "p").face[0]), flat,
+    other = solver.exact_pair(int(solver._snap([flat[:2]], "p").face[0]), flat,
                                int(solver._snap([hilly[:2]], "p").face[0]), hilly, path=False)[0]
     assert windows[1] > windows[0]
     assert_allclose(chosen, other, rtol=1e-12)

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-import planner.geodesic.matrix as matrix_module
-import planner.geodesic.solver as solver_module
+import planner.geodesic.exact as exact_module
 from planner.geodesic import SurfaceSolver
 from planner.geodesic.bounds import goal_rows, neighbour_pairs
+from planner.geodesic.density import WindowDensity
 from planner.terrain import TerrainMesh, terrain_from_heightmap
 
 
@@ -31,7 +31,7 @@ def _pairwise(solver: SurfaceSolver, points: np.ndarray) -> np.ndarray:
 
 
 def _count_searches(monkeypatch: pytest.MonkeyPatch) -> list[str]:
-    real = solver_module.exact_search
+    real = exact_module.exact_search
     kinds: list[str] = []
 
     def counted(*args: Any) -> Any:
@@ -39,8 +39,7 @@ def _count_searches(monkeypatch: pytest.MonkeyPatch) -> list[str]:
         kinds.append("row" if goals == 0 else "pair" if goals == 1 else "goals")
         return real(*args)
 
-    monkeypatch.setattr(solver_module, "exact_search", counted)  # pairs
-    monkeypatch.setattr(matrix_module, "exact_search", counted)  # rows
+    monkeypatch.setattr(exact_module, "exact_search", counted)  # what run_exact_search runs
     return kinds
 
 
@@ -55,8 +54,7 @@ def test_a_source_with_many_destinations_is_one_propagation(
     centre = np.array([[7.4, 0.6]])
     reference = _pairwise(solver, np.vstack([centre, ring]))[0, 1:]
     # the model's densities as a fresh solver has them (other tests leave theirs)
-    monkeypatch.setattr(solver, "_density", {"pair": solver._density["pair"], "row": 0.0,
-                                             "goal": 0.0})
+    monkeypatch.setattr(solver, "density", WindowDensity(solver.density.pair))
     kinds = _count_searches(monkeypatch)
     got = solver.matrix(centre, ring)[0]
     assert kinds == ["row"]
@@ -83,7 +81,7 @@ def test_exact_matrix_with_rows_and_pairs_equals_routes(
     points = _passable(solver, np.random.default_rng(2).uniform(0.3, 7.7, (24, 2)))
     reference = _pairwise(solver, points)
     kinds = _count_searches(monkeypatch)
-    monkeypatch.setitem(solver._density, "row", row_density)  # what the cost model reads
+    monkeypatch.setattr(solver.density, "row", row_density)  # what the cost model reads
     got = solver.matrix(points)
     assert_allclose(got, reference, rtol=1e-9)
     assert_allclose(solver.matrix(points[:5], points[5:]), reference[:5, 5:], rtol=1e-9)
