@@ -10,7 +10,8 @@ from numpy.typing import NDArray
 
 from planner.terrain.topology import MeshTopology
 
-__all__ = ["ON_CORNER_TOL", "BoundedMatrix", "End", "Leg", "Snapped", "SurfacePath", "barycentric", "surface_end"]
+__all__ = ["ON_CORNER_TOL", "BoundedMatrix", "End", "Leg", "Snapped", "SurfacePath", "barycentric",
+           "surface_end"]
 
 # a barycentric coordinate this near 1 puts a point on the vertex, this near 0 on the
 # opposite edge
