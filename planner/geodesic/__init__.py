@@ -1,9 +1,13 @@
 """Surface-optimal paths on a terrain mesh: the exact window search and the solver.
 
 :class:`SurfaceSolver` (in :mod:`planner.geodesic.solver`) is the entry point; the
-modules below it are its pieces: the exact search kernel (``exact``), Steiner-graph
-seeding (``steiner``), channels from seeds (``channel``), unfolding and the funnel
-(``funnel``) and the local refinement at bends (``refine``).
+modules below it are its pieces: the exact search (``exact``: the kernel and its one
+typed wrapper, over ``windows``, ``pivots``, ``heap`` and ``planar``), the records it
+passes (``ends``), its preparation (``preparation``), the matrices (``matrix``, which
+takes a ``MatrixContext`` the solver provides) and their window-density model
+(``density``), Steiner-graph seeding (``steiner``, ``seeded``), channels from seeds
+(``channel``), unfolding and the funnel (``funnel``), legs at bend vertices (``legs``)
+and the local refinement at bends (``refine``).
 """
 
 from planner.geodesic.channel import channel_from_nodes
