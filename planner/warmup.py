@@ -25,10 +25,10 @@ def kernels_cached() -> bool:
     try:
         from numba.core.registry import CPUDispatcher
 
-        from planner.geodesic import channel, exact, steiner
+        from planner.geodesic import channel, exact, heap, pivots, planar, steiner, windows
         from planner.terrain import locate, topology
 
-        for module in (exact, channel, steiner, locate, topology):
+        for module in (exact, windows, pivots, heap, planar, channel, steiner, locate, topology):
             for kernel in vars(module).values():
                 if not isinstance(kernel, CPUDispatcher) or kernel.__module__ != module.__name__:
                     continue

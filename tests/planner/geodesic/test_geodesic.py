@@ -603,16 +603,16 @@ def test_seeding_graph_is_built_on_first_fast_matrix(rough_queries: dict[str, An
     solver.route(xy[0], xy[1])
     solver.matrix(xy[:4])
     before = solver.nbytes
-    assert solver._steiner_graph is None
+    assert solver.seeded.built is None
     with ThreadPoolExecutor(max_workers=3) as pool:
         fast = list(pool.map(lambda _: solver.matrix(xy[:4], effort="fast"), range(3)))
-    graph = solver._steiner_graph
+    graph = solver.seeded.built
     assert graph is not None
     assert solver.nbytes == before + graph.nbytes
     for m in fast[1:]:
         assert_allclose(m, fast[0], rtol=0, atol=0)
     solver.matrix(xy[:4], effort="fast")
-    assert solver._steiner_graph is graph
+    assert solver.seeded.built is graph
 
 
 def test_matrix_searches_from_the_end_where_the_surface_leaves_the_chord(
