@@ -14,6 +14,7 @@ from planner.fleet.model import (
     OBJECTIVES,
     REASONS,
     FleetPlan,
+    FleetProblem,
     Robot,
     RoutePlan,
     Shipment,
@@ -22,12 +23,14 @@ from planner.fleet.model import (
 )
 from planner.fleet.plan import METHODS, plan_fleet
 from planner.fleet.timing import timeline
+from planner.fleet.validation import validate_problem
 
 __all__ = [
     "METHODS",
     "OBJECTIVES",
     "REASONS",
     "FleetPlan",
+    "FleetProblem",
     "Robot",
     "RoutePlan",
     "Shipment",
@@ -35,4 +38,5 @@ __all__ = [
     "Target",
     "plan_fleet",
     "timeline",
+    "validate_problem",
 ]
