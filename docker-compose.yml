@@ -28,7 +28,7 @@ services:
     # the preload loads the path kernels before the first task; a task names the
     # store's path as the replicas see it, so the volume is mounted at the same path
     # (read-only: workers never write)
-    command: ["dask", "worker", "tcp://scheduler:8786", "--preload", "service.cluster_worker",
+    command: ["dask", "worker", "tcp://scheduler:8786", "--preload", "service.cluster.worker",
               "--nworkers", "1", "--dashboard-address", ":8788"]
     healthcheck:
       test: ["CMD", "python", "-c",

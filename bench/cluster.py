@@ -14,7 +14,7 @@ quick runs), with ``--points`` seeded random points, it measures
 
 - ``embedded``: :meth:`planner.geodesic.SurfaceSolver.matrix` in this process, as the
   service computes it without a cluster (its threads on every usable core);
-- ``cluster``: the same matrix through :class:`service.cluster.Cluster` on a
+- ``cluster``: the same matrix through :class:`service.cluster.client.Cluster` on a
   ``LocalCluster`` of ``--workers`` worker processes with one thread each (TCP on
   127.0.0.1), the map read from a store by each worker and prepared there first (the
   preparation is reported, not counted in the matrix time);
@@ -76,9 +76,9 @@ def grid_heights(n: int = 129) -> tuple[NDArray[np.float64], tuple[float, float]
 
 
 def store_map(data_dir: Path, z: NDArray[np.float64], spacing: tuple[float, float]) -> str:
-    from service.maps import create_map
-    from service.settings import Settings
-    from service.store import MapStore
+    from service.usecases.maps import create_map
+    from service.core.settings import Settings
+    from service.store.maps import MapStore
 
     store = MapStore(data_dir)
     store.open()
@@ -118,7 +118,7 @@ def _warm_workers(client: Any, data_dir: str, map_id: str, pts: NDArray[np.float
                   effort: str) -> None:
     """A 2-point matrix task on each worker: the map prepared, the kernels loaded and the
     task thread's scratch allocated there, as on a worker that has served a request."""
-    from service.cluster_worker import matrix_block
+    from service.cluster.worker import matrix_block
 
     futures = [client.submit(matrix_block, data_dir, map_id, pts[:2], pts[:2], "extended",
                              effort, None, workers=[address], pure=False)
@@ -133,11 +133,11 @@ def plan_rows(args: argparse.Namespace) -> list[str]:
     from local_cluster import local_cluster
 
     from service.app import create_app
-    from service.cluster_worker import worker_stats
-    from service.metrics import Metrics
-    from service.settings import Settings
-    from service.solvers import SolverCache
-    from service.store import MapStore
+    from service.cluster.worker import worker_stats
+    from service.core.metrics import Metrics
+    from service.core.settings import Settings
+    from service.compute.solvers import SolverCache
+    from service.store.maps import MapStore
 
     lines: list[str] = []
 
@@ -229,10 +229,10 @@ def main() -> None:
     from local_cluster import local_cluster
 
     from planner.warmup import warmup
-    from service.cluster import Cluster
-    from service.metrics import Metrics
-    from service.solvers import SolverCache
-    from service.store import MapStore
+    from service.cluster.client import Cluster
+    from service.core.metrics import Metrics
+    from service.compute.solvers import SolverCache
+    from service.store.maps import MapStore
 
     warmup()
     lines: list[str] = []

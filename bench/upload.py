@@ -28,7 +28,7 @@ def main() -> None:
     from fastapi.testclient import TestClient
 
     from service.app import create_app
-    from service.settings import Settings
+    from service.core.settings import Settings
 
     x = np.arange(args.size) * 0.5
     z = (np.sin(x[None, :] / 7) * np.cos(x[:, None] / 9) * 5 + 0.01 * x[:, None]).round(4)

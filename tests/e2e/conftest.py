@@ -60,6 +60,6 @@ def terrain() -> dict:
 def _compiled_kernels() -> None:
     """Compile the planner's numba kernels into numba's on-disk cache before any server
     starts, so the servers load them instead of each compiling them again."""
-    from service.kernels import load_kernels
+    from service.compute.kernels import load_kernels
 
     load_kernels()

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from service.workers import _descendants
+from service.compute.workers import _descendants
 
 Server = Any  # the ``server`` fixture's class lives in conftest.py
 

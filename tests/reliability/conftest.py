@@ -17,7 +17,7 @@ from server_process import Server
 @pytest.fixture(scope="session", autouse=True)
 def _compiled_kernels() -> None:
     """Fill numba's on-disk cache once so server processes do not each compile."""
-    from service.kernels import load_kernels
+    from service.compute.kernels import load_kernels
 
     load_kernels()
 

@@ -14,7 +14,7 @@ from fastapi.testclient import TestClient
 from rel_helpers import GOOD_ROUTE, heights, terrain, tree
 
 from service.app import create_app
-from service.settings import Settings
+from service.core.settings import Settings
 
 MAX_BODY = 20_000
 MAX_CELLS = 50

@@ -17,7 +17,7 @@ from rel_helpers import GOOD_ROUTE, terrain
 from server_process import Server
 
 from service.app import create_app
-from service.settings import Settings
+from service.core.settings import Settings
 
 
 def _upload(c: httpx.Client, body: dict[str, Any]) -> dict[str, Any]:

@@ -13,7 +13,7 @@ from hypothesis import HealthCheck, settings
 from rel_helpers import terrain
 
 from service.app import create_app
-from service.settings import Settings
+from service.core.settings import Settings
 
 _DATA = Path(tempfile.mkdtemp(prefix="surfplan-fuzz-")) / "data"
 APP = create_app(Settings(data_dir=_DATA, workers=2, max_body_bytes=200_000,

@@ -12,7 +12,7 @@ from fastapi import FastAPI
 from fastapi.testclient import TestClient
 
 from service.app import create_app
-from service.settings import Settings
+from service.core.settings import Settings
 
 # A 20x20 heightmap (spacing 1, origin (0, 0)): a gentle wave with a square rock
 # in the middle (x, y in [8, 11]).
@@ -103,6 +103,6 @@ def _compiled_kernels() -> None:
 
     Otherwise the first matrix of a process pays the JIT and eats a plan's time limit.
     """
-    from service.kernels import load_kernels
+    from service.compute.kernels import load_kernels
 
     load_kernels()

@@ -24,13 +24,13 @@ from planner.errors import SolveTimeout
 from planner.geodesic import SurfaceSolver
 from planner.terrain import Profile
 from service.app import create_app
-from service.cluster import Cluster, split_matrix
-from service.cluster_worker import worker_stats
-from service.errors import ClusterUnavailable
-from service.metrics import Metrics
-from service.settings import Settings
-from service.solvers import SolverCache
-from service.store import MapStore
+from service.cluster.client import Cluster, split_matrix
+from service.cluster.worker import worker_stats
+from service.core.errors import ClusterUnavailable
+from service.core.metrics import Metrics
+from service.core.settings import Settings
+from service.compute.solvers import SolverCache
+from service.store.maps import MapStore
 
 ROCK = [[12.0, 12.0], [17.0, 12.0], [17.0, 17.0], [12.0, 17.0]]
 

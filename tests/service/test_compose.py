@@ -14,7 +14,7 @@ from typing import Any
 import pytest
 import yaml
 
-from service.settings import Settings
+from service.core.settings import Settings
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -96,7 +96,7 @@ def test_replicas_scheduler_and_workers_as_the_readme_says(
     assert "dask scheduler" in what
     assert count == sum(_count(s) for s in schedulers.values()) == 1
     what, count = _row(readme_table, set(workers))
-    assert "dask worker" in what and "--preload service.cluster_worker" in what
+    assert "dask worker" in what and "--preload service.cluster.worker" in what
     assert count == sum(_count(s) for s in workers.values()) == 2
 
     # every replica and worker speaks to the one scheduler, at the port it listens on
@@ -110,7 +110,7 @@ def test_replicas_scheduler_and_workers_as_the_readme_says(
     for service in workers.values():
         cmd = _command(service)
         assert cmd[2] == address
-        assert cmd[cmd.index("--preload") + 1] == "service.cluster_worker"
+        assert cmd[cmd.index("--preload") + 1] == "service.cluster.worker"
         assert scheduler_name in service.get("depends_on", {})
 
 
@@ -145,6 +145,6 @@ def test_the_compose_settings_are_valid_settings(compose: dict[str, Any], tmp_pa
 
 
 def test_the_worker_preload_is_a_dask_preload() -> None:
-    import service.cluster_worker
+    import service.cluster.worker
 
-    assert callable(service.cluster_worker.dask_setup)
+    assert callable(service.cluster.worker.dask_setup)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from service.cli import _parser
+from service.cli.main import _parser
 
 ROOT = Path(__file__).resolve().parents[2]
 DOCKERFILE = ROOT / "Dockerfile"

@@ -8,7 +8,7 @@ from typing import Any
 import pytest
 from fastapi.testclient import TestClient
 
-from service.jobs import JobProgress
+from service.jobs.registry import JobProgress
 
 ROBOTS = [{"id": "r1", "start": [1, 1]}, {"id": "r2", "start": [18, 18],
                                           "return_to_start": True}]

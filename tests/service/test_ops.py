@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 from fastapi.testclient import TestClient
 
-from service.kernels import KernelGate
-from service.logs import JsonFormatter
+from service.compute.kernels import KernelGate
+from service.core.logs import JsonFormatter
 
 
 def test_health_and_readiness(client: TestClient, map_id: str) -> None:

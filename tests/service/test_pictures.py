@@ -9,7 +9,7 @@ import numpy as np
 from fastapi.testclient import TestClient
 from PIL import Image
 
-from service.pictures import STATIC_FILES
+from service.usecases.pictures import STATIC_FILES
 
 
 def picture(response) -> np.ndarray:

@@ -8,7 +8,7 @@ import pytest
 from pydantic import ValidationError
 
 from service.cli import main
-from service.settings import Settings
+from service.core.settings import Settings
 
 
 @pytest.fixture(autouse=True)

@@ -9,8 +9,8 @@ import pytest
 from fastapi.testclient import TestClient
 
 from planner.terrain import Profile, face_slopes_deg
-from service.errors import MapNotFound
-from service.solvers import SolverCache
+from service.core.errors import MapNotFound
+from service.compute.solvers import SolverCache
 
 HAULER = Profile(max_slope_deg=8.0, clearance=1.5)
 

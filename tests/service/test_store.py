@@ -13,9 +13,9 @@ import pytest
 from fastapi.testclient import TestClient
 
 from schemas.maps import Bounds, MapMeta
-from service import store as store_module
-from service.errors import MapNotFound
-from service.store import MapStore
+from service.store import maps as store_module
+from service.core.errors import MapNotFound
+from service.store.maps import MapStore
 
 
 def meta(map_id: str) -> MapMeta:

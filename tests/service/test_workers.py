@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
-from service.errors import Timeout
-from service.workers import WorkerPool
+from service.core.errors import Timeout
+from service.compute.workers import WorkerPool
 
 
 @pytest.fixture
@@ -132,7 +132,7 @@ def test_timed_out_matrix_stops_and_frees_its_worker(make_app, error) -> None:
 def test_a_solver_process_starts_its_plan_helpers() -> None:
     """A plan's helper search must not spend its first plan starting its process."""
     from planner import parallel
-    from service.workers import _descendants
+    from service.compute.workers import _descendants
 
     pool = WorkerPool(1, 1, plan_helpers=1)
     try:

@@ -1,0 +1,180 @@
+"""The ASGI application.
+
+``create_app(settings)`` builds an app with its own store, solver cache, worker pool
+and metrics registry; ``app`` (served as ``service.app:app``) is one built from the
+environment on first access (importing this module has no side effect).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from typing import Any
+
+from fastapi import FastAPI
+from fastapi.middleware.cors import CORSMiddleware
+from fastapi.openapi.utils import get_openapi
+from fastapi.security import APIKeyHeader
+from fastapi_offline import FastAPIOffline
+
+from planner.parallel import usable_cpus
+from schemas.jobs import JobCreate
+from schemas.maps import MapCreate
+from service.cluster.client import connect
+from service.core.errors import install_error_handlers
+from service.jobs.registry import JobRegistry
+from service.compute.kernels import KernelGate
+from service.core.metrics import Metrics
+from service.api.middleware import GuardMiddleware, HeaderMiddleware, ObserveMiddleware
+from service.usecases.pictures import HillshadeCache
+from service.api.routes import (
+    jobs_router,
+    maps_router,
+    ops_router,
+    paths_router,
+    pictures_router,
+    plan_router,
+    viewer_router,
+)
+from service.api.routes.maps import IMPORT_PATH
+from service.core.settings import Settings
+from service.compute.solvers import SolverCache
+from service.store.maps import MapStore
+from service.compute.workers import WorkerPool
+
+__all__ = ["app", "create_app"]
+
+log = logging.getLogger("surfplan.app")
+
+_DESCRIPTION = """\
+Surface-optimal paths and fleet plans on terrain meshes.
+
+Upload a terrain to `/v1/maps` (a heightmap, scattered points or a triangle mesh, with
+obstacle polygons and an optional slope limit) or a terrain file to `/v1/maps/import`
+(GeoTIFF, PLY/OBJ/STL, LAS/LAZ), then ask for a path (`/route`), a
+distance matrix (`/matrix`) or a fleet plan (`/v1/plan`).  Coordinates are in the map's
+own metric frame; a request point is `[x, y]` or `[x, y, z]` (z ignored), an answer
+point is `[x, y, z]` on the surface.
+
+Every error is `{"code", "message", "detail"}`.  A `/v1` write must be sent as
+`Content-Type: application/json` (the file import: `multipart/form-data`; anything
+else: 422 `InvalidInput`).  A plan
+`time_limit_ms` above the configured maximum is refused with 413 `TooBig`.
+"""
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """Build the service app; ``settings`` default to the environment (``SURFPLAN_*``).
+
+    With ``dask_scheduler`` set it connects to that scheduler first and raises
+    :class:`service.core.errors.ClusterUnavailable` when it cannot be reached.
+    """
+    settings = settings or Settings()
+    cluster = connect(settings.dask_scheduler, settings.data_dir,
+                      min_cells=settings.dask_min_cells,
+                      connect_timeout_s=settings.dask_connect_timeout_s)
+    metrics = Metrics()
+    store = MapStore(settings.data_dir, on_corrupt=lambda _id: metrics.corrupt.inc())
+    store.open()
+    solvers = SolverCache(store, settings.solver_cache_size, metrics,
+                          max_bytes=settings.solver_cache_bytes, cluster=cluster)
+    kernels = KernelGate()
+    pool = WorkerPool(settings.workers, settings.queue_size,
+                      retry_after_s=settings.retry_after_s,
+                      on_reject=metrics.rejected.inc, on_timeout=metrics.timeouts.inc,
+                      kernels=kernels,
+                      plan_helpers=min(settings.plan_workers, usable_cpus()) - 1)
+    jobs = JobRegistry(store, solvers, pool, settings)
+    metrics.bind(maps=store.count, cached_solvers=lambda: len(solvers),
+                 cached_bytes=lambda: solvers.nbytes, in_flight=lambda: pool.in_flight)
+
+    @asynccontextmanager
+    async def lifespan(_: FastAPI) -> AsyncIterator[None]:
+        pool.start()
+        # the path kernels compile (first start) or load in the background: the server
+        # answers /healthz at once, /readyz once they are ready
+        kernels.start()
+        # the maps used last before a restart are ready before their first request
+        solvers.prefetch(settings.solver_prefetch, after=kernels.wait_blocking)
+        log.info("surfplan serving", extra={"data_dir": str(settings.data_dir),
+                                            "workers": settings.workers,
+                                            "kernels_ready": kernels.ready})
+        yield
+        jobs.shutdown()
+        pool.shutdown()
+        solvers.close()
+        if cluster is not None:
+            cluster.close()
+
+    # /docs and /redoc load Swagger UI, ReDoc and the favicon from the pinned
+    # fastapi-offline package, served under /static-offline-docs: no CDN, so the docs
+    # work on a site network without internet.  No online validator badge either.
+    api = FastAPIOffline(title="Surfplan", version="0.1.0", description=_DESCRIPTION,
+                         lifespan=lifespan, swagger_ui_parameters={"validatorUrl": None})
+    api.state.settings = settings
+    api.state.store = store
+    api.state.solvers = solvers
+    api.state.pool = pool
+    api.state.kernels = kernels
+    api.state.metrics = metrics
+    api.state.jobs = jobs
+    api.state.hillshades = HillshadeCache(store)
+    api.state.cluster = cluster
+
+    v1_deps: list[Any] = []
+    if settings.api_key:
+        # Enforced by GuardMiddleware before the body is read; declared here so the
+        # docs page shows the scheme and its Authorize button.
+        from fastapi import Security
+
+        v1_deps = [Security(APIKeyHeader(name="X-API-Key", auto_error=False))]
+    for router in (maps_router, paths_router, plan_router, jobs_router, pictures_router):
+        api.include_router(router, dependencies=v1_deps)
+    api.include_router(ops_router)
+    api.include_router(viewer_router)
+    install_error_handlers(api)
+
+    api.add_middleware(GuardMiddleware, router=api.router, max_body_bytes=settings.max_body_bytes,
+                       api_key=settings.api_key, form_paths=frozenset({IMPORT_PATH}))
+    if settings.cors_origins:
+        api.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins,
+                           allow_methods=["GET", "POST", "DELETE"],
+                           allow_headers=["Content-Type", "X-API-Key"])
+    api.add_middleware(ObserveMiddleware, metrics=metrics, router=api.router)
+    # ReDoc's bundle shows its maker's logo from their CDN: the docs pages' policy keeps
+    # every image on the service, so the browser never sends that request
+    api.add_middleware(HeaderMiddleware, paths=("/docs", "/redoc"),
+                       headers={"content-security-policy": "img-src 'self' data: blob:"})
+    _declare_raw_bodies(api)
+    return api
+
+
+def _declare_raw_bodies(api: FastAPI) -> None:
+    """Add :class:`MapCreate` and :class:`JobCreate` (validated off the event loop, not by
+    FastAPI) to OpenAPI."""
+
+    def openapi() -> dict[str, Any]:
+        if api.openapi_schema is None:
+            schema = get_openapi(title=api.title, version=api.version,
+                                 description=api.description, routes=api.routes)
+            components = schema.setdefault("components", {}).setdefault("schemas", {})
+            for model in (MapCreate, JobCreate):
+                extra = model.model_json_schema(ref_template="#/components/schemas/{model}")
+                components.update(extra.pop("$defs", {}))
+                components[model.__name__] = extra
+            api.openapi_schema = schema
+        return api.openapi_schema
+
+    api.openapi = openapi  # type: ignore[method-assign]
+
+
+def __getattr__(name: str) -> Any:
+    if name == "app":
+        global app
+        app = create_app()
+        return app
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+app: FastAPI

@@ -1,0 +1,56 @@
+"""``/v1/jobs``: long work (plans, matrices, map uploads) with progress and cancel."""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Any
+
+from fastapi import APIRouter, Request, Response, status
+
+from schemas.common import ErrorBody
+from schemas.jobs import JobView
+from service.jobs.registry import parse_job
+from service.api.deps import JobsDep, SettingsDep
+from service.api.docs import errors
+
+__all__ = ["router"]
+
+router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
+
+# Parsed in a worker thread (a map job carries a whole terrain), so declared here.
+_JOB_CREATE_BODY = {
+    "requestBody": {
+        "required": True,
+        "content": {"application/json": {"schema": {"$ref": "#/components/schemas/JobCreate"}}},
+    }
+}
+_JOB_NOT_FOUND: dict[int | str, dict[str, Any]] = {
+    404: {"model": ErrorBody, "description": "`JobNotFound`: unknown job id, or finished "
+          "longer ago than the retention time."}}
+
+
+@router.post("", response_model=JobView, status_code=status.HTTP_202_ACCEPTED,
+             openapi_extra=_JOB_CREATE_BODY, responses=errors(401, 413, 422, 503))
+async def create_job(request: Request, response: Response, registry: JobsDep,
+                     settings: SettingsDep) -> JobView:
+    """Start a plan, a matrix or a map upload in the background; follow it at `Location`."""
+    body = await request.body()
+    # validated beside the event loop but not on the pool: a job is accepted (or refused)
+    # at once even while every worker is busy
+    spec = await asyncio.to_thread(parse_job, body, settings)
+    job = registry.submit(spec)
+    response.headers["Location"] = f"/v1/jobs/{job.job_id}"
+    return job.view()
+
+
+@router.get("/{job_id}", response_model=JobView, responses={**errors(401), **_JOB_NOT_FOUND})
+async def get_job(job_id: str, registry: JobsDep) -> JobView:
+    """Status, progress and phase of a job; its result or error once finished."""
+    return registry.get(job_id).view()
+
+
+@router.delete("/{job_id}", response_model=JobView,
+               responses={**errors(401), **_JOB_NOT_FOUND})
+async def cancel_job(job_id: str, registry: JobsDep) -> JobView:
+    """Cancel a job: its work stops (a finished job is left as it is)."""
+    return (await registry.cancel(job_id)).view()

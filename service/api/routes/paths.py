@@ -1,0 +1,35 @@
+"""``/v1/maps/{map_id}/route`` and ``/v1/maps/{map_id}/matrix``."""
+
+from __future__ import annotations
+
+import time
+
+from fastapi import APIRouter
+
+from schemas.paths import MatrixRequest, MatrixResponse, RouteRequest, RouteResponse
+from service.usecases import paths
+from service.api.deps import PoolDep, SettingsDep, SolversDep
+from service.api.docs import errors
+
+__all__ = ["router"]
+
+router = APIRouter(prefix="/v1/maps/{map_id}", tags=["paths"])
+
+
+@router.post("/route", response_model=RouteResponse, responses=errors(401, 404, 413, 422, 503))
+async def route(map_id: str, body: RouteRequest, solvers: SolversDep, settings: SettingsDep,
+                pool: PoolDep) -> RouteResponse:
+    """Shortest passable path on the surface between two points."""
+    return await pool.compute(settings.compute_timeout_s, paths.compute_route, solvers, map_id,
+                          body)
+
+
+@router.post("/matrix", response_model=MatrixResponse,
+             responses=errors(401, 404, 413, 422, 503))
+async def matrix(map_id: str, body: MatrixRequest, solvers: SolversDep, settings: SettingsDep,
+                 pool: PoolDep) -> MatrixResponse:
+    """Surface distances from every source to every destination (null: unreachable)."""
+    paths.check_matrix_size(body, settings.max_matrix_cells)
+    deadline = time.monotonic() + settings.compute_timeout_s
+    return await pool.compute(settings.compute_timeout_s, paths.compute_matrix, solvers,
+                              map_id, body, deadline=deadline)

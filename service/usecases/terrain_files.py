@@ -1,0 +1,192 @@
+"""Terrain files for ``POST /v1/maps/import``: read a file into an :class:`Upload`.
+
+- GeoTIFF DEM (``.tif``, ``.tiff``, read by rasterio): band 1 is the height grid.
+  The geotransform gives spacing and origin: each height is taken at its pixel's
+  centre, and rows (columns) are reversed when the pixel height (width) is negative,
+  so the grid follows the contract's ``z[row][col]`` at ``x = origin[0] + col*dx``,
+  ``y = origin[1] + row*dy`` with ``dx, dy > 0``.  Nodata pixels (the nodata value,
+  an internal mask, NaN or inf) are kept as a mask: faces touching them are
+  impassable (:func:`planner.terrain.terrain_from_heightmap`'s ``valid``).
+- Meshes (``.ply``, ``.obj``, ``.stl``, read by trimesh, vertices and faces as
+  stored).  STL holds every facet's corners separately, so equal corners are merged
+  (vertices numbered in the order they first appear).
+- Point clouds (``.las``, ``.laz``, read by laspy; LAZ through its lazrs backend):
+  every point's scaled ``x, y, z`` is a sample, meshed as ``points``.
+
+A file equal to a JSON upload gives the same :class:`Upload`, hence the same map id.
+Runs in a worker thread (reading and meshing are CPU-bound).
+"""
+
+from __future__ import annotations
+
+import io
+import warnings
+from pathlib import PurePath
+from typing import Any
+
+import numpy as np
+from fastapi.exceptions import RequestValidationError
+from numpy.typing import NDArray
+from pydantic import ValidationError
+
+from planner.errors import InvalidInput
+from schemas.maps import ImportOptions, MapMeta
+from service.core.errors import TooBig
+from service.usecases.maps import Upload, store_map
+from service.core.settings import Settings
+from service.store.maps import MapStore
+
+__all__ = ["FORMATS", "import_map", "parse_options", "read_terrain_file"]
+
+FORMATS: dict[str, str] = {
+    ".tif": "GeoTIFF", ".tiff": "GeoTIFF",
+    ".ply": "PLY", ".obj": "OBJ", ".stl": "STL",
+    ".las": "LAS", ".laz": "LAZ",
+}
+
+
+def import_map(store: MapStore, settings: Settings, filename: str | None, data: bytes,
+               options: str | bytes | None) -> tuple[MapMeta, bool]:
+    """Read, mesh and store a terrain file; ``(metadata, created)`` as ``POST /v1/maps``."""
+    upload = read_terrain_file(filename, data, parse_options(options),
+                               max_vertices=settings.max_map_vertices)
+    return store_map(store, settings, upload)
+
+
+def parse_options(text: str | bytes | None) -> ImportOptions:
+    """Validate the ``options`` part (JSON; errors as FastAPI's 422, under ``options``)."""
+    if text is None or not text.strip():
+        return ImportOptions()
+    try:
+        return ImportOptions.model_validate_json(text)
+    except ValidationError as exc:
+        raise RequestValidationError(
+            [{**err, "loc": ("body", "options", *err["loc"])}
+             for err in exc.errors(include_url=False, include_input=False)]
+        ) from None
+
+
+def read_terrain_file(filename: str | None, data: bytes, options: ImportOptions, *,
+                      max_vertices: int | None = None) -> Upload:
+    """The :class:`Upload` of a terrain file, by its extension (raises InvalidInput).
+
+    A raster or point cloud declaring more than ``max_vertices`` samples is refused
+    with :class:`TooBig` before it is read.
+    """
+    suffix = PurePath(filename or "").suffix.lower()
+    kind = FORMATS.get(suffix)
+    if kind is None:
+        raise InvalidInput(
+            f"unsupported terrain file {filename!r}: the name must end in one of "
+            f"{', '.join(FORMATS)}", {"field": "file", "filename": filename,
+                                      "supported": list(FORMATS)})
+    if not data:
+        raise InvalidInput(f"the {kind} file {filename!r} is empty",
+                           {"field": "file", "filename": filename})
+    common: dict[str, Any] = {"name": options.name, "obstacles": options.obstacles,
+                              "max_slope_deg": options.max_slope_deg}
+    try:
+        if kind == "GeoTIFF":
+            return Upload("heightmap", **_read_geotiff(data, max_vertices), **common)
+        if kind in ("LAS", "LAZ"):
+            return Upload("points", points=_read_las(data, max_vertices), **common)
+        vertices, faces = _read_mesh(data, suffix[1:])
+        return Upload("mesh", vertices=vertices, faces=faces, **common)
+    except TooBig:
+        raise
+    except InvalidInput as exc:
+        raise InvalidInput(f"the {kind} file {filename!r} cannot be used: {exc.message}",
+                           {"field": "file", "filename": filename, "format": kind}) from None
+    except Exception as exc:  # each reader raises its own kinds on a broken file
+        reason = str(exc).strip() or type(exc).__name__
+        raise InvalidInput(f"the {kind} file {filename!r} cannot be read: {reason}",
+                           {"field": "file", "filename": filename, "format": kind}) from None
+
+
+def _too_big(n: int, limit: int | None) -> None:
+    if limit is not None and n > limit:
+        raise TooBig(f"the file holds {n} samples; the limit is {limit}",
+                     {"limit": "max_map_vertices", "max": limit, "got": n})
+
+
+def _read_geotiff(data: bytes, max_vertices: int | None) -> dict[str, Any]:
+    """``z`` (rows, cols), ``spacing``, ``origin`` and ``valid`` of a GeoTIFF's band 1."""
+    from rasterio.errors import NotGeoreferencedWarning
+    from rasterio.io import MemoryFile
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", NotGeoreferencedWarning)
+        with MemoryFile(data) as memory, memory.open() as ds:
+            if ds.driver != "GTiff":
+                raise InvalidInput(f"it is a {ds.driver} raster, not a GeoTIFF")
+            if ds.count < 1:
+                raise InvalidInput("it has no raster band")
+            if np.dtype(ds.dtypes[0]).kind not in "uif":
+                raise InvalidInput(f"band 1 holds {ds.dtypes[0]} values, not heights")
+            _too_big(ds.width * ds.height, max_vertices)
+            t = ds.transform
+            if t.b != 0 or t.d != 0:
+                raise InvalidInput("its geotransform is rotated or sheared; only north-up "
+                                   "(axis-aligned) grids are supported")
+            if t.is_identity or t.a == 0 or t.e == 0:
+                raise InvalidInput("it has no geotransform (pixel size and origin)")
+            z = ds.read(1, out_dtype=np.float64)
+            valid = ds.read_masks(1) != 0
+    valid &= np.isfinite(z)
+    rows, cols = z.shape
+    dx, x0 = float(t.a), float(t.c + t.a * 0.5)
+    if dx < 0:
+        z, valid = z[:, ::-1], valid[:, ::-1]
+        dx, x0 = -dx, float(t.c + t.a * (cols - 0.5))
+    dy, y0 = float(t.e), float(t.f + t.e * 0.5)
+    if dy < 0:
+        z, valid = z[::-1], valid[::-1]
+        dy, y0 = -dy, float(t.f + t.e * (rows - 0.5))
+    if rows < 2 or cols < 2:
+        raise InvalidInput(f"the grid must be at least 2x2 pixels, got {rows}x{cols}")
+    z = np.ascontiguousarray(z)
+    valid = np.ascontiguousarray(valid)
+    return {"z": np.where(valid, z, 0.0), "spacing": (dx, dy),
+            "origin": np.array([x0, y0], dtype=np.float64),
+            "valid": None if valid.all() else valid}
+
+
+def _read_mesh(data: bytes, file_type: str) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """``vertices`` (N, 3) float64 and ``faces`` (M, 3) int64 of a PLY, OBJ or STL file."""
+    import trimesh
+
+    mesh = trimesh.load(io.BytesIO(data), file_type=file_type, process=False, force="mesh")
+    faces = np.asarray(getattr(mesh, "faces", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
+    vertices = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))),
+                          dtype=np.float64).reshape(-1, 3)
+    if len(faces) == 0:
+        raise InvalidInput("it holds no triangles")
+    if file_type == "stl":
+        vertices, faces = _merge_corners(vertices, faces)
+    return vertices, faces
+
+
+def _merge_corners(vertices: NDArray[np.float64], faces: NDArray[np.int64]
+                   ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """Merge equal vertices; the merged ones numbered by first use in ``faces``."""
+    corners = vertices[faces.reshape(-1)]
+    _, first, inverse = np.unique(corners, axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(first)  # unique rows in order of first appearance
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return corners[first[order]], rank[inverse.reshape(-1)].reshape(-1, 3).astype(np.int64)
+
+
+def _read_las(data: bytes, max_vertices: int | None) -> NDArray[np.float64]:
+    """``(K, 3)`` float64 scaled ``x, y, z`` of a LAS or LAZ point cloud."""
+    import laspy
+
+    with laspy.open(io.BytesIO(data)) as reader:
+        _too_big(int(reader.header.point_count), max_vertices)
+        cloud = reader.read()
+    points = np.column_stack([np.asarray(cloud.x, dtype=np.float64),
+                              np.asarray(cloud.y, dtype=np.float64),
+                              np.asarray(cloud.z, dtype=np.float64)])
+    if len(points) == 0:
+        raise InvalidInput("it holds no points")
+    return points
