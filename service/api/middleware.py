@@ -18,7 +18,7 @@ from starlette.datastructures import Headers
 from starlette.routing import Match, Router
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from service.core.errors import BodyTooLarge, error_response
+from service.api.errors import BodyTooLarge, error_response
 from service.core.metrics import Metrics
 
 __all__ = ["GuardMiddleware", "HeaderMiddleware", "ObserveMiddleware"]

@@ -1,9 +1,10 @@
-"""Error envelope and the one place where errors become HTTP answers.
+"""The service's domain errors and the error envelope, without the web framework.
 
 Every error answer is ``{"code", "message", "detail"}``.  Domain errors carry their
 contract code (:class:`planner.errors.PlannerError` and :class:`ServiceError` alike);
-:data:`STATUS_BY_CODE` turns a code into a status.  FastAPI's validation errors,
-routing errors (404/405) and uncaught exceptions are translated here too.
+:data:`STATUS_BY_CODE` turns a code into a status and :func:`error_body` an error into
+``(status, envelope)``.  A pydantic ``ValidationError`` becomes :class:`InvalidInput`
+(:func:`invalid_input`); :mod:`service.api.errors` turns all of them into HTTP answers.
 """
 
 from __future__ import annotations
@@ -13,17 +14,15 @@ import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from fastapi import FastAPI, Request
-from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
-from starlette.exceptions import HTTPException as StarletteHTTPException
+from pydantic import ValidationError
 
 from planner.errors import PlannerError
 
 __all__ = [
+    "CODE_BY_STATUS",
     "STATUS_BY_CODE",
-    "BodyTooLarge",
     "ClusterUnavailable",
+    "InvalidInput",
     "JobNotFound",
     "MapNotFound",
     "ServiceError",
@@ -32,8 +31,9 @@ __all__ = [
     "TooBig",
     "Unauthorized",
     "error_body",
-    "error_response",
-    "install_error_handlers",
+    "invalid_input",
+    "jsonable",
+    "validation_summary",
 ]
 
 log = logging.getLogger("surfplan.errors")
@@ -55,9 +55,10 @@ STATUS_BY_CODE: dict[str, int] = {
     "StoreUnavailable": 503,
     "ClusterUnavailable": 503,
 }
-_CODE_BY_STATUS = {400: "InvalidInput", 401: "Unauthorized", 404: "NotFound",
-                   405: "MethodNotAllowed", 413: "TooBig", 415: "InvalidInput",
-                   422: "InvalidInput", 503: "Timeout"}
+CODE_BY_STATUS = {400: "InvalidInput", 401: "Unauthorized", 404: "NotFound",
+                  405: "MethodNotAllowed", 413: "TooBig", 415: "InvalidInput",
+                  422: "InvalidInput", 503: "Timeout"}
+"""The contract code of an HTTP status that the framework answers by itself."""
 _MAX_VALIDATION_ITEMS = 20
 
 
@@ -72,6 +73,12 @@ class ServiceError(Exception):
         self.message = message
         self.detail = detail
         self.headers = dict(headers or {})
+
+
+class InvalidInput(ServiceError):
+    """The request does not match its schema; ``detail`` lists the failed fields."""
+
+    code = "InvalidInput"
 
 
 class MapNotFound(ServiceError):
@@ -116,67 +123,61 @@ class ClusterUnavailable(ServiceError):
     code = "ClusterUnavailable"
 
 
-class BodyTooLarge(StarletteHTTPException):
-    """Raised from the body-counting ``receive`` when the streamed body passes the limit.
-
-    It is an ``HTTPException`` because FastAPI re-raises those unchanged from body
-    reading (any other exception there becomes a generic 400).
-    """
-
-    def __init__(self, limit: int) -> None:
-        super().__init__(status_code=413, detail=f"request body exceeds {limit} bytes")
-        self.limit = limit
-
-
-def error_response(code: str, message: str, detail: Any = None, *, status: int | None = None,
-                   headers: Mapping[str, str] | None = None) -> JSONResponse:
-    """Build the envelope answer for ``code`` (status from :data:`STATUS_BY_CODE`)."""
-    return JSONResponse(
-        {"code": code, "message": message, "detail": detail},
-        status_code=status or STATUS_BY_CODE.get(code, 500),
-        headers=dict(headers or {}),
-    )
-
-
 def error_body(exc: Exception) -> tuple[int, dict[str, Any]]:
     """``(status, envelope)`` that the handlers answer for ``exc`` (a job's ``error``)."""
     if isinstance(exc, PlannerError | ServiceError):
         status = STATUS_BY_CODE.get(exc.code, 422 if isinstance(exc, PlannerError) else 500)
         return status, {"code": exc.code, "message": exc.message,
-                        "detail": _jsonable(exc.detail)}
-    if isinstance(exc, RequestValidationError):
-        code, message, items = _validation(exc)
-        return 422, {"code": code, "message": message, "detail": items}
+                        "detail": jsonable(exc.detail)}
     log.error("unhandled error in a job", exc_info=exc)
     return 500, {"code": "InternalError", "message": "internal error; the incident was logged",
                  "detail": None}
 
 
-def _domain_error(request: Request, exc: Exception) -> JSONResponse:
-    assert isinstance(exc, PlannerError | ServiceError)
-    status, body = error_body(exc)
-    headers = exc.headers if isinstance(exc, ServiceError) else None
-    if status >= 500:
-        log.warning("%s: %s", exc.code, exc.message)
-    return error_response(body["code"], body["message"], body["detail"], status=status,
-                          headers=headers)
+def validation_summary(errors: Sequence[Mapping[str, Any]],
+                       ) -> tuple[str, list[dict[str, Any]]]:
+    """``(message, items)`` of the envelope for pydantic-style validation ``errors``.
 
+    Parameters
+    ----------
+    errors : sequence of mapping
+        Each with ``loc``, ``msg``, ``type`` and optionally ``ctx`` (as
+        ``ValidationError.errors()`` gives them).
 
-def _validation_error(request: Request, exc: Exception) -> JSONResponse:
-    assert isinstance(exc, RequestValidationError)
-    code, message, items = _validation(exc)
-    return error_response(code, message, items, status=422)
-
-
-def _validation(exc: RequestValidationError) -> tuple[str, str, list[dict[str, Any]]]:
-    errors = exc.errors()
+    Returns
+    -------
+    message : str
+        The first failed field and its reason, and how many more failed.
+    items : list of dict
+        At most 20 ``{"loc", "msg", "type"}`` entries.
+    """
     items = [_validation_item(e) for e in errors[:_MAX_VALIDATION_ITEMS]]
     first = items[0] if items else {"loc": [], "msg": "invalid request"}
     where = ".".join(str(p) for p in first["loc"])
     message = f"{where}: {first['msg']}" if where else str(first["msg"])
     if len(errors) > 1:
         message += f" (and {len(errors) - 1} more)"
-    return "InvalidInput", message, items
+    return message, items
+
+
+def invalid_input(exc: ValidationError, loc: Sequence[str | int] = ()) -> InvalidInput:
+    """The :class:`InvalidInput` for a pydantic ``exc``, each location under ``loc``.
+
+    Parameters
+    ----------
+    exc : pydantic.ValidationError
+    loc : sequence of str or int
+        Where the validated value sits in the request (``("body",)``, ...).
+
+    Returns
+    -------
+    InvalidInput
+        Answered 422 with the same envelope as the framework's own validation errors.
+    """
+    errors = [{**err, "loc": (*loc, *err["loc"])}
+              for err in exc.errors(include_url=False, include_input=False)]
+    message, items = validation_summary(errors)
+    return InvalidInput(message, items)
 
 
 def _validation_item(error: Mapping[str, Any]) -> dict[str, Any]:
@@ -188,46 +189,17 @@ def _validation_item(error: Mapping[str, Any]) -> dict[str, Any]:
     return item
 
 
-def _http_error(request: Request, exc: Exception) -> JSONResponse:
-    assert isinstance(exc, StarletteHTTPException)
-    code = _CODE_BY_STATUS.get(exc.status_code, "InvalidInput"
-                               if 400 <= exc.status_code < 500 else "InternalError")
-    if exc.status_code == 404:
-        message = f"no such endpoint: {request.method} {request.url.path}"
-    elif exc.status_code == 405:
-        message = f"method {request.method} is not allowed on {request.url.path}"
-    else:
-        message = str(exc.detail)
-    detail = {"limit_bytes": exc.limit} if isinstance(exc, BodyTooLarge) else None
-    return error_response(code, message, detail, status=exc.status_code, headers=exc.headers)
-
-
-def _unexpected(request: Request, exc: Exception) -> JSONResponse:
-    log.error("unhandled error on %s %s", request.method, request.url.path, exc_info=exc)
-    return error_response("InternalError", "internal error; the incident was logged", None,
-                          status=500)
-
-
-def _jsonable(value: Any) -> Any:
+def jsonable(value: Any) -> Any:
     """Make ``detail`` JSON-safe (numpy scalars, tuples, sets)."""
     if isinstance(value, float):
         return value if math.isfinite(value) else None
     if value is None or isinstance(value, str | bool | int):
         return value
     if isinstance(value, Mapping):
-        return {str(k): _jsonable(v) for k, v in value.items()}
+        return {str(k): jsonable(v) for k, v in value.items()}
     if isinstance(value, Sequence | set | frozenset):
-        return [_jsonable(v) for v in value]
+        return [jsonable(v) for v in value]
     tolist = getattr(value, "tolist", None)
     if callable(tolist):
-        return _jsonable(tolist())
+        return jsonable(tolist())
     return str(value)
-
-
-def install_error_handlers(app: FastAPI) -> None:
-    """Register the translation of every error kind on ``app``."""
-    app.add_exception_handler(PlannerError, _domain_error)
-    app.add_exception_handler(ServiceError, _domain_error)
-    app.add_exception_handler(RequestValidationError, _validation_error)
-    app.add_exception_handler(StarletteHTTPException, _http_error)
-    app.add_exception_handler(Exception, _unexpected)

@@ -26,7 +26,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, ValidationError
 
 from planner import cancel
@@ -36,14 +35,14 @@ from schemas.jobs import JobCreate, JobKind, JobPhase, JobStatus, JobView
 from schemas.maps import MapCreate
 from schemas.paths import MatrixRequest
 from schemas.plan import PlanRequest
+from service.compute.progress import Phase, Progress
+from service.compute.solvers import SolverCache
+from service.compute.workers import WorkerPool
+from service.core.errors import JobNotFound, Timeout, error_body, invalid_input
+from service.core.settings import Settings
+from service.store.maps import MapStore
 from service.usecases import maps, paths
 from service.usecases import plan as planning
-from service.core.errors import JobNotFound, Timeout, error_body
-from service.compute.progress import Phase, Progress
-from service.core.settings import Settings
-from service.compute.solvers import SolverCache
-from service.store.maps import MapStore
-from service.compute.workers import WorkerPool
 
 __all__ = ["Job", "JobCancelled", "JobProgress", "JobRegistry", "JobSpec", "parse_job"]
 
@@ -210,10 +209,7 @@ def _validated(model: type[Any], value: Any, loc: tuple[str, ...], *, json_mode:
             return model.model_validate_json(value)
         return model.model_validate(value)
     except ValidationError as exc:
-        raise RequestValidationError(
-            [{**err, "loc": (*loc, *err["loc"])}
-             for err in exc.errors(include_url=False, include_input=False)]
-        ) from None
+        raise invalid_input(exc, loc) from None
 
 
 @dataclass

@@ -13,7 +13,6 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
-from fastapi.exceptions import RequestValidationError
 from numpy.typing import NDArray
 from pydantic import ValidationError
 
@@ -24,8 +23,8 @@ from planner.terrain import (
     terrain_from_points,
 )
 from schemas.maps import Bounds, MapCreate, MapMeta, Obstacle
-from service.core.errors import TooBig
 from service.compute.progress import NO_PROGRESS, Progress
+from service.core.errors import TooBig, invalid_input
 from service.core.settings import Settings
 from service.store.maps import MapStore
 
@@ -90,14 +89,11 @@ class Upload:
 
 
 def parse_map_create(body: bytes) -> MapCreate:
-    """Validate a raw JSON body as :class:`MapCreate` (errors as FastAPI's 422)."""
+    """Validate a raw JSON body as :class:`MapCreate` (errors as :class:`InvalidInput`)."""
     try:
         return MapCreate.model_validate_json(body)
     except ValidationError as exc:
-        raise RequestValidationError(
-            [{**err, "loc": ("body", *err["loc"])}
-             for err in exc.errors(include_url=False, include_input=False)]
-        ) from None
+        raise invalid_input(exc, ("body",)) from None
 
 
 def content_id(upload: Upload) -> str:

@@ -25,16 +25,15 @@ from pathlib import PurePath
 from typing import Any
 
 import numpy as np
-from fastapi.exceptions import RequestValidationError
 from numpy.typing import NDArray
 from pydantic import ValidationError
 
 from planner.errors import InvalidInput
 from schemas.maps import ImportOptions, MapMeta
-from service.core.errors import TooBig
-from service.usecases.maps import Upload, store_map
+from service.core.errors import TooBig, invalid_input
 from service.core.settings import Settings
 from service.store.maps import MapStore
+from service.usecases.maps import Upload, store_map
 
 __all__ = ["FORMATS", "import_map", "parse_options", "read_terrain_file"]
 
@@ -54,16 +53,13 @@ def import_map(store: MapStore, settings: Settings, filename: str | None, data: 
 
 
 def parse_options(text: str | bytes | None) -> ImportOptions:
-    """Validate the ``options`` part (JSON; errors as FastAPI's 422, under ``options``)."""
+    """Validate the ``options`` part (JSON; errors as :class:`InvalidInput`, under ``options``)."""
     if text is None or not text.strip():
         return ImportOptions()
     try:
         return ImportOptions.model_validate_json(text)
     except ValidationError as exc:
-        raise RequestValidationError(
-            [{**err, "loc": ("body", "options", *err["loc"])}
-             for err in exc.errors(include_url=False, include_input=False)]
-        ) from None
+        raise invalid_input(exc, ("body", "options")) from None
 
 
 def read_terrain_file(filename: str | None, data: bytes, options: ImportOptions, *,

@@ -10,7 +10,7 @@ from pydantic import BaseModel, Field
 
 from schemas.common import ErrorBody
 from service.api.deps import KernelsDep, MetricsDep, StoreDep
-from service.core.errors import error_response
+from service.api.errors import error_response
 
 __all__ = ["Health", "Readiness", "router"]
 
