@@ -44,44 +44,40 @@ import logging
 import os
 import re
 import secrets
-import socket
-import struct
 import threading
 import time
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from pathlib import Path
-from typing import BinaryIO
 
 import numpy as np
 from pydantic import ValidationError
 
 from schemas.maps import MapMeta
 from service.core.errors import MapNotFound, StoreUnavailable
+from service.store.files import (
+    BOOT_TAG,
+    HOST_TAG,
+    TMP_PREFIX,
+    CorruptEntry,
+    fsync_dir,
+    process_alive,
+    read_header,
+    temporary_name,
+    write_header,
+)
 
-__all__ = ["MAP_ID_RE", "CorruptEntry", "MapStore", "fsync_dir", "read_header", "temporary_name",
-           "write_header"]
+__all__ = ["MAP_ID_RE", "MapStore"]
 
 log = logging.getLogger("surfplan.store")
 
 MAP_ID_RE = re.compile(r"^m_[0-9a-f]{12}$")
 _MAGIC = b"SFPMAP1\n"
-_HLEN = struct.Struct(">I")
-_DIGEST = 32
 _SUFFIX = ".map"
-_TMP_PREFIX = ".tmp-"
-_BOOT = secrets.token_hex(4)  # tells this process's temporary files from a dead one's
-# the host a temporary file was written on: a pid means nothing on another host (or in
-# another container sharing the volume)
-_HOST = "h" + hashlib.sha256(socket.gethostname().encode()).hexdigest()[:8]
 _FOREIGN_STALE_S = 3600.0  # another host's unfinished write older than this is abandoned
 _LOCK_STRIPES = 64  # lock files, made once: a request never adds files to the store
 _MAX_HEADER = 1 << 20
-
-
-class CorruptEntry(Exception):
-    """A stored entry failed a structural or checksum check."""
 
 
 @dataclass(frozen=True)
@@ -145,7 +141,7 @@ class MapStore:
             self.open()
             if self._error is not None:
                 return self._error
-        probe = self.maps_dir / (f"{_TMP_PREFIX}{_HOST}-{os.getpid()}-{_BOOT}-probe-"
+        probe = self.maps_dir / (f"{TMP_PREFIX}{HOST_TAG}-{os.getpid()}-{BOOT_TAG}-probe-"
                                  f"{secrets.token_hex(4)}")
         try:
             try:
@@ -407,15 +403,15 @@ class MapStore:
 
     def _remove_stale_temporaries(self) -> None:
         for name in os.listdir(self.maps_dir):
-            if not name.startswith(_TMP_PREFIX):
+            if not name.startswith(TMP_PREFIX):
                 continue
-            parts = name[len(_TMP_PREFIX):].split("-")
-            host = parts.pop(0) if parts and parts[0].startswith("h") else _HOST
+            parts = name[len(TMP_PREFIX):].split("-")
+            host = parts.pop(0) if parts and parts[0].startswith("h") else HOST_TAG
             try:
                 pid, boot = int(parts[0]), parts[1]
             except (ValueError, IndexError):
                 pid, boot = -1, ""
-            if host != _HOST:
+            if host != HOST_TAG:
                 # another host's (or container's) writer: its pid cannot be checked here
                 try:
                     age = time.time() - os.stat(self.maps_dir / name).st_mtime
@@ -423,43 +419,13 @@ class MapStore:
                     continue
                 if age < _FOREIGN_STALE_S:
                     continue
-            elif boot == _BOOT and _alive(pid):
+            elif boot == BOOT_TAG and process_alive(pid):
                 continue  # a writer of this very process
-            elif boot != _BOOT and pid != os.getpid() and _alive(pid):
+            elif boot != BOOT_TAG and pid != os.getpid() and process_alive(pid):
                 continue  # possibly another live process sharing the directory
             log.warning("removing unfinished write %s", name)
             with suppress(OSError):
                 (self.maps_dir / name).unlink()
-
-
-def write_header(f: BinaryIO, magic: bytes, header: bytes) -> None:
-    """Write a file's framing: ``magic``, the header's length (4 bytes, big-endian), the
-    header and its sha256 (the payload follows)."""
-    f.write(magic + _HLEN.pack(len(header)) + header + hashlib.sha256(header).digest())
-
-
-def read_header(f: BinaryIO, magic: bytes, max_header: int) -> bytes:
-    """Read and check what :func:`write_header` wrote; the file is left at the payload.
-
-    Raises :class:`CorruptEntry` on a wrong magic, a truncated or oversized header, or a
-    header checksum mismatch.
-    """
-    head = f.read(len(magic) + _HLEN.size)
-    if len(head) != len(magic) + _HLEN.size or not head.startswith(magic):
-        raise CorruptEntry("bad magic or truncated header")
-    (hlen,) = _HLEN.unpack(head[len(magic):])
-    if hlen > max_header:
-        raise CorruptEntry("header length out of range")
-    header = f.read(hlen)
-    if len(header) != hlen or hashlib.sha256(header).digest() != f.read(_DIGEST):
-        raise CorruptEntry("header checksum mismatch")
-    return header
-
-
-def temporary_name() -> str:
-    """A fresh name for a write in flight (never listed; a dead writer's is removed at
-    the next start): host, pid and boot tags tell whose it is across replicas."""
-    return f"{_TMP_PREFIX}{_HOST}-{os.getpid()}-{_BOOT}-{secrets.token_hex(8)}"
 
 
 class _IdLock:
@@ -488,23 +454,3 @@ def _check_id(map_id: str) -> str:
 
 def _stat_key(st: os.stat_result) -> tuple[int, int, int]:
     return (st.st_ino, st.st_size, st.st_mtime_ns)
-
-
-def _alive(pid: int) -> bool:
-    if pid <= 0:
-        return False
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-def fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)

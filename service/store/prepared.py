@@ -44,15 +44,14 @@ import numpy as np
 from blake3 import blake3
 from numpy.typing import NDArray
 
-from service.store.maps import (
-    MAP_ID_RE,
+from service.store.files import (
     CorruptEntry,
-    MapStore,
     fsync_dir,
     read_header,
     temporary_name,
     write_header,
 )
+from service.store.maps import MAP_ID_RE, MapStore
 
 __all__ = ["PreparedStore"]
 

@@ -13,8 +13,8 @@ import pytest
 from fastapi.testclient import TestClient
 
 from schemas.maps import Bounds, MapMeta
-from service.store import maps as store_module
 from service.core.errors import MapNotFound
+from service.store import files
 from service.store.maps import MapStore
 
 
@@ -126,7 +126,7 @@ def test_another_hosts_write_in_flight_is_left_alone(store: MapStore) -> None:
     here, so its temporary file is kept unless it is older than an hour."""
     in_flight = store.maps_dir / f".tmp-h0badc0de-{os.getpid()}-cafef00d-0123"
     abandoned = store.maps_dir / ".tmp-h0badc0de-1-cafef00d-4567"
-    ours_dead = store.maps_dir / f".tmp-{store_module._HOST}-999999999-deadbeef-89ab"
+    ours_dead = store.maps_dir / f".tmp-{files.HOST_TAG}-999999999-deadbeef-89ab"
     for path in (in_flight, abandoned, ours_dead):
         path.write_bytes(b"SFPMAP1\n partial")
     two_hours_ago = time.time() - 7200
@@ -171,7 +171,7 @@ def test_corrupt_map_over_http(make_app, body, error) -> None:
         b = c.post("/v1/maps", json=body("b", obstacles=False)).json()["map_id"]
         route = {"from": [1, 1], "to": [18, 17]}
         expected = c.post(f"/v1/maps/{b}/route", json=route).json()
-    data_dir = c.app.state.settings.data_dir  # type: ignore[attr-defined]
+    data_dir = c.app.state.services.settings.data_dir  # type: ignore[attr-defined]
     path = Path(data_dir) / "maps" / f"{a}.map"
     flip_byte(path, path.stat().st_size - 300)
     with TestClient(make_app()) as c:
@@ -189,7 +189,7 @@ def test_corruption_while_serving(client: TestClient, body, error) -> None:
     a = client.post("/v1/maps", json=body()).json()["map_id"]
     route = {"from": [1, 1], "to": [18, 17]}
     assert client.post(f"/v1/maps/{a}/route", json=route).status_code == 200  # solver cached
-    path = Path(client.app.state.settings.data_dir) / "maps" / f"{a}.map"  # type: ignore[attr-defined]
+    path = Path(client.app.state.services.settings.data_dir) / "maps" / f"{a}.map"  # type: ignore[attr-defined]
     flip_byte(path, path.stat().st_size - 300)
     body_ = error(client.post(f"/v1/maps/{a}/route", json=route), 404, "MapNotFound")
     assert body_["detail"]["reason"] == "corrupt"
