@@ -38,7 +38,7 @@ import functools
 import logging
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -50,6 +50,7 @@ from planner.cancel import CancelToken
 from planner.errors import SolveTimeout
 from planner.terrain import Profile
 from service.cluster.worker import matrix_block, pair_block, worker_prepare
+from service.compute.solvers import PairSearch
 from service.core.errors import ClusterUnavailable
 
 __all__ = ["Block", "Cluster", "connect", "split_matrix"]
@@ -168,7 +169,8 @@ def _assemble(split: _Split, parts: Sequence[NDArray[np.float64]]) -> NDArray[np
 
 
 class Cluster:
-    """A connection to a Dask scheduler that computes matrices.
+    """A connection to a Dask scheduler that computes matrices: the
+    :class:`service.compute.solvers.Offloader` of the solver cache.
 
     Parameters
     ----------
@@ -367,9 +369,7 @@ class Cluster:
             self._prepared.update((w, map_id, p) for w in ready for p in wanted)
         log.info("%d of %d workers prepared map %s", len(ready), len(cold), map_id)
 
-    def pairs(self, map_id: str, profile: Profile | None = None
-              ) -> Callable[[NDArray[np.float64], NDArray[np.float64], CancelToken],
-                            NDArray[np.float64]]:
+    def pairs(self, map_id: str, profile: Profile | None = None) -> PairSearch:
         """The ``pair_search`` of a plan's bounded matrix on ``profile``'s surface of
         ``map_id``: :meth:`pair_distances` on this cluster."""
         return functools.partial(self.pair_distances, map_id, profile=profile)

@@ -11,9 +11,10 @@ prepared the same way, once, from the map's own (cached) terrain restricted by
 :func:`planner.terrain.profile_surface`.  Called from worker threads.
 
 :meth:`SolverCache.matrix` is the one place a matrix is computed: in this process, or
-on the Dask cluster (:mod:`service.cluster.client`) when one is configured and the matrix is
-large enough.  Every lookup checks the store first, so a map deleted by another process
-sharing the data directory is not served (and its solvers are dropped).
+by an :class:`Offloader` (the Dask cluster, :mod:`service.cluster.client`) when one is
+configured and the matrix is large enough.  Every lookup checks the store first, so a
+map deleted by another process sharing the data directory is not served (and its
+solvers are dropped).
 """
 
 from __future__ import annotations
@@ -23,30 +24,63 @@ import os
 import threading
 import time
 from collections import OrderedDict
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from contextlib import suppress
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
+from planner.cancel import CancelToken
 from planner.errors import PlannerError
 from planner.geodesic import SurfaceSolver
 from planner.terrain import Profile, TerrainMesh, profile_surface
 from service.core.errors import MapNotFound, ServiceError
 from service.core.metrics import Metrics
-from service.store.prepared import PreparedStore
 from service.store.maps import MapStore
+from service.store.prepared import PreparedStore
 
-if TYPE_CHECKING:
-    from service.cluster.client import Cluster
-
-__all__ = ["SolverCache"]
+__all__ = ["Offloader", "PairSearch", "SolverCache"]
 
 log = logging.getLogger("surfplan.solvers")
 
 _Key = tuple[str, Profile | None]  # (map id, profile); None: the map as stored
 _KEEPER_NICE = 10  # the niceness of a thread writing a prepared file
+
+PairSearch = Callable[[NDArray[np.float64], NDArray[np.float64], CancelToken],
+                      NDArray[np.float64]]
+"""Exact distances of point pairs ``(a[k], b[k])``, stopping when the token is set."""
+
+
+class Offloader(Protocol):
+    """What the solver cache asks of whatever runs searches in other processes.
+
+    The cache hands it the matrices it :meth:`wants`; a plan's bounded matrix has it
+    :meth:`prepare` the plan's surfaces and runs its exact pair searches through
+    :meth:`pairs`.  Every answer is the one the embedded solver gives.
+    """
+
+    def wants(self, n_sources: int, n_destinations: int) -> bool:
+        """Whether an ``(S, D)`` matrix goes to the off-loader."""
+        ...
+
+    def matrix(self, map_id: str, sources: NDArray[np.float64],
+               destinations: NDArray[np.float64] | None = None, *, method: str = "extended",
+               deadline: float | None = None, effort: str = "exact",
+               profile: Profile | None = None) -> NDArray[np.float64]:
+        """``(S, D)`` distances of snapped points on stored map ``map_id`` (``profile``'s
+        surface of it when given); ``deadline`` is a ``time.monotonic()`` value."""
+        ...
+
+    def prepare(self, map_id: str, profiles: Sequence[Profile | None], *,
+                timeout_s: float) -> None:
+        """Prepare ``profiles``' surfaces of ``map_id`` before searches are timed
+        (waiting at most ``timeout_s``)."""
+        ...
+
+    def pairs(self, map_id: str, profile: Profile | None = None) -> PairSearch:
+        """The pair search on ``profile``'s surface of ``map_id``."""
+        ...
 
 
 class SolverCache:
@@ -65,13 +99,13 @@ class SolverCache:
     metrics : Metrics
     threads : int, optional
         Threads each solver's matrices use (default: the solver's own default).
-    cluster : Cluster, optional
+    cluster : Offloader, optional
         Where large matrices go (None: every matrix is computed here).
     """
 
     def __init__(self, store: MapStore, size: int, metrics: Metrics, *,
                  max_bytes: int | None = None, threads: int | None = None,
-                 cluster: Cluster | None = None) -> None:
+                 cluster: Offloader | None = None) -> None:
         self._store = store
         self._prepared = PreparedStore(store)
         self._prepared.remove_stale()
@@ -256,6 +290,11 @@ class SolverCache:
                                        else profile)
         return solver.matrix(sources, destinations, method=method, deadline=deadline,
                              effort=effort, progress=progress)
+
+    @property
+    def prepared_files(self) -> PreparedStore:
+        """Where the prepared arrays of this cache's maps are kept."""
+        return self._prepared
 
     @property
     def prepared(self) -> float:
