@@ -76,9 +76,9 @@ def grid_heights(n: int = 129) -> tuple[NDArray[np.float64], tuple[float, float]
 
 
 def store_map(data_dir: Path, z: NDArray[np.float64], spacing: tuple[float, float]) -> str:
-    from service.usecases.maps import create_map
     from service.core.settings import Settings
     from service.store.maps import MapStore
+    from service.usecases.maps import create_map
 
     store = MapStore(data_dir)
     store.open()
@@ -134,9 +134,9 @@ def plan_rows(args: argparse.Namespace) -> list[str]:
 
     from service.app import create_app
     from service.cluster.worker import worker_stats
+    from service.compute.solvers import SolverCache
     from service.core.metrics import Metrics
     from service.core.settings import Settings
-    from service.compute.solvers import SolverCache
     from service.store.maps import MapStore
 
     lines: list[str] = []
@@ -230,8 +230,8 @@ def main() -> None:
 
     from planner.warmup import warmup
     from service.cluster.client import Cluster
-    from service.core.metrics import Metrics
     from service.compute.solvers import SolverCache
+    from service.core.metrics import Metrics
     from service.store.maps import MapStore
 
     warmup()

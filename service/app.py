@@ -6,9 +6,12 @@ access, as there (importing this module has no side effect).
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from service.api.app import create_app
+
+if TYPE_CHECKING:
+    from service.api.app import app
 
 __all__ = ["app", "create_app"]
 

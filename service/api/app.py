@@ -21,13 +21,8 @@ from fastapi_offline import FastAPIOffline
 from planner.parallel import usable_cpus
 from schemas.jobs import JobCreate
 from schemas.maps import MapCreate
-from service.cluster.client import connect
-from service.core.errors import install_error_handlers
-from service.jobs.registry import JobRegistry
-from service.compute.kernels import KernelGate
-from service.core.metrics import Metrics
+from service.api.errors import install_error_handlers
 from service.api.middleware import GuardMiddleware, HeaderMiddleware, ObserveMiddleware
-from service.usecases.pictures import HillshadeCache
 from service.api.routes import (
     jobs_router,
     maps_router,
@@ -38,10 +33,16 @@ from service.api.routes import (
     viewer_router,
 )
 from service.api.routes.maps import IMPORT_PATH
-from service.core.settings import Settings
+from service.cluster.client import connect
+from service.compute.kernels import KernelGate
 from service.compute.solvers import SolverCache
-from service.store.maps import MapStore
 from service.compute.workers import WorkerPool
+from service.container import Services
+from service.core.metrics import Metrics
+from service.core.settings import Settings
+from service.jobs.registry import JobRegistry
+from service.store.maps import MapStore
+from service.usecases.pictures import HillshadeCache
 
 __all__ = ["app", "create_app"]
 
@@ -112,15 +113,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     # work on a site network without internet.  No online validator badge either.
     api = FastAPIOffline(title="Surfplan", version="0.1.0", description=_DESCRIPTION,
                          lifespan=lifespan, swagger_ui_parameters={"validatorUrl": None})
-    api.state.settings = settings
-    api.state.store = store
-    api.state.solvers = solvers
-    api.state.pool = pool
-    api.state.kernels = kernels
-    api.state.metrics = metrics
-    api.state.jobs = jobs
-    api.state.hillshades = HillshadeCache(store)
-    api.state.cluster = cluster
+    api.state.services = Services(settings=settings, store=store, solvers=solvers, pool=pool,
+                                  jobs=jobs, kernels=kernels, metrics=metrics,
+                                  hillshades=HillshadeCache(store), cluster=cluster)
 
     v1_deps: list[Any] = []
     if settings.api_key:

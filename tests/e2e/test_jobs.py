@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from service.compute.workers import _descendants
+from service.compute.workers import descendants
 
 Server = Any  # the ``server`` fixture's class lives in conftest.py
 
@@ -31,7 +31,7 @@ _IDLE_SHARE = 0.25  # CPU seconds allowed in the measured second (the requiremen
 def _tree_cpu_s(pid: int) -> float:
     """User + system CPU seconds of ``pid`` and its live descendants."""
     total = 0.0
-    for p in [pid, *_descendants(pid)]:  # the tree the service kills on cancellation
+    for p in [pid, *descendants(pid)]:  # the tree the service kills on cancellation
         try:
             text = Path(f"/proc/{p}/stat").read_text()
         except OSError:

@@ -16,8 +16,8 @@ from local_cluster import local_cluster
 from numpy.testing import assert_allclose
 from server_process import Server, console_script, free_port
 
-from service.core.metrics import Metrics
 from service.compute.solvers import SolverCache
+from service.core.metrics import Metrics
 from service.store.maps import MapStore
 
 SOURCES = [[1, 1], [2, 15], [17, 3], [15, 16], [9.5, 12], [4, 9], [18, 18], [12, 2]]

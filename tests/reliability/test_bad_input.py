@@ -202,7 +202,7 @@ def env(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[TestClient, 
         r = c.post("/v1/maps", json=terrain())
         assert r.status_code == 201, r.text
         yield c, r.json()["map_id"], data
-    app.state.pool.shutdown()
+    app.state.services.pool.shutdown()
 
 
 def _send(c: TestClient, case: Case, mid: str) -> Any:

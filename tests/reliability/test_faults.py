@@ -109,7 +109,7 @@ def _three_maps(data: Path) -> tuple[list[dict[str, Any]], Settings]:
     app = create_app(settings)
     c = TestClient(app)
     metas = [_upload(c, terrain(f"c{i}", seed=i)) for i in range(3)]  # type: ignore[arg-type]
-    app.state.pool.shutdown()
+    app.state.services.pool.shutdown()
     return metas, settings
 
 
@@ -147,7 +147,7 @@ def test_damaged_files_detected_at_start(tmp_path: Path) -> None:
     try:
         _assert_damage_detected(TestClient(app), data, truncated, flipped, good)
     finally:
-        app.state.pool.shutdown()
+        app.state.services.pool.shutdown()
 
 
 def test_damaged_files_detected_while_running(tmp_path: Path) -> None:
@@ -167,7 +167,7 @@ def test_damaged_files_detected_while_running(tmp_path: Path) -> None:
         # longer be listed or described once the file has been re-checked.
         _assert_damage_detected(c, data, truncated, flipped, good)
     finally:
-        app.state.pool.shutdown()
+        app.state.services.pool.shutdown()
 
 
 def test_full_disk_not_ready_uploads_fail_reads_work(tmp_path: Path) -> None:
@@ -231,7 +231,7 @@ def test_data_dir_is_a_file(tmp_path: Path) -> None:
         assert r.json()["code"] in ("StoreUnavailable", "NotReady") and r.json()["message"]
         assert data.read_text() == "x"
     finally:
-        app.state.pool.shutdown()
+        app.state.services.pool.shutdown()
 
 
 @pytest.mark.skipif(os.geteuid() == 0, reason="root ignores chmod; see the full-disk test")
@@ -248,7 +248,7 @@ def test_read_only_data_dir(tmp_path: Path) -> None:
         assert len(c.get("/v1/maps").json()["maps"]) == 3
     finally:
         os.chmod(data / "maps", 0o755)
-        app.state.pool.shutdown()
+        app.state.services.pool.shutdown()
 
 
 def test_solver_processes_exit_when_the_service_is_killed(server: Server) -> None:

@@ -56,7 +56,7 @@ def make_app(tmp_path: Path) -> Iterator[AppFactory]:
 
     yield factory
     for app in apps:
-        app.state.pool.shutdown()
+        app.state.services.pool.shutdown()
 
 
 @pytest.fixture

@@ -26,10 +26,10 @@ from planner.terrain import Profile
 from service.app import create_app
 from service.cluster.client import Cluster, split_matrix
 from service.cluster.worker import worker_stats
+from service.compute.solvers import SolverCache
 from service.core.errors import ClusterUnavailable
 from service.core.metrics import Metrics
 from service.core.settings import Settings
-from service.compute.solvers import SolverCache
 from service.store.maps import MapStore
 
 ROCK = [[12.0, 12.0], [17.0, 12.0], [17.0, 17.0], [12.0, 17.0]]
@@ -288,7 +288,7 @@ def test_a_plan_whose_exact_time_runs_out_cancels_its_cluster_tasks(
                               dask_scheduler=cluster.scheduler_address))
     with TestClient(app) as c:
         mid = upload(c, {"name": "wide", "heightmap": {"z": hills(60), "spacing": 1.0}})
-        remote = app.state.solvers.cluster
+        remote = app.state.services.solvers.cluster
         targets = [{"id": f"t{k}", "location": p} for k, p in enumerate(points(30, 60, seed=13))]
         body = {"map_id": mid, "robots": [{"id": "r1", "start": [1, 1]},
                                          {"id": "r2", "start": [58, 58]}],
@@ -430,7 +430,7 @@ def test_a_scheduler_lost_mid_request_answers_503(tmp_path: Path, error: Any) ->
             later = c.post(f"/v1/maps/{mid}/matrix", json=body)
             error(later, 503, "ClusterUnavailable")
             # small matrices stay local and keep working
-            cluster_of_app = app.state.solvers.cluster
+            cluster_of_app = app.state.services.solvers.cluster
             cluster_of_app.min_cells = 10_000
             ok = c.post(f"/v1/maps/{mid}/matrix", json={"sources": body["sources"][:3]})
             assert ok.status_code == 200, ok.text

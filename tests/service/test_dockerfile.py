@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from service.cli.main import _parser
+from service.cli.main import build_parser
 
 ROOT = Path(__file__).resolve().parents[2]
 DOCKERFILE = ROOT / "Dockerfile"
@@ -53,7 +53,7 @@ def test_cmd_is_the_tested_serve_command() -> None:
     assert len(cmds) == 1
     cmd = cmds[0]
     assert cmd[:2] == ["surfplan", "serve"]  # the console script the e2e tests start
-    args = _parser().parse_args(cmd[1:])
+    args = build_parser().parse_args(cmd[1:])
     assert (args.command, args.host, args.port, str(args.data_dir)) == (
         "serve", "0.0.0.0", 8000, "/data")
 

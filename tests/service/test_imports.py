@@ -70,7 +70,7 @@ def post_file(client: TestClient, name: str, data: bytes, options: Any = None) -
 
 
 def stored(client: TestClient, map_id: str) -> dict[str, np.ndarray]:
-    _, arrays = client.app.state.store.load_arrays(map_id)  # type: ignore[attr-defined]
+    _, arrays = client.app.state.services.store.load_arrays(map_id)  # type: ignore[attr-defined]
     return dict(arrays)
 
 

@@ -149,7 +149,7 @@ def test_a_profile_that_restricts_nothing_answers_like_the_map(client: TestClien
         r = route(client, map_id, **ends, profile=profile)
         assert r.status_code == 200, r.text
         assert r.json() == plain
-    assert len(client.app.state.solvers) == 1  # type: ignore[attr-defined]
+    assert len(client.app.state.services.solvers) == 1  # type: ignore[attr-defined]
 
 
 @pytest.mark.parametrize("profile", [

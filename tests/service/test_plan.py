@@ -177,7 +177,7 @@ def test_every_leg_is_exact(client: TestClient, map_id: str, monkeypatch: pytest
     """The solver ranks on upper bounds; each leg of the answer is the exact distance."""
     import service.usecases.plan
 
-    monkeypatch.setattr(service.usecases.plan, "_NEIGHBOURS", neighbours)
+    monkeypatch.setattr(service.usecases.plan, "EXACT_NEIGHBOURS", neighbours)
     rng = np.random.default_rng(21)
     spots = [p for p in rng.uniform(0.5, 18.5, (60, 2)).tolist()
              if not (7.5 <= p[0] <= 11.5 and 7.5 <= p[1] <= 11.5)][:27]  # not on the rock

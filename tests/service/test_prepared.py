@@ -91,20 +91,20 @@ def test_an_upload_prepares_the_map_in_the_background(make_app, body, tmp_path) 
     with TestClient(make_app()) as c:
         map_id = c.post("/v1/maps", json=body()).json()["map_id"]
         _wait_for(_prepared_file(tmp_path, map_id))  # no request asked for a route yet
-        assert len(c.app.state.solvers) == 1  # type: ignore[attr-defined]
+        assert len(c.app.state.services.solvers) == 1  # type: ignore[attr-defined]
 
 
 def test_a_restart_prefetches_the_last_used_maps(make_app, body, tmp_path, monkeypatch) -> None:
     map_id, distance, _ = _first(make_app, body, tmp_path)
     _no_rebuild(monkeypatch)
     with TestClient(make_app()) as c:  # no request yet: the start loads it
-        solvers = c.app.state.solvers  # type: ignore[attr-defined]
+        solvers = c.app.state.services.solvers  # type: ignore[attr-defined]
         for _ in range(500):
             if len(solvers):
                 break
             time.sleep(0.02)
         assert len(solvers) == 1
-        metrics = c.app.state.metrics.registry  # type: ignore[attr-defined]
+        metrics = c.app.state.services.metrics.registry  # type: ignore[attr-defined]
         assert metrics.get_sample_value("surfplan_solver_cache_misses_total") == 0.0
         r = c.post(f"/v1/maps/{map_id}/route", json=ROUTE)
         assert r.status_code == 200 and r.json()["distance"] == distance
@@ -115,7 +115,7 @@ def test_no_prefetch_when_it_is_off(make_app, body, tmp_path) -> None:
     _first(make_app, body, tmp_path)
     with TestClient(make_app(solver_prefetch=0)) as c:
         assert not any(t.name == "prefetch-solvers" for t in threading.enumerate())
-        assert len(c.app.state.solvers) == 0  # type: ignore[attr-defined]
+        assert len(c.app.state.services.solvers) == 0  # type: ignore[attr-defined]
 
 
 def test_a_stop_lets_the_prepared_file_be_written(make_app, body, tmp_path) -> None:
@@ -125,4 +125,4 @@ def test_a_stop_lets_the_prepared_file_be_written(make_app, body, tmp_path) -> N
     # the app has stopped: no waiting, the file is there and whole
     assert _prepared_file(tmp_path, map_id).exists()
     with TestClient(make_app()) as c:
-        assert c.app.state.solvers._prepared.load(map_id) is not None  # type: ignore[attr-defined]
+        assert c.app.state.services.solvers.prepared_files.load(map_id) is not None  # type: ignore[attr-defined]

@@ -9,20 +9,20 @@ import pytest
 from fastapi.testclient import TestClient
 
 from planner.terrain import Profile, face_slopes_deg
-from service.core.errors import MapNotFound
 from service.compute.solvers import SolverCache
+from service.core.errors import MapNotFound
 
 HAULER = Profile(max_slope_deg=8.0, clearance=1.5)
 
 
 def misses(client: TestClient) -> float:
-    value = client.app.state.metrics.registry.get_sample_value(  # type: ignore[attr-defined]
+    value = client.app.state.services.metrics.registry.get_sample_value(  # type: ignore[attr-defined]
         "surfplan_solver_cache_misses_total")
     return float(value)
 
 
 def cache(client: TestClient) -> SolverCache:
-    solvers: SolverCache = client.app.state.solvers  # type: ignore[attr-defined]
+    solvers: SolverCache = client.app.state.services.solvers  # type: ignore[attr-defined]
     return solvers
 
 

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
-from service.core.errors import Timeout
 from service.compute.workers import WorkerPool
+from service.core.errors import Timeout
 
 
 @pytest.fixture
@@ -24,7 +24,7 @@ def gate() -> Iterator[threading.Event]:
 
 def occupy(client: TestClient, gate: threading.Event, n: int) -> None:
     """Fill ``n`` slots of the app's pool with computations that wait for ``gate``."""
-    pool: WorkerPool = client.app.state.pool  # type: ignore[attr-defined]
+    pool: WorkerPool = client.app.state.services.pool  # type: ignore[attr-defined]
     before = pool.in_flight
     for _ in range(n):
         client.portal.start_task_soon(pool.run, 30.0, gate.wait)  # type: ignore[union-attr]
@@ -50,7 +50,7 @@ def test_saturated_pool_answers_503_with_retry_after(make_app, body, gate, error
         assert "surfplan_worker_rejections_total 1.0" in c.get("/metrics").text
         gate.set()
         for _ in range(50):
-            if c.app.state.pool.in_flight == 0:  # type: ignore[attr-defined]
+            if c.app.state.services.pool.in_flight == 0:  # type: ignore[attr-defined]
                 break
             time.sleep(0.02)
         r = c.post(f"/v1/maps/{mid}/route", json={"from": [1, 1], "to": [5, 5]})
@@ -126,13 +126,13 @@ def test_timed_out_matrix_stops_and_frees_its_worker(make_app, error) -> None:
         assert error(r, 503, "Timeout")["detail"]["reason"] == "time_bound"
         follow = c.post(f"/v1/maps/{mid}/route", json=route)
         assert follow.status_code == 200, follow.text
-        assert c.app.state.pool.in_flight == 0  # type: ignore[attr-defined]
+        assert c.app.state.services.pool.in_flight == 0  # type: ignore[attr-defined]
 
 
 def test_a_solver_process_starts_its_plan_helpers() -> None:
     """A plan's helper search must not spend its first plan starting its process."""
     from planner import parallel
-    from service.compute.workers import _descendants
+    from service.compute.workers import descendants
 
     pool = WorkerPool(1, 1, plan_helpers=1)
     try:
@@ -140,12 +140,12 @@ def test_a_solver_process_starts_its_plan_helpers() -> None:
         solver = pool._idle[0].pid
         helpers: list[int] = []
         for _ in range(1000):  # the solver process starts its helper in the background
-            helpers = _descendants(solver)
+            helpers = descendants(solver)
             if helpers:
                 break
             time.sleep(0.02)
         assert len(helpers) >= 1
         pool.in_process(parallel.warm, 1)  # a call there uses that helper, no new one
-        assert _descendants(solver) == helpers
+        assert descendants(solver) == helpers
     finally:
         pool.shutdown()

@@ -4,26 +4,18 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, Query, Request, Response
+from fastapi import APIRouter, Query, Response
 
 from planner.terrain.shade import MAX_SIDE
-from service.usecases import pictures
-from service.api.deps import PoolDep, SettingsDep
-from service.core.errors import ServiceError
+from service.api.deps import HillshadesDep, PoolDep, SettingsDep
 from service.api.docs import errors
+from service.core.errors import ServiceError
+from service.usecases import pictures
 
 __all__ = ["router", "viewer_router"]
 
 router = APIRouter(prefix="/v1/maps/{map_id}", tags=["pictures"])
 viewer_router = APIRouter(tags=["pictures"])
-
-
-def _hillshades(request: Request) -> pictures.HillshadeCache:
-    cache: pictures.HillshadeCache = request.app.state.hillshades
-    return cache
-
-
-HillshadesDep = Annotated[pictures.HillshadeCache, Depends(_hillshades)]
 
 
 @router.get("/hillshade.png", response_class=Response,
