@@ -14,10 +14,11 @@ from typing import Any
 
 from pydantic import ValidationError
 
-__all__ = ["main"]
+__all__ = ["build_parser", "main"]
 
 
-def _parser() -> argparse.ArgumentParser:
+def build_parser() -> argparse.ArgumentParser:
+    """The ``surfplan`` argument parser (``serve`` and the client commands)."""
     parser = argparse.ArgumentParser(prog="surfplan", description="Surfplan REST service.")
     commands = parser.add_subparsers(dest="command", required=True)
     serve = commands.add_parser("serve", help="run the HTTP service")
@@ -99,7 +100,7 @@ def _run_client(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``surfplan`` console script."""
-    args = _parser().parse_args(argv)
+    args = build_parser().parse_args(argv)
     if args.command != "serve":
         return _run_client(args)
     overrides: dict[str, Any] = {

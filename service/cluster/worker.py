@@ -51,9 +51,9 @@ def worker_solver(data_dir: str, map_id: str, profile: Profile | None = None
     solvers search with one thread, since the worker's threads are the cluster's unit
     of parallelism.
     """
+    from service.compute.solvers import SolverCache
     from service.core.metrics import Metrics
     from service.core.settings import Settings
-    from service.compute.solvers import SolverCache
     from service.store.maps import MapStore
 
     with _worker_lock:

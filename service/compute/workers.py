@@ -38,10 +38,10 @@ from planner import cancel
 from planner.cancel import CancelToken
 from planner.errors import SolveTimeout
 from planner.parallel import exit_with_parent
-from service.core.errors import Timeout
 from service.compute.kernels import KernelGate
+from service.core.errors import Timeout
 
-__all__ = ["WorkerPool"]
+__all__ = ["WorkerPool", "descendants"]
 
 P = ParamSpec("P")
 T = TypeVar("T")
@@ -289,7 +289,7 @@ def _import_fleet(helpers: int) -> int:
 
 def _kill_tree(pid: int) -> None:
     """SIGKILL process ``pid`` and its descendants (on Linux, found in ``/proc``)."""
-    victims = [pid, *_descendants(pid)]
+    victims = [pid, *descendants(pid)]
     for victim in victims:
         try:
             os.kill(victim, signal.SIGKILL)
@@ -297,7 +297,9 @@ def _kill_tree(pid: int) -> None:
             pass
 
 
-def _descendants(pid: int) -> list[int]:
+def descendants(pid: int) -> list[int]:
+    """The process ids below ``pid`` (children, grandchildren, ...), read from ``/proc``:
+    the tree a cancelled computation's worker takes down with it."""
     parents: dict[int, list[int]] = {}
     for stat in Path("/proc").glob("[0-9]*/stat"):
         try:

@@ -16,9 +16,9 @@ from planner.geodesic import SurfaceSolver
 from planner.terrain import Profile
 from schemas.common import LineString, RobotProfile
 from schemas.paths import MatrixRequest, MatrixResponse, RouteRequest, RouteResponse
-from service.core.errors import TooBig
 from service.compute.progress import NO_PROGRESS, Progress
 from service.compute.solvers import SolverCache
+from service.core.errors import TooBig
 
 __all__ = [
     "check_matrix_size", "compute_matrix", "compute_route", "locate", "point_error",

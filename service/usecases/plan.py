@@ -46,14 +46,14 @@ from schemas.plan import (
     Unassigned,
     UnassignedReason,
 )
-from service.core.errors import Timeout, TooBig
 from service.compute.progress import NO_PROGRESS, Progress
-from service.usecases.paths import point_error, profile_of, xy, xyz_list
-from service.core.settings import Settings
 from service.compute.solvers import SolverCache
 from service.compute.workers import WorkerPool
+from service.core.errors import Timeout, TooBig
+from service.core.settings import Settings
+from service.usecases.paths import point_error, profile_of, xy, xyz_list
 
-__all__ = ["check_plan_size", "compute_plan"]
+__all__ = ["EXACT_NEIGHBOURS", "check_plan_size", "compute_plan"]
 
 _CLASSIFY_REASON: dict[str, UnassignedReason] = {"outside_map": "outside_map",
                                                  "in_obstacle": "in_obstacle"}
@@ -63,7 +63,7 @@ _CLASSIFY_REASON: dict[str, UnassignedReason] = {"outside_map": "outside_map",
 _EXACT_SHARE = 0.3
 _LEG_RESERVE = 0.15
 _LEG_SLACK = 0.05
-_NEIGHBOURS = 8  # each point's nearest others searched exactly for the ranking
+EXACT_NEIGHBOURS = 8  # each point's nearest others searched exactly for the ranking
 # how long a plan waits for the cluster's workers to prepare its surfaces (beyond it
 # the plan goes on: its pair tasks queue behind the preparation and may answer nothing)
 _PREPARE_WAIT_S = 60.0
@@ -349,7 +349,7 @@ def _matrices(surfaces: list[SurfaceSolver], robot_profile: list[int], request: 
                 known = np.ones(full.shape, dtype=bool)
             else:
                 start = time.monotonic()
-                bounded = solver.bounded_matrix(points, neighbours=_NEIGHBOURS,
+                bounded = solver.bounded_matrix(points, neighbours=EXACT_NEIGHBOURS,
                                                 deadline=deadline, exact_until=start + share,
                                                 pair_search=searches[p])
                 full, known = bounded.upper, bounded.exact

@@ -9,9 +9,9 @@ from fastapi import APIRouter, Request, Response, status
 
 from schemas.common import ErrorBody
 from schemas.jobs import JobView
-from service.jobs.registry import parse_job
 from service.api.deps import JobsDep, SettingsDep
 from service.api.docs import errors
+from service.jobs.registry import parse_job
 
 __all__ = ["router"]
 

@@ -7,9 +7,9 @@ from typing import Annotated
 from fastapi import APIRouter, File, Form, Request, Response, UploadFile, status
 
 from schemas.maps import MapList, MapMeta
-from service.usecases import maps, terrain_files
 from service.api.deps import PoolDep, SettingsDep, SolversDep, StoreDep
 from service.api.docs import errors
+from service.usecases import maps, terrain_files
 
 __all__ = ["IMPORT_PATH", "MAP_CREATE_BODY", "router"]
 

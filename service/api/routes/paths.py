@@ -7,9 +7,9 @@ import time
 from fastapi import APIRouter
 
 from schemas.paths import MatrixRequest, MatrixResponse, RouteRequest, RouteResponse
-from service.usecases import paths
 from service.api.deps import PoolDep, SettingsDep, SolversDep
 from service.api.docs import errors
+from service.usecases import paths
 
 __all__ = ["router"]
 

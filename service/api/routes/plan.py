@@ -7,9 +7,9 @@ import time
 from fastapi import APIRouter
 
 from schemas.plan import PlanRequest, PlanResponse
-from service.usecases import plan as planning
 from service.api.deps import PoolDep, SettingsDep, SolversDep
 from service.api.docs import errors
+from service.usecases import plan as planning
 
 __all__ = ["router"]
 
