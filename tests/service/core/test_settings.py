@@ -1,4 +1,4 @@
-"""Settings from the environment, validation at start-up, and the CLI's argument handling."""
+"""Settings from the environment and their validation at start-up."""
 
 from __future__ import annotations
 
@@ -7,7 +7,6 @@ from pathlib import Path
 import pytest
 from pydantic import ValidationError
 
-from service.cli import main
 from service.core.settings import Settings
 
 
@@ -47,32 +46,3 @@ def test_environment(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
 def test_invalid_settings_are_refused(field: dict) -> None:
     with pytest.raises(ValidationError):
         Settings(**field)
-
-
-def test_cli_rejects_invalid_settings(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["serve", "--workers", "0"]) == 2
-    assert "invalid settings" in capsys.readouterr().err
-
-
-def test_cli_requires_a_command() -> None:
-    with pytest.raises(SystemExit):
-        main([])
-
-
-def test_module_level_app_is_built_lazily(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
-    """``service.app:app`` (what uvicorn imports) is built from the environment on access."""
-    import importlib
-
-    from fastapi import FastAPI
-    from fastapi.testclient import TestClient
-
-    monkeypatch.setenv("SURFPLAN_DATA_DIR", str(tmp_path / "lazy"))
-    module = importlib.import_module("service.app")
-    if "app" in vars(module):  # built by an earlier test of this process
-        monkeypatch.delitem(vars(module), "app")
-    assert not (tmp_path / "lazy").exists()  # importing has no side effect
-    app = module.app
-    assert isinstance(app, FastAPI) and module.app is app
-    with TestClient(app) as c:
-        assert c.get("/readyz").status_code == 200
-    assert (tmp_path / "lazy" / "maps").is_dir()
