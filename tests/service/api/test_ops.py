@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import re
@@ -157,7 +158,7 @@ def test_computations_wait_for_the_kernels(make_app, body, error) -> None:
     Retry-After once its time bound passes; uploads and reads go on; then it answers."""
     app = make_app(compute_timeout_s=0.3)
     gate = KernelGate(ready=False)  # not started: not ready until it is marked
-    app.state.services.kernels = gate
+    app.state.services = dataclasses.replace(app.state.services, kernels=gate)
     app.state.services.pool.kernels = gate
     with TestClient(app) as c:
         assert c.get("/healthz").status_code == 200
@@ -182,7 +183,7 @@ def test_a_waiting_computation_goes_on_when_the_kernels_are_ready(make_app, body
 
     app = make_app(compute_timeout_s=60)
     gate = KernelGate(ready=False)
-    app.state.services.kernels = gate
+    app.state.services = dataclasses.replace(app.state.services, kernels=gate)
     app.state.services.pool.kernels = gate
     with TestClient(app) as c:
         map_id = c.post("/v1/maps", json=body()).json()["map_id"]
