@@ -14,7 +14,7 @@ from fastapi.testclient import TestClient
 from rel_helpers import GOOD_ROUTE, heights, terrain, tree
 
 from service.app import create_app
-from service.settings import Settings
+from service.core.settings import Settings
 
 MAX_BODY = 20_000
 MAX_CELLS = 50
@@ -202,7 +202,7 @@ def env(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[TestClient, 
         r = c.post("/v1/maps", json=terrain())
         assert r.status_code == 201, r.text
         yield c, r.json()["map_id"], data
-    app.state.pool.shutdown()
+    app.state.services.pool.shutdown()
 
 
 def _send(c: TestClient, case: Case, mid: str) -> Any:
