@@ -1,4 +1,5 @@
-"""A real ``surfplan serve`` process on a free loopback port, for end-to-end tests.
+"""A real ``surfplan serve`` process on a loopback port it picks itself (``--port 0``),
+for end-to-end tests.
 
 Shared by ``tests/e2e`` and ``tests/reliability`` (the root ``conftest.py`` puts this
 folder on ``sys.path``).
@@ -6,16 +7,18 @@ folder on ``sys.path``).
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import TypeVar
+from typing import IO, TypeVar
 
 import httpx
 from prometheus_client.parser import text_string_to_metric_families
@@ -72,6 +75,15 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def _copy(pipe: IO[bytes] | None, path: Path) -> None:
+    """Copy ``pipe`` into the file ``path`` line by line until the pipe closes."""
+    assert pipe is not None
+    with open(path, "ab") as out:
+        for line in pipe:
+            out.write(line)
+            out.flush()
+
+
 def console_script() -> str:
     """The installed ``surfplan`` console script next to this interpreter."""
     path = Path(sys.executable).parent / "surfplan"
@@ -81,7 +93,8 @@ def console_script() -> str:
 
 
 class Server:
-    """One ``surfplan serve`` process on a free loopback port; ``start`` again restarts."""
+    """One ``surfplan serve`` process on a loopback port of its own choosing; ``start``
+    again restarts (on a new port)."""
 
     def __init__(self, data_dir: Path, log_dir: Path, workers: int = 2,
                  env: dict[str, str] | None = None, fsize_limit: int | None = None) -> None:
@@ -102,11 +115,16 @@ class Server:
     def log_path(self) -> Path:
         return self.log_dir / f"server-{self.starts}.log"
 
-    def start(self, timeout_s: float = 60.0, wait_kernels: bool = True) -> None:
-        """Start the server; return once it answers ``/healthz`` (and, with
-        ``wait_kernels``, once its path kernels are ready)."""
+    @property
+    def port_path(self) -> Path:
+        return self.log_dir / f"server-{self.starts}.port"
+
+    def start(self, timeout_s: float = 180.0, wait_kernels: bool = True) -> None:
+        """Start the server on a port it picks itself (``--port 0``); return once it
+        answers ``/healthz`` (and, with ``wait_kernels``, once its path kernels are
+        ready)."""
         self.starts += 1
-        self.port = free_port()
+        self.port = 0
         env = {k: v for k, v in os.environ.items() if not k.startswith("SURFPLAN_")}
         env.update(self.extra_env)
         limit = self.fsize_limit
@@ -117,26 +135,59 @@ class Server:
 
                 resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
 
-        # A full-disk server logs to a pipe (RLIMIT_FSIZE limits regular files only).
-        with open(self.log_path, "wb") as log:
-            self.proc = subprocess.Popen(
-                [console_script(), "serve", "--host", "127.0.0.1", "--port", str(self.port),
-                 "--data-dir", str(self.data_dir), "--workers", str(self.workers)],
-                stdout=log if limit is None else subprocess.DEVNULL,
-                stderr=subprocess.STDOUT, env=env, start_new_session=True,
-                preexec_fn=preexec if limit is not None else None)
+        # another server may have used these paths before (the same log_dir)
+        self.port_path.unlink(missing_ok=True)
+        self.log_path.write_bytes(b"")
+        command = [console_script(), "serve", "--host", "127.0.0.1", "--port", "0",
+                   "--data-dir", str(self.data_dir), "--workers", str(self.workers)]
+        if limit is None:
+            command += ["--port-file", str(self.port_path)]
+            with open(self.log_path, "wb") as log:
+                self.proc = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT,
+                                             env=env, start_new_session=True)
+        else:
+            # RLIMIT_FSIZE limits the server's regular files (no port file, no log file):
+            # its log goes through a pipe that this process copies into the log file
+            self.proc = subprocess.Popen(command, stdout=subprocess.PIPE,
+                                         stderr=subprocess.STDOUT, env=env,
+                                         start_new_session=True, preexec_fn=preexec)
+            threading.Thread(target=_copy, args=(self.proc.stdout, self.log_path),
+                             daemon=True).start()
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
                 raise AssertionError(f"server exited: {self.log_path.read_text()}")
+            if not self.port:
+                self.port = self._reported_port()
             try:
-                if httpx.get(f"{self.url}/healthz", timeout=1.0).status_code == 200 and (
+                if self.port and httpx.get(f"{self.url}/healthz", timeout=5.0
+                                           ).status_code == 200 and (
                         not wait_kernels or self.kernels_ready()):
                     return
             except httpx.TransportError:
                 pass
             time.sleep(0.1)
-        raise AssertionError(f"server did not come up: {self.log_path.read_text()}")
+        raise AssertionError(f"server did not come up in {timeout_s:.0f} s: "
+                             f"{self.log_path.read_text()}")
+
+    def _reported_port(self) -> int:
+        """The port the server reported (its port file, else its log), 0 before that."""
+        try:
+            return int(self.port_path.read_text())
+        except (FileNotFoundError, ValueError):
+            pass
+        try:
+            lines = self.log_path.read_text().splitlines()
+        except FileNotFoundError:
+            return 0
+        for line in lines:
+            try:
+                record = json.loads(line)
+            except ValueError:
+                continue
+            if isinstance(record, dict) and record.get("msg") == "surfplan listening":
+                return int(record["port"])
+        return 0
 
     def kernels_ready(self) -> bool:
         """Whether ``/readyz`` no longer says that the path kernels are being prepared."""

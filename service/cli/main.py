@@ -1,12 +1,17 @@
-"""Command line: ``surfplan serve [--host] [--port] [--data-dir] [--workers]``, and the
-client of a running service: ``surfplan import FILE``, ``surfplan plan REQUEST.json``,
-``surfplan matrix REQUEST.json`` (see :mod:`service.client`)."""
+"""Command line: ``surfplan serve [--host] [--port] [--port-file] [--data-dir] [--workers]``,
+and the client of a running service: ``surfplan import FILE``, ``surfplan plan
+REQUEST.json``, ``surfplan matrix REQUEST.json`` (see :mod:`service.client`).
+
+``surfplan serve --port 0`` listens on a port the system picks and reports it: in the
+start-up log line ``surfplan listening`` and, with ``--port-file PATH``, in that file."""
 
 from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
+import socket
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -14,7 +19,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
-__all__ = ["build_parser", "main"]
+__all__ = ["build_parser", "listen", "main", "write_port_file"]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -23,7 +28,11 @@ def build_parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", required=True)
     serve = commands.add_parser("serve", help="run the HTTP service")
     serve.add_argument("--host", help="interface to bind (default 127.0.0.1, env SURFPLAN_HOST)")
-    serve.add_argument("--port", type=int, help="port (default 8000, env SURFPLAN_PORT)")
+    serve.add_argument("--port", type=int,
+                       help="port (default 8000, env SURFPLAN_PORT); 0 lets the system pick a "
+                       "free one, reported in the start-up log and the --port-file")
+    serve.add_argument("--port-file", type=Path,
+                       help="write the bound port to this file once the socket listens")
     serve.add_argument("--data-dir", type=Path,
                        help="map store directory (default ./data, env SURFPLAN_DATA_DIR)")
     serve.add_argument("--workers", type=int,
@@ -129,9 +138,44 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ClusterUnavailable as exc:
         print(f"surfplan: {exc.message} (SURFPLAN_DASK_SCHEDULER)", file=sys.stderr)
         return 2
-    uvicorn.run(app, host=settings.host, port=settings.port, log_config=None,
-                access_log=False, server_header=False, timeout_graceful_shutdown=10)
+    try:
+        sock = listen(settings.host, settings.port)
+    except OSError as exc:
+        print(f"surfplan: cannot listen on {settings.host}:{settings.port}: {exc}",
+              file=sys.stderr)
+        return 2
+    port = int(sock.getsockname()[1])
+    if args.port_file is not None:
+        write_port_file(args.port_file, port)
+    logging.getLogger("surfplan.serve").info("surfplan listening", extra={
+        "host": settings.host, "port": port, "url": f"http://{settings.host}:{port}"})
+    config = uvicorn.Config(app, host=settings.host, port=port, log_config=None,
+                            access_log=False, server_header=False,
+                            timeout_graceful_shutdown=10)
+    uvicorn.Server(config).run(sockets=[sock])
     return 0
+
+
+def listen(host: str, port: int) -> socket.socket:
+    """A listening TCP socket on ``host:port`` (port 0: one the system picks)."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind((host, port))
+        sock.listen(2048)
+        sock.set_inheritable(True)
+    except OSError:
+        sock.close()
+        raise
+    return sock
+
+
+def write_port_file(path: Path, port: int) -> None:
+    """Write ``port`` to ``path`` atomically: a reader sees the whole number or no file."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(f"{port}\n")
+    os.replace(tmp, path)
 
 
 if __name__ == "__main__":

@@ -146,3 +146,25 @@ def test_obstacles_flag_cuts_the_rock(keyed: Server, ply: Path, tmp_path: Path) 
     missing = surfplan("import", str(ply), "--api-key", KEY, "--obstacles",
                        str(tmp_path / "absent.json"), url=keyed.url)
     assert missing.returncode == 2 and "absent.json" in missing.stderr
+
+
+def test_serve_on_port_zero_reports_its_port(tmp_path: Path) -> None:
+    """``--port 0``: the system picks the port; the port file and the start-up log line
+    give it, and the service answers there.  A port in use stops the start-up."""
+    srv = Server(tmp_path / "data", tmp_path)
+    srv.start(wait_kernels=False)
+    try:
+        port = int(srv.port_path.read_text())
+        logged = [json.loads(line) for line in srv.log_path.read_text().splitlines() if line]
+        listening = [r for r in logged if r["msg"] == "surfplan listening"]
+        assert [(r["host"], r["port"]) for r in listening] == [("127.0.0.1", port)]
+        assert srv.port == port != 0
+        with srv.client() as c:
+            assert c.get("/healthz").json() == {"status": "ok"}
+        env = {k: v for k, v in os.environ.items() if not k.startswith("SURFPLAN_")}
+        taken = subprocess.run([console_script(), "serve", "--host", "127.0.0.1", "--port",
+                                str(port), "--data-dir", str(tmp_path / "other")], env=env,
+                               capture_output=True, text=True, timeout=120, check=False)
+        assert taken.returncode == 2 and f"cannot listen on 127.0.0.1:{port}" in taken.stderr
+    finally:
+        srv.kill()

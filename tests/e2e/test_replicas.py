@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from local_cluster import local_cluster
 from numpy.testing import assert_allclose
-from server_process import Server, console_script, free_port
+from server_process import Server, console_script, refused_address
 
 from service.compute.solvers import SolverCache
 from service.core.metrics import Metrics
@@ -138,11 +138,12 @@ def test_clustered_replicas_answer_like_the_embedded_engine(tmp_path: Path,
 
 
 def test_serve_exits_with_a_message_when_the_scheduler_is_unreachable(tmp_path: Path) -> None:
-    address = f"tcp://127.0.0.1:{free_port()}"
     env = {k: v for k, v in os.environ.items() if not k.startswith("SURFPLAN_")}
-    env.update({"SURFPLAN_DASK_SCHEDULER": address, "SURFPLAN_DASK_CONNECT_TIMEOUT_S": "1"})
-    done = subprocess.run([console_script(), "serve", "--port", str(free_port()),
-                           "--data-dir", str(tmp_path / "data")], env=env,
-                          capture_output=True, text=True, timeout=120)
+    with refused_address() as refused:  # held bound, never listening: refused throughout
+        address = f"tcp://{refused}"
+        env.update({"SURFPLAN_DASK_SCHEDULER": address, "SURFPLAN_DASK_CONNECT_TIMEOUT_S": "1"})
+        done = subprocess.run([console_script(), "serve", "--port", "0",
+                               "--data-dir", str(tmp_path / "data")], env=env,
+                              capture_output=True, text=True, timeout=120)
     assert done.returncode == 2
     assert f"cannot reach the Dask scheduler at {address}" in done.stderr
