@@ -106,7 +106,8 @@ def plan_fleet(
         OR-Tools ``LocalSearchMetaheuristic`` name, e.g. ``"TABU_SEARCH"``.
     solution_limit : int, optional
         Stop each OR-Tools search after this many solutions (``1``: the first
-        solution only).
+        solution only).  The searches then end on their count, not on the short
+        budget small problems otherwise get: ``time_limit_s`` stays the upper bound.
     workers : int
         Processes the default search may use, ``>= 1``.  With 2 or more, a
         problem of more than 12 targets also runs a search in a helper process
@@ -279,7 +280,10 @@ def plan_fleet(
             default = PORTFOLIO[objective][0]
             searches = (Search(first_solution or default.first_solution,
                                 metaheuristic or default.metaheuristic, warm_start=False),)
-        budget = min(float(time_limit_s), search_budget(len(targets)))
+        # a search bounded by its solution count runs to it (time_limit_s stays the cap);
+        # otherwise small problems get the short budget they converge in
+        budget = float(time_limit_s) if solution_limit is not None else \
+            min(float(time_limit_s), search_budget(len(targets)))
         # past the portfolio: one search (and its makespan rounds), plus another one in
         # a helper process when there are workers for it
         large = (first_solution is None and metaheuristic is None

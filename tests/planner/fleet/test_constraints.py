@@ -19,6 +19,10 @@ from planner.errors import InvalidProblem
 from planner.fleet import REASONS, FleetPlan, Robot, Shipment, Target, plan_fleet, timeline
 
 TIME_LIMIT_S = 0.5
+# OR-Tools against the brute force: searches that end on their solution count (the
+# time limit is only a backstop), so the answer does not depend on the machine's load
+EXACT_SEARCH: dict[str, object] = {"method": "ortools", "solution_limit": 50,
+                                   "time_limit_s": 120.0}
 FEATURES = ("time_windows", "shift", "capacity", "pickup_delivery", "shipments", "fixed",
             "profiles", "combined")
 SEEDS = (0, 1, 2, 3)
@@ -124,7 +128,7 @@ def test_total_distance_matches_brute_force(feature: str, seed: int) -> None:
 def test_ortools_model_matches_brute_force(feature: str, seed: int) -> None:
     case = make_case(seed, feature)
     exact = check_fleet_plan(solve(case, method="brute_force"), case)
-    found = check_fleet_plan(solve(case, method="ortools", time_limit_s=TIME_LIMIT_S), case)
+    found = check_fleet_plan(solve(case, **EXACT_SEARCH), case)
     assert found[0] == exact[0]
     assert_allclose(found[1], exact[1], rtol=1e-6, atol=1e-9)
 

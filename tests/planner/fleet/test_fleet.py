@@ -29,6 +29,11 @@ from planner.fleet.validation import validate_problem
 # Time for each OR-Tools call on the tiny random cases; they converge in a
 # fraction of it.
 TIME_LIMIT_S = 0.3
+# Optimality against the brute force: OR-Tools searches end on their solution count
+# (50 reach the optimum of every case below), so a loaded machine changes nothing;
+# the time limit is only a backstop.
+EXACT_SEARCH: dict[str, object] = {"method": "ortools", "solution_limit": 50,
+                                   "time_limit_s": 120.0}
 OBJECTIVES = ("total_distance", "makespan")
 FEATURES = ("plain", "max_targets", "max_distance", "skills", "priority", "has_end", "speed",
             "service_time", "unreachable", "all")
@@ -254,7 +259,9 @@ def _plan(inst: Instance, **options: object) -> FleetPlan:
 def test_ortools_matches_brute_force(objective: str, feature: str, seed: int) -> None:
     inst = make_instance(seed, feature)
     exact = check_plan(_plan(inst, objective=objective, method="brute_force"), inst)
-    found = check_plan(_plan(inst, objective=objective, time_limit_s=TIME_LIMIT_S), inst)
+    plan = _plan(inst, objective=objective, **EXACT_SEARCH)
+    assert plan.method == "ortools"
+    found = check_plan(plan, inst)
     assert found[0] == exact[0], "served targets per priority level"
     if objective == "total_distance":
         assert_allclose(found[1], exact[1], rtol=1e-6, atol=1e-9)

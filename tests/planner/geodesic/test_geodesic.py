@@ -267,7 +267,8 @@ def test_half_cylinder_is_the_unrolled_strip() -> None:
 
 
 def test_half_cylinder_closed_form_matches_exact_oracle() -> None:
-    geodesic = pytest.importorskip("pygeodesic.geodesic")
+    from pygeodesic import geodesic  # the exact oracle, a [test] dependency: never skipped
+
     terrain, chord = half_cylinder()
     exact = geodesic.PyGeodesicAlgorithmExact(terrain.vertices, terrain.faces)
     solver = SurfaceSolver(terrain)

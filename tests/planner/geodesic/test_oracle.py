@@ -12,11 +12,10 @@ from typing import Any
 
 import numpy as np
 import pytest
+from pygeodesic import geodesic  # the exact oracle, a [test] dependency: never skipped
 
 from planner.geodesic import SurfaceSolver
 from planner.terrain import TerrainMesh, terrain_from_heightmap, terrain_from_points
-
-geodesic = pytest.importorskip("pygeodesic.geodesic")
 
 N_PAIRS = 100
 EXACT_RTOL = 1e-6  # a pair counts as exact within this relative error
