@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import importlib
 import multiprocessing
+import multiprocessing.util
 import os
 import threading
 import time
@@ -25,6 +26,22 @@ __all__ = ["exit_with_parent", "preload", "result", "submit", "usable_cpus", "wa
 _lock = threading.Lock()
 _pool: ProcessPoolExecutor | None = None
 _size = 0
+_finalizer: multiprocessing.util.Finalize | None = None
+
+
+def _shutdown_at_exit() -> None:
+    """Stop the pool's helpers when this process exits.
+
+    A process started by :mod:`multiprocessing` (a solver process) joins its child
+    processes before the interpreter's own exit hooks run, and those hooks are what
+    would tell the helpers to stop: without this, such a process waits for its
+    helpers, and they for it, forever.
+    """
+    global _pool, _size
+    with _lock:
+        pool, _pool, _size = _pool, None, 0
+    if pool is not None:  # before the pool's own queues are closed (their priority: 10)
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def submit(fn: Callable[..., Any], /, *args: Any, helpers: int) -> Future[Any] | None:
@@ -33,8 +50,11 @@ def submit(fn: Callable[..., Any], /, *args: Any, helpers: int) -> Future[Any] |
     Returns the future, or None when the pool cannot take work (it is rebuilt on
     the next call).
     """
-    global _pool, _size
+    global _pool, _size, _finalizer
     with _lock:
+        if _finalizer is None:  # runs before multiprocessing joins this process's children
+            _finalizer = multiprocessing.util.Finalize(None, _shutdown_at_exit,
+                                                       exitpriority=100)
         if _pool is None or _size < helpers:
             if _pool is not None:
                 _pool.shutdown(wait=False, cancel_futures=True)

@@ -41,8 +41,28 @@ def test_a_failing_helper_answers_none() -> None:
 def test_a_late_helper_is_not_waited_for() -> None:
     future = parallel.submit(_slow, 2.0, helpers=1)
     assert future is not None
-    began = time.monotonic()
     assert parallel.result(future, 0.05) is None
-    assert time.monotonic() - began < 1.5
+    assert not future.done()  # answered before the helper did: not waited for
     assert parallel.result(future, None) == "late"  # it still finishes
 
+
+
+def _use_a_helper() -> int:
+    parallel.warm(1)
+    return os.getpid()
+
+
+def test_a_process_with_helpers_exits_when_its_pool_shuts_down() -> None:
+    """A solver process (started by multiprocessing) that started helpers exits when its
+    own pool tells it to: it stops its helpers first instead of waiting for them."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
+    try:
+        pid = pool.submit(_use_a_helper).result(timeout=120)
+        worker = next(iter(pool._processes.values()))
+    finally:
+        pool.shutdown(wait=False)
+    worker.join(timeout=60)
+    assert not worker.is_alive(), f"process {pid} hangs at exit waiting for its helpers"

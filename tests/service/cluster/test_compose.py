@@ -144,7 +144,21 @@ def test_the_compose_settings_are_valid_settings(compose: dict[str, Any], tmp_pa
         Settings(**env)  # type: ignore[arg-type]
 
 
-def test_the_worker_preload_is_a_dask_preload() -> None:
+def _preloaded() -> bool:
     import service.cluster.worker
 
-    assert callable(service.cluster.worker.dask_setup)
+    return service.cluster.worker._kernels_ready.is_set()
+
+
+def test_the_worker_preload_is_a_dask_preload() -> None:
+    """A real Dask worker started with ``--preload service.cluster.worker`` (as the
+    compose file's workers are) has run its ``dask_setup``: the kernels are ready."""
+    from distributed import Client, LocalCluster
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None, protocol="tcp://", silence_logs=40,
+                      preload=["service.cluster.worker"]) as cluster, \
+            Client(cluster, set_as_default=False) as client:
+        client.wait_for_workers(1, timeout=120)
+        assert list(client.run(_preloaded).values()) == [True]
+    assert not _preloaded()  # this process never ran the preload

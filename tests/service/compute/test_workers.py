@@ -10,6 +10,7 @@ import anyio
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
+from server_process import wait_for
 
 from service.compute.workers import WorkerPool
 from service.core.errors import Timeout
@@ -28,31 +29,26 @@ def occupy(client: TestClient, gate: threading.Event, n: int) -> None:
     before = pool.in_flight
     for _ in range(n):
         client.portal.start_task_soon(pool.run, 30.0, gate.wait)  # type: ignore[union-attr]
-    for _ in range(100):
-        if pool.in_flight == before + n:
-            return
-        time.sleep(0.01)
-    raise AssertionError("the pool did not fill up")
+    wait_for(lambda: pool.in_flight == before + n, "the pool to fill up", timeout_s=30,
+             interval_s=0.01)
 
 
 def test_saturated_pool_answers_503_with_retry_after(make_app, body, gate, error) -> None:
     with TestClient(make_app(workers=1, queue_size=0, retry_after_s=7)) as c:
         mid = c.post("/v1/maps", json=body()).json()["map_id"]
         occupy(c, gate, 1)
-        started = time.perf_counter()
+        pool: WorkerPool = c.app.state.services.pool  # type: ignore[attr-defined]
         r = c.post(f"/v1/maps/{mid}/route", json={"from": [1, 1], "to": [5, 5]})
-        assert time.perf_counter() - started < 1.0  # refused at once, not queued
+        # refused at once, not queued: the answer came while the gate still holds the
+        # only worker (a queued one would wait for it and end on its time bound)
+        assert not gate.is_set() and pool.in_flight == 1
         assert error(r, 503, "Timeout")["detail"]["reason"] == "overloaded"
         assert r.headers["retry-after"] == "7"
-        health = time.perf_counter()
-        assert c.get("/healthz").json() == {"status": "ok"}
-        assert time.perf_counter() - health < 0.5
+        assert c.get("/healthz").json() == {"status": "ok"}  # while the pool is full
+        assert not gate.is_set() and pool.in_flight == 1
         assert "surfplan_worker_rejections_total 1.0" in c.get("/metrics").text
         gate.set()
-        for _ in range(50):
-            if c.app.state.services.pool.in_flight == 0:  # type: ignore[attr-defined]
-                break
-            time.sleep(0.02)
+        wait_for(lambda: pool.in_flight == 0, "the pool to drain", timeout_s=30)
         r = c.post(f"/v1/maps/{mid}/route", json={"from": [1, 1], "to": [5, 5]})
         assert r.status_code == 200
 

@@ -7,8 +7,9 @@ from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
+from server_process import wait_for
 
-from service.jobs.registry import JobProgress
+from service.jobs.registry import JobCancelled, JobProgress
 
 ROBOTS = [{"id": "r1", "start": [1, 1]}, {"id": "r2", "start": [18, 18],
                                           "return_to_start": True}]
@@ -143,16 +144,26 @@ def test_progress_never_decreases_and_cancel_stops_reports() -> None:
     progress.advance(0.2)  # a late report from another thread
     assert progress.value == half
     progress.phase("solving", expected_s=0.05)
-    time.sleep(0.1)
-    assert 0.5 < progress.value < 0.9  # the clock fills the solving span, never all of it
+    entered = time.monotonic()
+    # the clock fills the solving span (polled, however slow the machine) ...
+    wait_for(lambda: progress.value > 0.5, "the solving clock to move", timeout_s=30,
+             interval_s=0.01)
+    # ... and never all of it, however long past the expected time
+    while time.monotonic() < entered + 0.25:
+        assert progress.value < 0.9
+        time.sleep(0.01)
+    assert progress.value < 0.9
     progress.phase("geometry")
     assert progress.value >= 0.88
     stopped = []
     progress.on_cancel(lambda: stopped.append(True))
     progress.cancel()
     assert stopped == [True]
-    with pytest.raises(Exception, match="cancelled"):
+    with pytest.raises(JobCancelled):
         progress.advance(0.9)
+    with pytest.raises(JobCancelled):
+        progress.phase("geometry")  # a phase change too
+    assert progress.value >= 0.88  # nothing moves once cancelled
 
 
 def test_cancelled_jobs_stop_running_and_queued(make_app, body) -> None:
