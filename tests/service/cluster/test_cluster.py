@@ -17,7 +17,7 @@ import pytest
 from fastapi.testclient import TestClient
 from local_cluster import kill_worker, local_cluster, worker_pids
 from numpy.testing import assert_allclose, assert_array_equal
-from server_process import free_port
+from server_process import refused_address, wait_for
 
 from planner.cancel import CancelToken
 from planner.errors import SolveTimeout
@@ -264,8 +264,8 @@ def test_cancelled_pairs_cancel_their_tasks(dask: tuple[Any, Any],
     result: dict[str, Any] = {}
     run = threading.Thread(target=lambda: result.update(d=remote.pair_distances(mid, a, b, token)))
     run.start()
-    while pairs_answered(client, store) == before and run.is_alive():
-        time.sleep(0.02)  # until a first task is done
+    wait_for(lambda: pairs_answered(client, store) > before or not run.is_alive(),
+             "a first pair task to be done", timeout_s=120, interval_s=0.02)
     token.cancel()
     run.join(timeout=60)
     remote.close()
@@ -302,8 +302,8 @@ def test_a_plan_whose_exact_time_runs_out_cancels_its_cluster_tasks(
         # each worker's only thread sleeps well past the plan's exact share (0.45 s)
         busy = [client.submit(time.sleep, 5, workers=[w], pure=False)
                 for w in client.nthreads()]
-        while sum(len(keys) for keys in client.processing().values()) < len(busy):
-            time.sleep(0.02)
+        wait_for(lambda: sum(len(keys) for keys in client.processing().values())
+                 >= len(busy), "every worker to be busy", timeout_s=120, interval_s=0.02)
         answer = c.post("/v1/plan", json=body)
         client.cancel(busy)
         assert answer.status_code == 200, answer.text
@@ -362,15 +362,15 @@ def test_a_worker_killed_mid_matrix_changes_nothing(dask: tuple[Any, Any],
     worker = threading.Thread(target=lambda: result.update(d=remote.matrix(mid, pts)))
     worker.start()
     # once a worker is busy with a matrix task, kill it
-    victim = None
-    while victim is None and worker.is_alive():
-        busy = {w: ks for w, ks in client.processing().items() if ks}
-        for address, keys in busy.items():
+    def busy_worker() -> str | bool:
+        for address, keys in client.processing().items():
             if any("matrix_block" in str(k) for k in keys):
-                victim = address
-                break
-        time.sleep(0.02)
-    assert victim is not None, "the matrix finished before a worker could be killed"
+                return str(address)
+        return not worker.is_alive()  # True: the matrix ended first
+
+    victim = wait_for(busy_worker, "a worker busy with a matrix task", timeout_s=120,
+                      interval_s=0.02)
+    assert isinstance(victim, str), "the matrix finished before a worker could be killed"
     kill_worker(client, victim, worker_pids(client)[victim])
     worker.join(timeout=120)
     remote.close()
@@ -399,10 +399,11 @@ def test_a_timed_out_matrix_cancels_its_tasks(dask: tuple[Any, Any],
 
 
 def test_an_unreachable_scheduler_stops_the_start_up(tmp_path: Path) -> None:
-    settings = Settings(data_dir=tmp_path / "data", dask_scheduler=f"tcp://127.0.0.1:{free_port()}",
-                        dask_connect_timeout_s=1.0)
-    with pytest.raises(ClusterUnavailable, match="cannot reach the Dask scheduler"):
-        create_app(settings)
+    with refused_address() as refused:  # held bound, never listening: refused throughout
+        settings = Settings(data_dir=tmp_path / "data", dask_scheduler=f"tcp://{refused}",
+                            dask_connect_timeout_s=1.0)
+        with pytest.raises(ClusterUnavailable, match="cannot reach the Dask scheduler"):
+            create_app(settings)
 
 
 def test_a_scheduler_lost_mid_request_answers_503(tmp_path: Path, error: Any) -> None:
@@ -418,8 +419,8 @@ def test_a_scheduler_lost_mid_request_answers_503(tmp_path: Path, error: Any) ->
             request = threading.Thread(
                 target=lambda: answers.append(c.post(f"/v1/maps/{mid}/matrix", json=body)))
             request.start()
-            while not any(cluster.scheduler.tasks) and request.is_alive():
-                time.sleep(0.02)
+            wait_for(lambda: any(cluster.scheduler.tasks) or not request.is_alive(),
+                     "the matrix to reach the scheduler", timeout_s=120, interval_s=0.02)
             cluster.close()
             request.join(timeout=60)
             assert not request.is_alive(), "the request hung after the scheduler was lost"
