@@ -1,41 +1,56 @@
-"""A shaded picture of a terrain: hillshade on a raster, obstacles and impassable faces drawn.
+"""A shaded picture of a terrain: hillshade on a raster, closed ground tinted by its cause.
 
 The raster covers the map's xy extent, north up: pixel ``(row, col)`` has its centre at
-``x = x_min + (col + 0.5) * dx`` and ``y = y_max - (row + 0.5) * dy``.  Each pixel
-centre is found in its face, its normal interpolated from the area-weighted vertex
-normals, and lit from the north-west (azimuth 315 deg, altitude 45 deg), the
-cartographers' convention.  Faces are rasterised together: each
-face's box of pixel centres is expanded into one flat array and the centres inside the
-face kept (vectorised over faces and pixels, in blocks of faces to bound the memory).
+``x = x_min + (col + 0.5) * dx`` and ``y = y_max - (row + 0.5) * dy``.  The light is
+worked out once per vertex, vectorised (its area-weighted normal lit from the
+north-west, azimuth 315 deg, altitude 45 deg, the cartographers' convention), and so is
+each face's colour class, by why it is closed (an obstacle, a slope above the limit,
+missing data).  The mesh is then sampled once at the picture's resolution: a compiled
+scan over the faces writes, for each pixel centre, its face's class and the vertices'
+light blended by its barycentric coordinates there, as one palette index (each face
+visits only the pixels of its own box, so the work is the pixels plus the faces).
+A palette picture is also what a PNG encoder writes fastest.
 """
 
 from __future__ import annotations
 
 import numpy as np
-import shapely
+from numba import njit
 from numpy.typing import NDArray
 
 from planner.errors import InvalidInput
-from planner.terrain.mesh import TerrainMesh
+from planner.terrain.causes import NODATA, OBSTACLE, OPEN, PROFILE, SLOPE, derive_causes
+from planner.terrain.mesh import TerrainMesh, face_slopes_deg
 
-__all__ = ["MAX_SIDE", "hillshade", "raster_shape"]
+__all__ = ["LEVELS", "MAX_SIDE", "hillshade", "hillshade_indexed", "raster_shape"]
 
 MAX_SIDE = 4096
 """Largest width or height of a picture, in pixels."""
 
 _LAND = np.array([206.0, 196.0, 170.0])  # passable ground, lit fully
-_IMPASSABLE = np.array([214.0, 72.0, 48.0])  # too steep
-_OBSTACLE = np.array([110.0, 32.0, 36.0])  # inside an obstacle polygon
-_BLOCK = 1 << 21  # pixel candidates examined at once
+# the tint of closed ground by cause and the share of it mixed in; obstacles are drawn
+# unlit, the rest keeps the shade
+_TINTS = {OPEN: (_LAND, 0.0, True),
+          OBSTACLE: (np.array([110.0, 32.0, 36.0]), 0.75, False),  # inside an obstacle
+          SLOPE: (np.array([214.0, 72.0, 48.0]), 0.55, True),  # too steep
+          PROFILE: (np.array([214.0, 72.0, 48.0]), 0.55, True),
+          NODATA: (np.array([120.0, 120.0, 128.0]), 0.7, True)}  # no data
+LEVELS = 51
+"""Shade levels of each cause's colours in the palette (5 causes x 51 + transparent)."""
+_DARKEST = 0.35  # the light of a face turned away from the sun (shadows stay readable)
 
 
 def raster_shape(terrain: TerrainMesh, width: int) -> tuple[int, int]:
     """``(rows, cols)`` of a picture ``width`` pixels wide (fewer when it would be taller
     than :data:`MAX_SIDE`), keeping the map's aspect ratio."""
+    lo, hi = terrain.bounds()
+    return _shape(lo, hi, width)
+
+
+def _shape(lo: NDArray[np.float64], hi: NDArray[np.float64], width: int) -> tuple[int, int]:
     if not 1 <= width <= MAX_SIDE:
         raise InvalidInput(f"width must be between 1 and {MAX_SIDE}, got {width}",
                            {"field": "width"})
-    lo, hi = terrain.bounds()
     span_x, span_y = float(hi[0] - lo[0]), float(hi[1] - lo[1])
     rows = max(1, round(width * span_y / span_x))
     if rows > MAX_SIDE:
@@ -46,7 +61,7 @@ def raster_shape(terrain: TerrainMesh, width: int) -> tuple[int, int]:
 
 def hillshade(terrain: TerrainMesh, width: int = 800, *, azimuth_deg: float = 315.0,
               altitude_deg: float = 45.0) -> NDArray[np.uint8]:
-    """Render ``terrain`` shaded, with its obstacles and impassable faces.
+    """Render ``terrain`` shaded, with its closed ground tinted by cause.
 
     Parameters
     ----------
@@ -61,7 +76,7 @@ def hillshade(terrain: TerrainMesh, width: int = 800, *, azimuth_deg: float = 31
     rgba : (rows, cols, 4) uint8
         Opaque where the surface is, transparent outside the mesh.  Passable ground is a
         sand colour scaled by the shade; faces steeper than the slope limit are tinted
-        red, those inside an obstacle polygon dark red.
+        red, those inside an obstacle polygon dark red, those without data grey.
 
     Examples
     --------
@@ -70,98 +85,104 @@ def hillshade(terrain: TerrainMesh, width: int = 800, *, azimuth_deg: float = 31
     >>> picture.shape, picture.dtype.name, int(picture[..., 3].min())
     ((4, 4, 4), 'uint8', 255)
     """
-    rows, cols = raster_shape(terrain, width)
-    lo, hi = terrain.bounds()
-    dx = (hi[0] - lo[0]) / cols
-    dy = (hi[1] - lo[1]) / rows
-    x = lo[0] + (np.arange(cols) + 0.5) * dx
-    y = hi[1] - (np.arange(rows) + 0.5) * dy
-    xx, yy = np.meshgrid(x, y)
-    xy = np.column_stack([xx.ravel(), yy.ravel()])
+    index, palette = hillshade_indexed(terrain, width, azimuth_deg=azimuth_deg,
+                                       altitude_deg=altitude_deg)
+    return palette[index]
 
-    pixel_face, pixel_bary = _rasterise(terrain.vertices, terrain.faces, rows, cols,
-                                        float(lo[0]), float(hi[1]), float(dx), float(dy))
-    inside = pixel_face >= 0
-    face = pixel_face[inside]
-    bary = pixel_bary[inside]
-    normals = _vertex_normals(terrain.vertices, terrain.faces)
-    # the pixel's normal: the barycentric blend of its face's corner normals
-    n = np.einsum("kc,kcd->kd", bary, normals[terrain.faces[face]])
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+
+def hillshade_indexed(terrain: TerrainMesh, width: int = 800, *, azimuth_deg: float = 315.0,
+                      altitude_deg: float = 45.0
+                      ) -> tuple[NDArray[np.uint8], NDArray[np.uint8]]:
+    """:func:`hillshade` as palette indices: what a PNG encoder writes fastest.
+
+    Returns
+    -------
+    index : (rows, cols) uint8
+        0 off the mesh (transparent), else ``1 + cause * LEVELS + shade level``.
+    palette : (256, 4) uint8
+        The RGBA colour of each index.
+    """
+    lo, hi = terrain.bounds()
+    rows, cols = _shape(lo, hi, width)
+    dx = float(hi[0] - lo[0]) / cols
+    dy = float(hi[1] - lo[1]) / rows
     az, alt = np.radians(azimuth_deg), np.radians(altitude_deg)
     light = np.array([np.sin(az) * np.cos(alt), np.cos(az) * np.cos(alt), np.sin(alt)])
-    shade = np.clip(n @ light, 0.0, 1.0)
-    lit = 0.35 + 0.65 * shade  # keep the shadows readable
-
-    colour = np.outer(lit, _LAND)
-    blocked = ~terrain.passable[face]
-    colour[blocked] = 0.45 * colour[blocked] + 0.55 * np.outer(lit[blocked], _IMPASSABLE)
-    if terrain.obstacles:
-        rocks = shapely.union_all([shapely.Polygon(ring) for ring in terrain.obstacles])
-        in_rock = shapely.contains_xy(rocks, xy[inside, 0], xy[inside, 1])
-        colour[in_rock] = 0.25 * colour[in_rock] + 0.75 * _OBSTACLE
-
-    rgba = np.zeros((rows * cols, 4), dtype=np.uint8)
-    rgba[inside, :3] = np.clip(np.rint(colour), 0, 255).astype(np.uint8)
-    rgba[inside, 3] = 255
-    return rgba.reshape(rows, cols, 4)
+    # the light at each vertex as a shade level, blended across each face
+    lit = np.clip(_vertex_normals(terrain.vertices, terrain.faces) @ light, 0.0, 1.0)
+    level = (lit * (LEVELS - 1)).astype(np.float32)
+    steep = np.zeros(terrain.n_faces, dtype=bool) if terrain.max_slope_deg is None else \
+        face_slopes_deg(terrain.vertices, terrain.faces) > terrain.max_slope_deg + 1e-9
+    cause = derive_causes(terrain.vertices, terrain.faces, terrain.passable,
+                          terrain.obstacles, steep)
+    base = (1 + LEVELS * cause.astype(np.int64)).astype(np.float32)
+    index = _rasterise(np.ascontiguousarray(terrain.vertices[:, :2]),
+                       np.ascontiguousarray(terrain.faces), level, base, rows, cols,
+                       float(lo[0]), float(hi[1]), dx, dy)
+    return index, _palette()
 
 
-def _rasterise(vertices: NDArray[np.float64], faces: NDArray[np.int64], rows: int, cols: int,
-               x0: float, y1: float, dx: float, dy: float
-               ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
-    """Face under each pixel centre: ``(rows * cols,)`` int64 (-1 off the mesh) and the
-    ``(rows * cols, 3)`` barycentric coordinates in it."""
-    tri = vertices[faces][:, :, :2]  # (M, 3, 2)
-    c0 = np.ceil((tri[:, :, 0].min(axis=1) - x0) / dx - 0.5).astype(np.int64)
-    c1 = np.floor((tri[:, :, 0].max(axis=1) - x0) / dx - 0.5).astype(np.int64)
-    r0 = np.ceil((y1 - tri[:, :, 1].max(axis=1)) / dy - 0.5).astype(np.int64)
-    r1 = np.floor((y1 - tri[:, :, 1].min(axis=1)) / dy - 0.5).astype(np.int64)
-    c0, r0 = np.maximum(c0, 0), np.maximum(r0, 0)
-    c1, r1 = np.minimum(c1, cols - 1), np.minimum(r1, rows - 1)
-    width = np.maximum(c1 - c0 + 1, 0)
-    count = width * np.maximum(r1 - r0 + 1, 0)
-    pixel_face = np.full(rows * cols, -1, dtype=np.int64)
-    pixel_bary = np.zeros((rows * cols, 3))
-    ends = np.cumsum(count)
-    start = 0
-    while start < len(faces):
-        # the next block of faces holding about _BLOCK candidates
-        stop = max(start + 1, int(np.searchsorted(ends, ends[start] - count[start] + _BLOCK)))
-        f = np.arange(start, min(stop, len(faces)))
-        f = f[count[f] > 0]
-        start = stop
-        if not len(f):
+def _palette() -> NDArray[np.uint8]:
+    """``(256, 4) uint8``: index 0 transparent, then each cause's :data:`LEVELS` shades."""
+    palette = np.zeros((256, 4), dtype=np.uint8)
+    shade = _DARKEST + (1.0 - _DARKEST) * np.linspace(0.0, 1.0, LEVELS)
+    for code, (tint, share, lit) in _TINTS.items():
+        ground = np.outer(shade, _LAND)
+        colour = (1.0 - share) * ground + share * (np.outer(shade, tint) if lit else tint)
+        rows = 1 + code * LEVELS + np.arange(LEVELS)
+        palette[rows, :3] = np.clip(np.rint(colour), 0, 255).astype(np.uint8)
+        palette[rows, 3] = 255
+    return palette
+
+
+@njit(cache=True, nogil=True)
+def _rasterise(xy: NDArray[np.float64], faces: NDArray[np.int64], level: NDArray[np.float32],
+               base: NDArray[np.float32], rows: int, cols: int, x0: float, y1: float,
+               dx: float, dy: float) -> NDArray[np.uint8]:
+    """The palette index under each pixel centre, ``(rows, cols)`` uint8: 0 off the
+    mesh, else its face's ``base`` plus the vertices' ``level`` blended by the pixel
+    centre's barycentric coordinates (rounded).  A pixel centre on an edge takes the
+    last face that holds it."""
+    out = np.zeros((rows, cols), dtype=np.uint8)
+    for f in range(faces.shape[0]):
+        ia, ib, ic = faces[f, 0], faces[f, 1], faces[f, 2]
+        ax, ay, bx, by, cx, cy = xy[ia, 0], xy[ia, 1], xy[ib, 0], xy[ib, 1], xy[ic, 0], xy[ic, 1]
+        det = (bx - ax) * (cy - ay) - (cx - ax) * (by - ay)
+        if det == 0.0:
             continue
-        per = count[f]
-        owner = np.repeat(f, per)
-        k = np.arange(int(per.sum())) - np.repeat(np.cumsum(per) - per, per)
-        col = c0[owner] + k % width[owner]
-        row = r0[owner] + k // width[owner]
-        px = x0 + (col + 0.5) * dx
-        py = y1 - (row + 0.5) * dy
-        a, b, c = tri[owner, 0], tri[owner, 1], tri[owner, 2]
-        det = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1])
-        det = np.where(det == 0.0, np.inf, det)
-        u = ((px - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (py - a[:, 1])) / det
-        v = ((b[:, 0] - a[:, 0]) * (py - a[:, 1]) - (px - a[:, 0]) * (b[:, 1] - a[:, 1])) / det
-        w = 1.0 - u - v
-        eps = -1e-9
-        hit = (u >= eps) & (v >= eps) & (w >= eps)
-        pixel = row[hit] * cols + col[hit]
-        pixel_face[pixel] = owner[hit]
-        pixel_bary[pixel] = np.column_stack([w[hit], u[hit], v[hit]])
-    return pixel_face, pixel_bary
+        la, lb, lc, b = level[ia], level[ib], level[ic], base[f] + 0.5
+        c0 = max(int(np.ceil((min(ax, bx, cx) - x0) / dx - 0.5)), 0)
+        c1 = min(int(np.floor((max(ax, bx, cx) - x0) / dx - 0.5)), cols - 1)
+        r0 = max(int(np.ceil((y1 - max(ay, by, cy)) / dy - 0.5)), 0)
+        r1 = min(int(np.floor((y1 - min(ay, by, cy)) / dy - 0.5)), rows - 1)
+        for row in range(r0, r1 + 1):
+            py = y1 - (row + 0.5) * dy
+            for col in range(c0, c1 + 1):
+                px = x0 + (col + 0.5) * dx
+                u = ((px - ax) * (cy - ay) - (cx - ax) * (py - ay)) / det
+                v = ((bx - ax) * (py - ay) - (px - ax) * (by - ay)) / det
+                if u >= -1e-9 and v >= -1e-9 and u + v <= 1.0 + 1e-9:
+                    w = min(max(1.0 - u - v, 0.0), 1.0)
+                    u = min(max(u, 0.0), 1.0)
+                    v = min(max(v, 0.0), 1.0)
+                    out[row, col] = np.uint8(b + w * la + u * lb + v * lc)
+    return out
 
 
 def _vertex_normals(vertices: NDArray[np.float64], faces: NDArray[np.int64]
                     ) -> NDArray[np.float64]:
     """``(N, 3)`` area-weighted unit normals, z up."""
-    tri = vertices[faces]
-    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    cross[cross[:, 2] < 0] *= -1.0  # faces may wind either way; the surface faces up
+    p0, p1, p2 = vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]]
+    e1, e2 = p1 - p0, p2 - p0
+    cross = np.empty((len(faces), 3))
+    cross[:, 0] = e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1]
+    cross[:, 1] = e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2]
+    cross[:, 2] = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    cross *= np.where(cross[:, 2] < 0, -1.0, 1.0)[:, None]  # either winding; faces look up
     normals = np.zeros_like(vertices)
     for corner in range(3):
-        np.add.at(normals, faces[:, corner], cross)
+        for d in range(3):
+            normals[:, d] += np.bincount(faces[:, corner], weights=cross[:, d],
+                                         minlength=len(vertices))
     normals[:, 2] = np.where(np.abs(normals).sum(axis=1) > 0, normals[:, 2], 1.0)
     return normals / np.linalg.norm(normals, axis=1, keepdims=True)
