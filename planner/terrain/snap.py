@@ -8,18 +8,25 @@ k-d tree of face centres finds, vectorised over (point, face) pairs.  The moved
 point's height is that of the passable face it lands on, so it lies on the surface.
 
 The nearest point is searched in the xy plane because that is where requests put
-their points (``[x, y]``, z dropped onto the surface).
+their points (``[x, y]``, z dropped onto the surface).  :func:`place_points` is the
+one step every query takes: classify the points, name why a closed one is closed,
+and move those within the snap radius.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
-__all__ = ["PassableSnapper", "Snapped", "nearest_on_triangles"]
+from planner.errors import InObstacle, OutsideMap
+from planner.terrain.causes import CAUSE_NAMES, OBSTACLE
+
+__all__ = ["Classify", "PassableSnapper", "Placed", "Snapped", "closed_ground",
+           "nearest_on_triangles", "place_points"]
 
 # (point, face) pairs examined at once
 _BLOCK = 1 << 20
@@ -137,6 +144,10 @@ class PassableSnapper:
         self._reach = float(reach.max()) if len(reach) else 0.0
         self._tree = cKDTree(centre) if len(centre) else None
 
+    def corners(self, face: NDArray[np.int64]) -> NDArray[np.float64]:
+        """``(F, 3, 3)`` corners of ``face`` (indices into the mesh's faces)."""
+        return self._vertices[self._faces[face]]
+
     def snap(self, xy: ArrayLike, radius: float) -> Snapped:
         """The nearest passable surface point to each point, within ``radius`` in xy.
 
@@ -196,3 +207,137 @@ class PassableSnapper:
         face[ok] = chosen
         dist[ok] = dist_all[ok]
         return Snapped(out, face, dist)
+
+
+Classify = Callable[[NDArray[np.float64]],
+                    tuple[NDArray[np.int64], NDArray[np.float64], list[str]]]
+"""What :func:`place_points` asks of a surface: for ``(K, 2)`` points, the face of the
+whole mesh under each (-1 outside), the surface point (nan unless passable) and the
+status ``"ok"``, ``"outside_map"`` or ``"in_obstacle"``."""
+
+
+@dataclass(frozen=True)
+class Placed:
+    """Points placed on a surface: dropped on it, moved off closed ground when allowed.
+
+    Attributes
+    ----------
+    xyz : (K, 3) float64
+        The surface point used; nan where the status is not ``"ok"``.
+    status : list of str
+        ``"ok"``, ``"outside_map"`` or ``"in_obstacle"`` (after snapping).
+    cause : list of str or None
+        Why a point's ground is closed (``"obstacle"``, ``"slope"``, ``"profile"``,
+        ``"nodata"``), for every point that fell in closed ground, moved or not.
+    moved : (K,) bool
+        The point was in closed ground and moved to passable ground.
+    distance : (K,) float64
+        How far it moved, in xy (0 for the others).
+    """
+
+    xyz: NDArray[np.float64]
+    status: list[str]
+    cause: list[str | None]
+    moved: NDArray[np.bool_]
+    distance: NDArray[np.float64]
+
+    def check(self, what: str, xy: NDArray[np.float64]) -> None:
+        """Raise for the first point not on passable ground.
+
+        Raises
+        ------
+        OutsideMap, InObstacle
+            With ``detail={"field": what, "index": i}`` (plus ``"cause"`` for
+            :class:`InObstacle`).
+        """
+        for i, s in enumerate(self.status):
+            if s == "outside_map":
+                raise OutsideMap(f"{what}[{i}] {xy[i].tolist()} lies outside the map",
+                                 {"field": what, "index": i})
+            if s == "in_obstacle":
+                cause = self.cause[i]
+                raise InObstacle(f"{what}[{i}] {xy[i].tolist()} {closed_ground(cause)}",
+                                 {"field": what, "index": i, "cause": cause})
+
+
+def closed_ground(cause: str | None) -> str:
+    """How an answer words a point on closed ground of this cause."""
+    return {"slope": "lies on ground steeper than the map's slope limit",
+            "profile": "lies on ground the robot profile closes (steeper than its "
+                       "max_slope_deg or within its clearance of an obstacle)",
+            "nodata": "lies where the terrain has no data",
+            }.get(cause or "", "lies inside an obstacle or an impassable area")
+
+
+def place_points(xy: NDArray[np.float64], classify: Classify, cause: NDArray[np.int8],
+                 snapper: Callable[[], PassableSnapper], snap_radius: float = 0.0
+                 ) -> Placed:
+    """Drop ``xy`` on a surface; move the points in closed ground within ``snap_radius``.
+
+    Parameters
+    ----------
+    xy : (K, 2) float64
+        Validated query points.
+    classify : Classify
+        The surface's point classification.
+    cause : (M,) int8
+        The cause code of each face of the surface (:mod:`planner.terrain.causes`).
+    snapper : callable
+        Gives the surface's :class:`PassableSnapper` (asked only when a point moves).
+    snap_radius : float
+        Largest horizontal move, ``>= 0``; 0 moves nothing.
+
+    Returns
+    -------
+    Placed
+
+    Notes
+    -----
+    A point on a passable face that the obstacle test still puts inside a polygon
+    (beyond the rim's tolerance) is an ``obstacle``.  A moved point lands on the rim
+    of the passable ground; it is classified again there, and should rounding put it
+    a hair outside, it is nudged into its face by ``1e-9`` of the face's size.
+    """
+    k = len(xy)
+    face, xyz, status = classify(xy)
+    causes: list[str | None] = [None] * k
+    for i in np.flatnonzero(np.array([s == "in_obstacle" for s in status], dtype=bool)):
+        f = int(face[i])
+        code = int(cause[f]) if f >= 0 else OBSTACLE
+        causes[int(i)] = CAUSE_NAMES[code] or CAUSE_NAMES[OBSTACLE]
+    moved = np.zeros(k, dtype=bool)
+    distance = np.zeros(k)
+    closed = np.flatnonzero(np.array([c is not None for c in causes], dtype=bool))
+    if snap_radius > 0.0 and len(closed):
+        snap = snapper()
+        found = snap.snap(xy[closed], snap_radius)
+        idx = closed[found.found]
+        if len(idx):
+            to = found.xyz[found.found]
+            to = _inside(snap, to, found.face[found.found], classify)
+            _, again, st = classify(np.ascontiguousarray(to[:, :2]))
+            for j, i in enumerate(idx.tolist()):
+                if st[j] == "ok":
+                    xyz[i] = again[j]
+                    status[i] = "ok"
+                    moved[i] = True
+                    distance[i] = float(np.hypot(*(again[j, :2] - xy[i])))
+    return Placed(xyz=xyz, status=status, cause=causes, moved=moved, distance=distance)
+
+
+def _inside(snap: PassableSnapper, to: NDArray[np.float64], face: NDArray[np.int64],
+            classify: Classify) -> NDArray[np.float64]:
+    """``to`` (points on the rims of passable ``face``), nudged into their faces where
+    classifying them again would not say ``"ok"``."""
+    _, _, status = classify(np.ascontiguousarray(to[:, :2]))
+    off = np.flatnonzero(np.array([s != "ok" for s in status], dtype=bool))
+    if not len(off):
+        return to
+    out = to.copy()
+    corners = snap.corners(face[off])  # (F, 3, 3)
+    centre = corners.mean(axis=1)
+    size = np.ptp(corners[:, :, :2], axis=1).max(axis=1)
+    step = centre - to[off]
+    step /= np.maximum(np.linalg.norm(step[:, :2], axis=1), 1e-300)[:, None]
+    out[off] = to[off] + 1e-9 * size[:, None] * step
+    return out

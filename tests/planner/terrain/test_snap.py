@@ -7,8 +7,10 @@ import pytest
 import shapely
 from numpy.testing import assert_allclose
 
-from planner.terrain import TerrainMesh, terrain_from_heightmap
-from planner.terrain.snap import PassableSnapper, nearest_on_triangles
+from planner.errors import InObstacle
+from planner.terrain import FaceLocator, TerrainMesh, face_slopes_deg, terrain_from_heightmap
+from planner.terrain.causes import derive_causes
+from planner.terrain.snap import PassableSnapper, nearest_on_triangles, place_points
 
 # a 12 x 12 grid of unit cells, hills, a 14-degree limit and a square obstacle
 SIZE = 12
@@ -117,3 +119,42 @@ def test_nearest_on_triangles_matches_shapely() -> None:
     assert_allclose(np.linalg.norm(q - p, axis=1), expected, atol=1e-12)
     assert_allclose(np.einsum("pk,pkd->pd", bary, tri), q, atol=1e-12)
     assert_allclose(bary.sum(axis=1), 1.0) and (bary >= -1e-12).all()
+
+
+def locator_classify(terrain: TerrainMesh):
+    """A surface's classification from its face locator (no obstacle polygon test)."""
+    locator = FaceLocator(terrain.vertices, terrain.faces, terrain.passable)
+
+    def classify(xy: np.ndarray):
+        loc = locator.locate(xy)
+        status = ["outside_map" if f < 0 else "ok" if p else "in_obstacle"
+                  for f, p in zip(loc.face, loc.passable, strict=True)]
+        xyz = np.where(loc.passable[:, None], loc.xyz, np.nan)
+        return loc.face, xyz, status
+
+    return classify
+
+
+def test_placing_points_names_causes_and_moves_within_the_radius(terrain: TerrainMesh) -> None:
+    causes = derive_causes(terrain.vertices, terrain.faces, terrain.passable, terrain.obstacles,
+                           face_slopes_deg(terrain.vertices, terrain.faces) > 14.0 + 1e-9)
+    open_face = terrain.faces[np.flatnonzero(terrain.passable)[0]]
+    xy = np.vstack([closed_points(terrain, 30, seed=4),
+                    terrain.vertices[open_face][:, :2].mean(axis=0, keepdims=True),
+                    [[-3.0, 2.0]]])
+    snapper = PassableSnapper(terrain.vertices, terrain.faces, terrain.passable)
+    dist, _ = brute_force(terrain, xy[:30])
+    radius = float(np.median(dist))
+    placed = place_points(xy, locator_classify(terrain), causes, lambda: snapper, radius)
+    assert placed.status[-1] == "outside_map" and placed.cause[-1] is None
+    assert placed.status[-2] == "ok" and not placed.moved[-2] and placed.cause[-2] is None
+    c = {"obstacle", "slope"}
+    assert set(placed.cause[:30]) == c
+    assert (placed.moved[:30] == (dist <= radius)).all()
+    assert_allclose(placed.distance[:30][placed.moved[:30]], dist[dist <= radius], atol=1e-7)
+    assert [s == "ok" for s in placed.status[:30]] == (dist <= radius).tolist()
+    with pytest.raises(InObstacle) as error:
+        placed.check("points", xy)
+    assert error.value.detail["cause"] in c
+    nothing = place_points(xy, locator_classify(terrain), causes, lambda: snapper, 0.0)
+    assert not nothing.moved.any() and nothing.status[:30] == ["in_obstacle"] * 30
