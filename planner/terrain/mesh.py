@@ -7,6 +7,8 @@ Conventions used throughout :mod:`planner`
 - ``faces`` is an ``(M, 3) int64`` array of 0-based vertex indices.
 - ``passable`` is an ``(M,) bool`` array; impassable faces (inside an obstacle,
   steeper than the slope limit) stay in the mesh but no path enters them.
+- ``cause`` is an ``(M,) int8`` array saying why each impassable face is closed
+  (:mod:`planner.terrain.causes`; 0 for a passable face).
 - Unreachable distances are ``np.inf``; "no predecessor / no face" is ``-1``.
 
 Obstacles are cut into the mesh: every face that an obstacle's rim crosses is
@@ -26,6 +28,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import Delaunay, cKDTree
 
 from planner.errors import InvalidInput, InvalidMesh
+from planner.terrain.causes import derive_causes, map_causes
 from planner.terrain.validation import check_grid, check_mesh, check_points, check_polygons
 
 __all__ = [
@@ -51,6 +54,9 @@ class TerrainMesh:
         The obstacle rings as given (validated), used to tell "in obstacle"
         from "outside the map".
     max_slope_deg : float or None
+    cause : (M,) int8
+        Why each closed face is closed (:mod:`planner.terrain.causes`); derived from
+        the rest when not given (a map stored before causes were recorded).
     """
 
     vertices: NDArray[np.float64]
@@ -58,6 +64,14 @@ class TerrainMesh:
     passable: NDArray[np.bool_]
     obstacles: tuple[NDArray[np.float64], ...] = field(default_factory=tuple)
     max_slope_deg: float | None = None
+    cause: NDArray[np.int8] = field(default_factory=lambda: np.zeros(0, dtype=np.int8))
+
+    def __post_init__(self) -> None:
+        if len(self.cause) != len(self.faces):
+            steep = np.zeros(len(self.faces), dtype=bool) if self.max_slope_deg is None else \
+                face_slopes_deg(self.vertices, self.faces) > self.max_slope_deg + 1e-9
+            object.__setattr__(self, "cause", derive_causes(
+                self.vertices, self.faces, self.passable, self.obstacles, steep))
 
     @property
     def n_vertices(self) -> int:
@@ -91,6 +105,7 @@ class TerrainMesh:
             "obstacle_points": flat.astype(np.float64),
             "max_slope_deg": np.array(
                 [np.nan if self.max_slope_deg is None else self.max_slope_deg]),
+            "cause": self.cause,
         }
 
     @classmethod
@@ -107,6 +122,8 @@ class TerrainMesh:
             passable=np.ascontiguousarray(arrays["passable"], dtype=bool),
             obstacles=rings,
             max_slope_deg=None if np.isnan(slope) else slope,
+            cause=np.asarray(arrays["cause"], dtype=np.int8) if "cause" in arrays
+            else np.zeros(0, dtype=np.int8),
         )
 
 
@@ -269,16 +286,24 @@ def _finish(vertices: NDArray[np.float64], faces: NDArray[np.int64],
     polys = check_polygons(obstacles)
     rings = tuple(np.asarray(p.exterior.coords[:-1], dtype=np.float64) for p in polys)
     passable = np.ones(len(faces), dtype=bool) if base is None else base.copy()
+    in_obstacle = None
+    owner = np.arange(len(faces))
     if polys:
         blocked = shapely.union_all(polys)
         if robot_radius > 0:
             blocked = blocked.buffer(robot_radius)
         vertices, faces, cut, owner = _cut_obstacles(vertices, faces, blocked)
         passable = cut & passable[owner]  # a piece keeps its face's passability
+        in_obstacle = ~cut
+    no_data = None if base is None else ~base[owner]
+    steep = None
     if max_slope_deg is not None:
-        passable &= face_slopes_deg(vertices, faces) <= float(max_slope_deg) + 1e-9
+        steep = face_slopes_deg(vertices, faces) > float(max_slope_deg) + 1e-9
+        passable &= ~steep
+    cause = map_causes(no_data, in_obstacle, steep, len(faces))
     return TerrainMesh(vertices=vertices, faces=faces, passable=passable, obstacles=rings,
-                       max_slope_deg=None if max_slope_deg is None else float(max_slope_deg))
+                       max_slope_deg=None if max_slope_deg is None else float(max_slope_deg),
+                       cause=cause)
 
 
 def _cut_obstacles(vertices: NDArray[np.float64], faces: NDArray[np.int64],

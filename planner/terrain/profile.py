@@ -16,6 +16,7 @@ import numpy as np
 import shapely
 
 from planner.errors import InvalidInput
+from planner.terrain.causes import profile_causes
 from planner.terrain.mesh import TerrainMesh, _cut_obstacles, face_slopes_deg
 
 __all__ = ["Profile", "profile_surface"]
@@ -142,11 +143,13 @@ def profile_surface(terrain: TerrainMesh, *, max_slope_deg: float | None = None,
     """
     profile = Profile(max_slope_deg=max_slope_deg, clearance=clearance)
     vertices, faces, passable = terrain.vertices, terrain.faces, terrain.passable
+    cause = terrain.cause
     if profile.clearance > 0.0 and terrain.obstacles:
         blocked = shapely.union_all([shapely.Polygon(r) for r in terrain.obstacles])
         grown = _grown(blocked, profile.clearance)
         vertices, faces, outside, owner = _cut_obstacles(vertices, faces, grown)
         passable = passable[owner] & outside
+        cause = cause[owner]
     limit = terrain.max_slope_deg
     if profile.max_slope_deg is not None and profile.max_slope_deg < 90.0:
         passable = passable & (face_slopes_deg(vertices, faces) <=
@@ -155,7 +158,8 @@ def profile_surface(terrain: TerrainMesh, *, max_slope_deg: float | None = None,
     if faces is terrain.faces and np.array_equal(passable, terrain.passable):
         return terrain
     return TerrainMesh(vertices=vertices, faces=faces, passable=passable,
-                       obstacles=terrain.obstacles, max_slope_deg=limit)
+                       obstacles=terrain.obstacles, max_slope_deg=limit,
+                       cause=profile_causes(cause, passable))
 
 
 def _grown(blocked: shapely.Geometry, clearance: float) -> shapely.Geometry:

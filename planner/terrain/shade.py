@@ -19,8 +19,8 @@ from numba import njit
 from numpy.typing import NDArray
 
 from planner.errors import InvalidInput
-from planner.terrain.causes import NODATA, OBSTACLE, OPEN, PROFILE, SLOPE, derive_causes
-from planner.terrain.mesh import TerrainMesh, face_slopes_deg
+from planner.terrain.causes import NODATA, OBSTACLE, OPEN, PROFILE, SLOPE
+from planner.terrain.mesh import TerrainMesh
 
 __all__ = ["LEVELS", "MAX_SIDE", "hillshade", "hillshade_indexed", "raster_shape"]
 
@@ -111,11 +111,7 @@ def hillshade_indexed(terrain: TerrainMesh, width: int = 800, *, azimuth_deg: fl
     # the light at each vertex as a shade level, blended across each face
     lit = np.clip(_vertex_normals(terrain.vertices, terrain.faces) @ light, 0.0, 1.0)
     level = (lit * (LEVELS - 1)).astype(np.float32)
-    steep = np.zeros(terrain.n_faces, dtype=bool) if terrain.max_slope_deg is None else \
-        face_slopes_deg(terrain.vertices, terrain.faces) > terrain.max_slope_deg + 1e-9
-    cause = derive_causes(terrain.vertices, terrain.faces, terrain.passable,
-                          terrain.obstacles, steep)
-    base = (1 + LEVELS * cause.astype(np.int64)).astype(np.float32)
+    base = (1 + LEVELS * terrain.cause.astype(np.int64)).astype(np.float32)
     index = _rasterise(np.ascontiguousarray(terrain.vertices[:, :2]),
                        np.ascontiguousarray(terrain.faces), level, base, rows, cols,
                        float(lo[0]), float(hi[1]), dx, dy)
