@@ -7,6 +7,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from schemas.common import LineString, Method, Point, RobotProfile, StrictModel, SurfacePoint
+from schemas.terrain import Climb, Descent, MaxSlope, SnapRadius
 
 Effort = Literal["exact", "fast"]
 
@@ -30,6 +31,7 @@ class RouteRequest(StrictModel):
     to: Point = Field(examples=[[16.0, 17.0]])
     method: Method = Field(default="extended", description=_METHOD_DOC)
     profile: RobotProfile | None = Field(default=None, description=_PROFILE_DOC)
+    snap_radius: SnapRadius = 0.0
 
 
 class RouteResponse(BaseModel):
@@ -46,6 +48,9 @@ class RouteResponse(BaseModel):
     )
     to: SurfacePoint = Field(description="`to` snapped onto the surface.")
     geometry: LineString
+    climb: Climb = None
+    descent: Descent = None
+    max_slope_deg: MaxSlope = None
 
 
 class MatrixRequest(StrictModel):
@@ -65,6 +70,7 @@ class MatrixRequest(StrictModel):
         "much as `exact`).",
     )
     profile: RobotProfile | None = Field(default=None, description=_PROFILE_DOC)
+    snap_radius: SnapRadius = 0.0
 
 
 class MatrixResponse(BaseModel):

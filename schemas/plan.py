@@ -7,6 +7,7 @@ from typing import Annotated, Literal, Self
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from schemas.common import Id, LineString, Method, Point, RobotProfile, StrictModel
+from schemas.terrain import Cause, Climb, Descent, MaxSlope, SnappedPoint, SnapRadius
 
 __all__ = [
     "Leg",
@@ -149,6 +150,7 @@ class PlanRequest(StrictModel):
         default_factory=list, description="Robot types, each a passable surface of the map."
     )
     shipments: list[ShipmentIn] = Field(default_factory=list)
+    snap_radius: SnapRadius = 0.0
 
     @model_validator(mode="after")
     def _unique_ids(self) -> Self:
@@ -193,6 +195,9 @@ class Leg(BaseModel):
                            "leg), seconds from the plan's start.")
     waiting: float = Field(description="Seconds waited at `to` before its service.")
     load: list[float] = Field(description="Load after the service at `to`, per dimension.")
+    climb: Climb = None
+    descent: Descent = None
+    max_slope_deg: MaxSlope = None
 
 
 class RoutePlan(BaseModel):
@@ -207,6 +212,9 @@ class RoutePlan(BaseModel):
     start_time: float = Field(description="Departure, seconds from the plan's start.")
     end_time: float = Field(description="Arrival at the end point, or the last service end.")
     profile: str | None = Field(description="The robot's profile id (null: the map as stored).")
+    climb: Climb = None
+    descent: Descent = None
+    max_slope_deg: MaxSlope = None
 
 
 class Unassigned(BaseModel):
@@ -214,6 +222,8 @@ class Unassigned(BaseModel):
 
     target: str = Field(description="Target id, or shipment id.")
     reason: UnassignedReason
+    cause: Cause | None = Field(default=None, exclude_if=lambda v: v is None,
+                                description="With `in_obstacle`: why the ground is closed.")
 
 
 class Timings(BaseModel):
@@ -232,6 +242,9 @@ class PlanSummary(BaseModel):
     assigned: int
     unassigned: int
     timings_ms: Timings
+    snapped: list[SnappedPoint] | None = Field(
+        default=None, exclude_if=lambda v: v is None,
+        description="Every point moved off closed ground (with `snap_radius` > 0).")
 
 
 class PlanResponse(BaseModel):
