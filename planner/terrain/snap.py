@@ -25,7 +25,7 @@ from scipy.spatial import cKDTree
 from planner.errors import InObstacle, OutsideMap
 from planner.terrain.causes import CAUSE_NAMES, OBSTACLE
 
-__all__ = ["Classify", "PassableSnapper", "Placed", "Snapped", "closed_ground",
+__all__ = ["Classify", "NearestPassable", "PassableSnapper", "Placed", "closed_ground",
            "nearest_on_triangles", "place_points"]
 
 # (point, face) pairs examined at once
@@ -33,7 +33,7 @@ _BLOCK = 1 << 20
 
 
 @dataclass(frozen=True)
-class Snapped:
+class NearestPassable:
     """Where :meth:`PassableSnapper.snap` moved each point.
 
     Attributes
@@ -148,7 +148,7 @@ class PassableSnapper:
         """``(F, 3, 3)`` corners of ``face`` (indices into the mesh's faces)."""
         return self._vertices[self._faces[face]]
 
-    def snap(self, xy: ArrayLike, radius: float) -> Snapped:
+    def snap(self, xy: ArrayLike, radius: float) -> NearestPassable:
         """The nearest passable surface point to each point, within ``radius`` in xy.
 
         Parameters
@@ -160,7 +160,7 @@ class PassableSnapper:
 
         Returns
         -------
-        Snapped
+        NearestPassable
             A point already on a passable face comes back where it is (distance 0).
         """
         pts = np.asarray(xy, dtype=np.float64).reshape(len(xy), -1)[:, :2]
@@ -169,7 +169,7 @@ class PassableSnapper:
         face = np.full(k, -1, dtype=np.int64)
         dist = np.full(k, np.inf)
         if k == 0 or self._tree is None or not radius >= 0.0:
-            return Snapped(out, face, dist)
+            return NearestPassable(out, face, dist)
         # the nearest face centre bounds the distance to the passable ground from above
         centre_d, _ = self._tree.query(pts)
         bound = np.minimum(float(radius), np.asarray(centre_d, dtype=np.float64))
@@ -206,7 +206,7 @@ class PassableSnapper:
         out[ok] = np.column_stack([best_xy[ok], z])
         face[ok] = chosen
         dist[ok] = dist_all[ok]
-        return Snapped(out, face, dist)
+        return NearestPassable(out, face, dist)
 
 
 Classify = Callable[[NDArray[np.float64]],
