@@ -6,8 +6,10 @@ Run ``python bench/viewer_screenshot.py`` from the repository root (the ``bench`
 temporary data directory, uploads the Jacksboro fault DEM that matplotlib ships in its
 sample data (344 x 403 heights, cells 74.4 m east by 92.6 m north) with one obstacle and
 a 30 degree slope limit, opens ``/viewer`` in headless Chromium, pastes a plan request
-of 3 robots and 7 targets (spread over gentle ground), runs it and saves the page.  It
-prints the plan's summary and the time each step took.
+of 3 robots and 7 targets (spread over gentle ground), clicks one more target into the
+quarry (the viewer warns and shows where it moves), runs the plan, points at the map
+(the readout) and saves the page with each route's elevation profile and the leg table.
+It prints the plan's summary and the time each step took.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import httpx
 import numpy as np
@@ -40,6 +43,17 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+def to_screen(page: Any, x: float, y: float) -> tuple[float, float]:
+    """Page coordinates of the map point ``(x, y)`` (the stage draws y as -y)."""
+    point = page.evaluate("""([x, y]) => {
+        const svg = document.getElementById("stage");
+        const p = svg.createSVGPoint(); p.x = x; p.y = -y;
+        const s = p.matrixTransform(svg.getScreenCTM());
+        return [s.x, s.y];
+    }""", [x, y])
+    return float(point[0]), float(point[1])
 
 
 def flat_spots(z: np.ndarray, n: int, *, max_slope_deg: float, seed: int = 0
@@ -121,6 +135,10 @@ def main() -> int:
                 print(f"viewer and hillshade: {time.perf_counter() - t0:.1f} s")
                 page.fill("#request", json.dumps(request, indent=1))
                 page.click("#apply")
+                page.check("input[name=mode][value=target]")
+                page.mouse.click(*to_screen(page, 23150.0, 15000.0))  # in the quarry
+                page.wait_for_selector("#warnings li")
+                print("warning:", page.inner_text("#warnings li"))
                 t0 = time.perf_counter()
                 page.click("#run")
                 page.wait_for_selector("body[data-state=done], body[data-state=failed]")
@@ -129,6 +147,10 @@ def main() -> int:
                            json.loads(dd.get_attribute("data-value"))
                            for dd in page.locator("#summary dd").all()}
                 print("summary:", json.dumps(summary))
+                page.mouse.move(*to_screen(page, *spots[0]))
+                page.wait_for_function(
+                    "document.getElementById('readout').dataset.point !== undefined")
+                print("readout:", page.inner_text("#readout-text"))
                 args.out.parent.mkdir(parents=True, exist_ok=True)
                 page.screenshot(path=str(args.out), full_page=True)
                 print(f"saved {args.out}")
