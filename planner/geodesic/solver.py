@@ -26,6 +26,7 @@ follows Chen and Han (1990) with the filter of Xin and Wang (2009).
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -36,9 +37,7 @@ from numpy.typing import ArrayLike, NDArray
 from planner import cancel
 from planner.cancel import CancelToken
 from planner.errors import (
-    InObstacle,
     InvalidInput,
-    OutsideMap,
     Unreachable,
 )
 from planner.geodesic import matrix
@@ -65,6 +64,8 @@ from planner.terrain import (
     TerrainMesh,
     check_query_points,
 )
+from planner.terrain.locate import Located
+from planner.terrain.snap import PassableSnapper, Placed, place_points
 
 __all__ = ["METHODS", "BoundedMatrix", "SurfacePath", "SurfaceSolver", "distance_matrix",
            "shortest_path"]
@@ -141,6 +142,8 @@ class SurfaceSolver:
         if self._blocked is not None:
             shapely.prepare(self._blocked)
         self._scale = float(np.ptp(verts, axis=0).max()) or 1.0
+        self._snapper: PassableSnapper | None = None
+        self._snapper_lock = threading.Lock()
         # the edge graph's weights are the edges' lengths, each edge twice
         weights = self.vertex_graph.weights
         self.edge_length = float(weights.mean()) if len(weights) else 0.0
@@ -188,16 +191,45 @@ class SurfaceSolver:
         return self.nbytes / max(self.terrain.n_vertices, 1)
 
     # ------------------------------------------------------------------ points
-    def classify(self, points: ArrayLike) -> tuple[NDArray[np.float64], list[str]]:
+    def classify(self, points: ArrayLike, *, snap_radius: float = 0.0
+                 ) -> tuple[NDArray[np.float64], list[str]]:
         """Drop points onto the surface without raising.
+
+        ``snap_radius``: points in closed ground within that xy distance of passable
+        ground move to the nearest passable surface point (see :meth:`place`).
 
         Returns
         -------
         xyz : (K, 3) float64, nan rows where the status is not ``"ok"``
         status : list of ``"ok"``, ``"outside_map"`` or ``"in_obstacle"``
         """
-        _, xyz, status = self._classify(check_query_points(points))
-        return xyz, status
+        placed = self.place(points, snap_radius=snap_radius)
+        return placed.xyz, placed.status
+
+    def place(self, points: ArrayLike, *, snap_radius: float = 0.0) -> Placed:
+        """Drop points onto the surface, say why closed ones are closed, and move those
+        within ``snap_radius`` (xy) of passable ground to its nearest point.
+
+        Returns
+        -------
+        Placed
+        """
+        xy = check_query_points(points)
+        return place_points(xy, self._classify, self.terrain.cause, self._passable_snapper,
+                            float(snap_radius))
+
+    def under(self, points: ArrayLike) -> Located:
+        """The face under each point and the surface point there, closed ground included
+        (a passable face where a rim is shared)."""
+        return self._locator.locate(check_query_points(points))
+
+    def _passable_snapper(self) -> PassableSnapper:
+        """The nearest-passable-point search of this surface, built on first use."""
+        with self._snapper_lock:
+            if self._snapper is None:
+                t = self.terrain
+                self._snapper = PassableSnapper(t.vertices, t.faces, t.passable)
+            return self._snapper
 
     def _classify(self, xy: NDArray[np.float64]
                   ) -> tuple[NDArray[np.int64], NDArray[np.float64], list[str]]:
@@ -214,8 +246,9 @@ class SurfaceSolver:
         xyz = np.where((status == "ok")[:, None], loc.xyz, np.nan)
         return loc.face, xyz, [str(s) for s in status]
 
-    def locate(self, points: ArrayLike) -> NDArray[np.float64]:
-        """Drop points onto the surface.
+    def locate(self, points: ArrayLike, *, snap_radius: float = 0.0) -> NDArray[np.float64]:
+        """Drop points onto the surface (moving those in closed ground within
+        ``snap_radius`` of passable ground, see :meth:`place`).
 
         Returns
         -------
@@ -224,21 +257,18 @@ class SurfaceSolver:
         Raises
         ------
         OutsideMap, InObstacle
-            With ``detail={"index": i}`` for the first bad point.
+            With ``detail={"index": i}`` for the first bad point (and its ``"cause"``).
         """
-        return self._snap(points, "points").xyz
+        return self._snap(points, "points", snap_radius).xyz
 
-    def _snap(self, points: ArrayLike, what: str) -> Snapped:
+    def _snap(self, points: ArrayLike, what: str, snap_radius: float = 0.0) -> Snapped:
         xy = check_query_points(points, what)
-        face, xyz, status = self._classify(xy)
-        for i, s in enumerate(status):
-            if s == "outside_map":
-                raise OutsideMap(f"{what}[{i}] {xy[i].tolist()} lies outside the map",
-                                 {"field": what, "index": i})
-            if s == "in_obstacle":
-                raise InObstacle(f"{what}[{i}] {xy[i].tolist()} lies inside an obstacle or an "
-                                 f"impassable area", {"field": what, "index": i})
-        return Snapped(face=self._to_pass[face], xyz=xyz)
+        placed = place_points(xy, self._classify, self.terrain.cause, self._passable_snapper,
+                              float(snap_radius))
+        placed.check(what, xy)
+        face = self._locator.locate(xy).face if not placed.moved.any() else \
+            self._locator.locate(np.ascontiguousarray(placed.xyz[:, :2])).face
+        return Snapped(face=self._to_pass[face], xyz=placed.xyz)
 
     # ----------------------------------------------------------------- queries
     def route(self, a: ArrayLike, b: ArrayLike, *, method: str = "extended") -> SurfacePath:

@@ -216,7 +216,7 @@ def test_locate_raises_for_the_first_bad_point() -> None:
     assert "points[2]" in out.value.message
     with pytest.raises(InObstacle) as obs:
         solver.locate([good, [1.5, 8.5], [X1 + 1.0, 6.0]])
-    assert obs.value.detail == {"field": "points", "index": 1}
+    assert obs.value.detail == {"field": "points", "index": 1, "cause": "obstacle"}
     assert obs.value.code == "InObstacle"
     assert "points[1]" in obs.value.message
 
@@ -235,7 +235,7 @@ def test_route_and_matrix_name_the_bad_point() -> None:
     assert out.value.detail == {"field": "sources", "index": 1}
     with pytest.raises(InObstacle) as obs:
         solver.matrix([good], [good, good, [1.5, 8.5]])
-    assert obs.value.detail == {"field": "destinations", "index": 2}
+    assert obs.value.detail == {"field": "destinations", "index": 2, "cause": "obstacle"}
 
 
 @pytest.mark.parametrize("build", PLANES.values(), ids=PLANES.keys())
