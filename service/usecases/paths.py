@@ -6,23 +6,26 @@ Runs in a worker thread.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 
-from planner.errors import InObstacle, OutsideMap
+from planner.errors import InObstacle, InvalidInput, OutsideMap
 from planner.geodesic import SurfaceSolver
-from planner.terrain import Profile
+from planner.geodesic.elevation import path_elevation
+from planner.terrain import Profile, face_slopes_deg
+from planner.terrain.snap import closed_ground
 from schemas.common import LineString, RobotProfile
 from schemas.paths import MatrixRequest, MatrixResponse, RouteRequest, RouteResponse
+from schemas.terrain import PointInfo, PointSnap
 from service.compute.progress import NO_PROGRESS, Progress
 from service.compute.solvers import SolverCache
 from service.core.errors import TooBig
 
 __all__ = [
     "check_matrix_size", "compute_matrix", "compute_route", "locate", "point_error",
-    "profile_of", "xy", "xyz_list",
+    "point_info", "profile_of", "xy", "xyz_list",
 ]
 
 
@@ -45,56 +48,50 @@ def profile_of(spec: RobotProfile | None) -> Profile | None:
 
 
 def locate(solver: SurfaceSolver, points: NDArray[np.float64], field: str, *,
-           map_solver: Callable[[], SurfaceSolver] | None = None) -> NDArray[np.float64]:
-    """Snap ``points`` onto the surface; errors name the request ``field`` and index.
-
-    ``map_solver`` gives the map's own solver when ``solver`` is a robot profile's: a
-    point passable on the map but closed by the profile is then said to be so.
-    """
+           snap_radius: float = 0.0) -> NDArray[np.float64]:
+    """Drop ``points`` onto the surface, moving those in closed ground within
+    ``snap_radius`` of passable ground; errors name the request ``field``, the index
+    and why the ground is closed."""
     try:
-        return np.asarray(solver.locate(points), dtype=np.float64)
+        return np.asarray(solver.locate(points, snap_radius=snap_radius), dtype=np.float64)
     except (OutsideMap, InObstacle) as exc:
         detail = dict(exc.detail) if isinstance(exc.detail, dict) else {}
         index = detail.get("index")
         single = len(points) == 1 or not isinstance(index, int)
         where = field if single else f"{field}[{index}]"
         point = points[0 if single else index]
-        closed = isinstance(exc, InObstacle) and map_solver is not None and \
-            map_solver().classify(point[None, :2])[1][0] == "ok"
-        raise point_error(exc, where, point, {**detail, "field": field},
-                          profile_closed=closed) from None
+        raise point_error(exc, where, point, {**detail, "field": field}) from None
 
 
 def point_error(exc: OutsideMap | InObstacle, where: str, point: NDArray[np.float64],
-                detail: dict[str, object], *, profile_closed: bool = False
-                ) -> OutsideMap | InObstacle:
-    """The same error kind, with a message naming the request field.
-
-    ``profile_closed``: the point is passable on the map but not for the robot profile
-    (``detail`` then says ``"profile": true``).
-    """
+                detail: dict[str, object]) -> OutsideMap | InObstacle:
+    """The same error kind, with a message naming the request field and, for closed
+    ground, its ``detail["cause"]`` (a point passable on the map but not for the robot
+    profile also says ``"profile": true``)."""
     coords = [float(v) for v in point[:2]]
     if isinstance(exc, OutsideMap):
         return OutsideMap(f"{where} {coords} lies outside the map", detail)
-    if profile_closed:
+    cause = detail.get("cause")
+    if cause == "profile":
         return InObstacle(f"{where} {coords} is passable on the map but not for the profile: "
                           f"steeper than its max_slope_deg or within its clearance of an "
                           f"obstacle", {**detail, "profile": True})
-    return InObstacle(f"{where} {coords} lies inside an obstacle or an impassable area", detail)
+    named = cause if isinstance(cause, str) else None
+    return InObstacle(f"{where} {coords} {closed_ground(named)}", detail)
 
 
 def compute_route(solvers: SolverCache, map_id: str, request: RouteRequest) -> RouteResponse:
     """Shortest surface path of one pair (on the request profile's surface, if any)."""
-    profile = profile_of(request.profile)
-    solver = solvers.get(map_id, profile)
-    own = None if profile is None else (lambda: solvers.get(map_id))
-    a = locate(solver, xy([request.from_]), "from", map_solver=own)
-    b = locate(solver, xy([request.to]), "to", map_solver=own)
+    solver = solvers.get(map_id, profile_of(request.profile))
+    a = locate(solver, xy([request.from_]), "from", snap_radius=request.snap_radius)
+    b = locate(solver, xy([request.to]), "to", snap_radius=request.snap_radius)
     path = solver.route(a[0], b[0], method=request.method)
     coords = xyz_list(path.points)
+    terrain = path_elevation(path.points)
     return RouteResponse(distance=float(path.distance), method=request.method,
                          from_=coords[0], to=coords[-1],
-                         geometry=LineString(coordinates=coords))
+                         geometry=LineString(coordinates=coords), climb=terrain.climb,
+                         descent=terrain.descent, max_slope_deg=terrain.max_slope_deg)
 
 
 def check_matrix_size(request: MatrixRequest, max_cells: int) -> None:
@@ -120,9 +117,9 @@ def compute_matrix(solvers: SolverCache, map_id: str, request: MatrixRequest, *,
     progress.phase("preparing")
     profile = profile_of(request.profile)
     solver = solvers.get(map_id, profile)
-    own = None if profile is None else (lambda: solvers.get(map_id))
     progress.phase("matrix")
-    sources = locate(solver, xy(request.sources), "sources", map_solver=own)
+    snap = request.snap_radius
+    sources = locate(solver, xy(request.sources), "sources", snap_radius=snap)
     if request.destinations is None:
         destinations = sources
         dist = solvers.matrix(map_id, solver, sources, method=request.method,
@@ -130,7 +127,7 @@ def compute_matrix(solvers: SolverCache, map_id: str, request: MatrixRequest, *,
                               progress=progress.advance, profile=profile)
     else:
         destinations = locate(solver, xy(request.destinations), "destinations",
-                              map_solver=own)
+                              snap_radius=snap)
         dist = solvers.matrix(map_id, solver, sources, destinations, method=request.method,
                               deadline=deadline, effort=request.effort,
                               progress=progress.advance, profile=profile)
@@ -138,3 +135,31 @@ def compute_matrix(solvers: SolverCache, map_id: str, request: MatrixRequest, *,
             for row in np.asarray(dist, dtype=np.float64).tolist()]
     return MatrixResponse(distances=rows, sources=xyz_list(sources),
                           destinations=xyz_list(destinations), method=request.method)
+
+
+def point_info(solvers: SolverCache, map_id: str, x: float, y: float,
+               snap_radius: float = 0.0) -> PointInfo:
+    """The ground under ``(x, y)`` on the map as stored: its surface point and slope,
+    whether it is passable and why not, and where it moves within ``snap_radius``."""
+    for name, value in (("x", x), ("y", y), ("snap_radius", snap_radius)):
+        if not math.isfinite(value):
+            raise InvalidInput(f"{name} must be a finite number", {"field": name})
+    if snap_radius < 0:
+        raise InvalidInput("snap_radius must be >= 0", {"field": "snap_radius"})
+    solver = solvers.get(map_id)
+    terrain = solver.terrain
+    point = np.array([[x, y]], dtype=np.float64)
+    under = solver.under(point)
+    placed = solver.place(point, snap_radius=snap_radius)
+    face = int(under.face[0])
+    if face < 0:
+        return PointInfo(x=x, y=y, status="outside_map", point=None, slope_deg=None, cause=None,
+                         max_slope_deg=terrain.max_slope_deg)
+    slope = float(face_slopes_deg(terrain.vertices, terrain.faces[face:face + 1])[0])
+    snapped = None
+    if placed.moved[0]:
+        snapped = PointSnap(to=xyz_list(placed.xyz[:1])[0], distance=float(placed.distance[0]))
+    status = "ok" if placed.cause[0] is None else "in_obstacle"
+    return PointInfo(x=x, y=y, status=status, point=xyz_list(under.xyz[:1])[0],
+                     slope_deg=slope, cause=placed.cause[0],  # type: ignore[arg-type]
+                     snapped=snapped, max_slope_deg=terrain.max_slope_deg)

@@ -13,13 +13,15 @@ from importlib import resources
 
 from PIL import Image
 
-from planner.terrain import TerrainMesh, hillshade
+from planner.terrain import TerrainMesh
+from planner.terrain.shade import hillshade_indexed
 from service.store.maps import MapStore
 
 __all__ = ["STATIC_FILES", "HillshadeCache", "static_file"]
 
 STATIC_FILES = {"viewer.html": "text/html; charset=utf-8",
                 "viewer.js": "text/javascript; charset=utf-8",
+                "terrain.js": "text/javascript; charset=utf-8",
                 "viewer.css": "text/css; charset=utf-8"}
 """The viewer's files (in ``service/static``) and their media types."""
 
@@ -49,9 +51,12 @@ class HillshadeCache:
                 self._png.move_to_end(key)
                 return self._png[key]
         _, arrays = self._store.load_arrays(map_id)
-        rgba = hillshade(TerrainMesh.from_arrays(arrays), width)
+        index, palette = hillshade_indexed(TerrainMesh.from_arrays(arrays), width)
+        # a palette picture, quickly compressed: a 4096-pixel one in a fraction of a second
+        picture = Image.fromarray(index, "P")
+        picture.putpalette(palette[:, :3].tobytes())
         buffer = io.BytesIO()
-        Image.fromarray(rgba, "RGBA").save(buffer, "PNG")
+        picture.save(buffer, "PNG", compress_level=1, transparency=palette[:, 3].tobytes())
         data = buffer.getvalue()
         with self._lock:
             self._png[key] = data

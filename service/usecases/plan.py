@@ -33,6 +33,7 @@ from planner import cancel
 from planner.errors import InObstacle, InvalidProblem, OutsideMap, SolveTimeout
 from planner.fleet import FleetPlan, Robot, Shipment, Target, plan_fleet, timeline
 from planner.geodesic import SurfacePath, SurfaceSolver
+from planner.geodesic.elevation import Elevation, path_elevation
 from planner.parallel import usable_cpus
 from schemas.common import LineString
 from schemas.plan import (
@@ -46,6 +47,7 @@ from schemas.plan import (
     Unassigned,
     UnassignedReason,
 )
+from schemas.terrain import SnappedPoint
 from service.compute.progress import NO_PROGRESS, Progress
 from service.compute.solvers import SolverCache
 from service.compute.workers import WorkerPool
@@ -125,6 +127,8 @@ class _Points:
     rejected: dict[int, UnassignedReason]  # stop index -> outside_map / in_obstacle
     # per profile: (S', 3) the stops snapped on that surface, nan where it closes them
     on_profile: list[NDArray[np.float64]] = field(default_factory=list)
+    causes: dict[int, str] = field(default_factory=dict)  # stop index -> why in_obstacle
+    snapped: list[SnappedPoint] = field(default_factory=list)  # every point moved
 
 
 def compute_plan(solvers: SolverCache, request: PlanRequest, *, started: float,
@@ -209,6 +213,7 @@ def compute_plan(solvers: SolverCache, request: PlanRequest, *, started: float,
             assigned=sum(len(r.targets) for r in fleet.routes),
             unassigned=len(unassigned),
             timings_ms=Timings(matrix=matrix_ms, solve=solve_ms, geometry=geometry_ms),
+            snapped=pts.snapped if request.snap_radius > 0 else None,
         ),
     )
 
@@ -228,18 +233,22 @@ def _profiles(request: PlanRequest) -> tuple[list[PlanProfile | None], list[int]
 
 def _snap(surfaces: list[SurfaceSolver], robot_profile: list[int], request: PlanRequest,
           stops: list[_Stop]) -> _Points:
+    """Every point on its surface: robots on their profile's (a robot off it fails the
+    plan), stops on the map's (a stop off it is rejected with its reason), each moved
+    off closed ground within the request's ``snap_radius`` (and listed when it was)."""
     n_r = len(request.robots)
+    radius = request.snap_radius
     starts = np.zeros((n_r, 3))
     ends: list[NDArray[np.float64] | None] = [None] * n_r
+    moved: list[tuple[int, SnappedPoint]] = []  # (order, point): robots, then stops
     for p, solver in enumerate(surfaces):
         mine = [i for i in range(n_r) if robot_profile[i] == p]
         if not mine:
             continue
-        own = None if p == 0 else surfaces[0]
-        starts[mine] = _locate_robots(solver, request, "start", mine, own)
+        starts[mine] = _locate_robots(solver, request, "start", mine, moved)
         with_end = [i for i in mine if request.robots[i].end is not None]
         if with_end:
-            snapped = _locate_robots(solver, request, "end", with_end, own)
+            snapped = _locate_robots(solver, request, "end", with_end, moved)
             for k, i in enumerate(with_end):
                 ends[i] = snapped[k]
     for i, r in enumerate(request.robots):
@@ -247,50 +256,74 @@ def _snap(surfaces: list[SurfaceSolver], robot_profile: list[int], request: Plan
             ends[i] = starts[i]
     valid: list[int] = []
     rejected: dict[int, UnassignedReason] = {}
+    causes: dict[int, str] = {}
     located = np.zeros((0, 3))
     if stops:
-        raw, status = surfaces[0].classify(xy([s.location for s in stops]))
+        asked = xy([s.location for s in stops])
+        placed = surfaces[0].place(asked, snap_radius=radius)
+        status = placed.status
         bad_shipments = {stops[i].shipment for i, st in enumerate(status)
                          if st != "ok" and stops[i].shipment >= 0}
         for i, st in enumerate(status):
             if st == "ok" and stops[i].shipment not in bad_shipments:
                 valid.append(i)
-            elif st == "ok":  # the shipment's other end is off the surface
-                other = next(j for j, s in enumerate(stops)
-                             if s.shipment == stops[i].shipment and j != i)
-                rejected[i] = _CLASSIFY_REASON.get(status[other], "outside_map")
-            else:
-                rejected[i] = _CLASSIFY_REASON.get(st, "outside_map")
-        located = np.asarray(raw, dtype=np.float64)[valid].reshape(-1, 3)
+                continue
+            why = i
+            if st == "ok":  # the shipment's other end is off the surface
+                why = next(j for j, s in enumerate(stops)
+                           if s.shipment == stops[i].shipment and j != i)
+            rejected[i] = _CLASSIFY_REASON.get(status[why], "outside_map")
+            cause = placed.cause[why]
+            if rejected[i] == "in_obstacle" and cause is not None:
+                causes[i] = cause
+        for i in np.flatnonzero(placed.moved).tolist():
+            if i in valid:
+                moved.append((n_r * 2 + i, _moved(stops[i].id, asked[i], placed.xyz[i],
+                                                  float(placed.distance[i]))))
+        located = np.asarray(placed.xyz, dtype=np.float64)[valid].reshape(-1, 3)
     on_profile = [located]
     for solver in surfaces[1:]:
         if not valid:
             on_profile.append(located)
             continue
-        raw, status = solver.classify(xy([stops[i].location for i in valid]))
+        raw, status = solver.classify(np.ascontiguousarray(located[:, :2]))
         pts = np.asarray(raw, dtype=np.float64).reshape(-1, 3).copy()
         pts[[st != "ok" for st in status]] = np.nan
         on_profile.append(pts)
     return _Points(starts=starts, ends=ends, stops=located, valid=valid, rejected=rejected,
-                   on_profile=on_profile)
+                   on_profile=on_profile, causes=causes,
+                   snapped=[point for _, point in sorted(moved, key=lambda m: m[0])])
+
+
+def _moved(name: str, asked: NDArray[np.float64], to: NDArray[np.float64],
+           distance: float) -> SnappedPoint:
+    return SnappedPoint(id=name, from_=[float(v) for v in asked[:2]],
+                        to=xyz_list(to.reshape(1, 3))[0], distance=distance)
 
 
 def _locate_robots(solver: SurfaceSolver, request: PlanRequest, which: str,
-                   indices: list[int], own: SurfaceSolver | None) -> NDArray[np.float64]:
-    raw = [getattr(request.robots[i], which) for i in indices]
+                   indices: list[int], moved: list[tuple[int, SnappedPoint]]
+                   ) -> NDArray[np.float64]:
+    """The robots' ``which`` ("start" or "end") points on ``solver``'s surface; those
+    moved off closed ground are added to ``moved``."""
+    raw = xy([getattr(request.robots[i], which) for i in indices])
+    placed = solver.place(raw, snap_radius=request.snap_radius)
     try:
-        return np.asarray(solver.locate(xy(raw)), dtype=np.float64).reshape(-1, 3)
+        placed.check("points", raw)
     except (OutsideMap, InObstacle) as exc:
         detail = dict(exc.detail) if isinstance(exc.detail, dict) else {}
         k = detail.get("index")
         k = k if isinstance(k, int) and 0 <= k < len(indices) else 0
         robot = request.robots[indices[k]].id
-        point = xy(raw)[k]
-        closed = isinstance(exc, InObstacle) and own is not None and \
-            own.classify(point[None, :2])[1][0] == "ok"
-        raise point_error(exc, f"robot {robot!r} {which}", point,
-                          {**detail, "index": indices[k], "robot": robot, "field": which},
-                          profile_closed=closed) from None
+        raise point_error(exc, f"robot {robot!r} {which}", raw[k],
+                          {**detail, "index": indices[k], "robot": robot,
+                           "field": which}) from None
+    for k in np.flatnonzero(placed.moved).tolist():
+        i = indices[k]
+        name = request.robots[i].id + ("" if which == "start" else ":end")
+        moved.append((2 * i + (which != "start"),
+                      _moved(name, raw[k], placed.xyz[k], float(placed.distance[k]))))
+    return np.asarray(placed.xyz, dtype=np.float64).reshape(-1, 3)
 
 
 def _pair_searches(solvers: SolverCache, request: PlanRequest,
@@ -394,7 +427,7 @@ class _Route:
     dists: list[float]
     exact: list[bool]
     geometry: list[LineString | None]
-
+    terrain: list[Elevation | None]  # climb, descent, steepest grade of each leg
 
 def _legs(routes: list[_Route], request: PlanRequest, deadline: float,
           progress: Progress) -> None:
@@ -426,6 +459,7 @@ def _legs(routes: list[_Route], request: PlanRequest, deadline: float,
                 for (q, k), path in zip(hops, run.map(route, hops), strict=True):
                     routes[q].dists[k] = float(path.distance)
                     routes[q].geometry[k] = LineString(coordinates=xyz_list(path.points))
+                    routes[q].terrain[k] = path_elevation(path.points)
             return
         by_solver: dict[int, list[tuple[int, int]]] = {}
         for q, k in hops:
@@ -473,7 +507,8 @@ def _routes(surfaces: list[SurfaceSolver], robot_profile: list[int],
             known.append(bool(exact[p].t2e[order[-1], r]))
         if not order:
             points = []
-        legs_of.append(_Route(r, surfaces[p], points, dists, known, [None] * len(dists)))
+        legs_of.append(_Route(r, surfaces[p], points, dists, known, [None] * len(dists),
+                              [None] * len(dists)))
         names_of.append(names)
     _legs(legs_of, request, deadline, progress)
     out: list[RoutePlan] = []
@@ -492,13 +527,23 @@ def _routes(surfaces: list[SurfaceSolver], robot_profile: list[int],
         legs = [Leg(from_=names[k], to=names[k + 1], distance=d, geometry=g,
                     arrival=float(arrival[k]) if k < len(order) else finish,
                     waiting=float(waiting[k]) if k < len(order) else 0.0,
-                    load=loads[k] if k < len(order) else final)
-                for k, (d, g) in enumerate(zip(built.dists, built.geometry, strict=True))]
+                    load=loads[k] if k < len(order) else final,
+                    climb=None if e is None else e.climb,
+                    descent=None if e is None else e.descent,
+                    max_slope_deg=None if e is None else e.max_slope_deg)
+                for k, (d, g, e) in enumerate(zip(built.dists, built.geometry, built.terrain,
+                                                  strict=True))]
         distance = float(sum(leg.distance for leg in legs))
         spec = profiles[p]
+        known = [e for e in built.terrain if e is not None]
+        whole = len(known) == len(built.terrain)
         out.append(RoutePlan(robot=robot.id, targets=list(plan.targets), distance=distance,
                              duration=float(finish - start), legs=legs, start_time=start,
-                             end_time=finish, profile=None if spec is None else spec.id))
+                             end_time=finish, profile=None if spec is None else spec.id,
+                             climb=float(sum(e.climb for e in known)) if whole else None,
+                             descent=float(sum(e.descent for e in known)) if whole else None,
+                             max_slope_deg=max((e.max_slope_deg for e in known), default=0.0)
+                             if whole else None))
     return out
 
 
@@ -513,9 +558,12 @@ def _unassigned(request: PlanRequest, stops: list[_Stop], pts: _Points,
     named: Callable[[int], str] = lambda i: request.shipments[stops[i].shipment].id  # noqa: E731
     seen: set[int] = set()
     for i in sorted(reasons):
+        cause = pts.causes.get(i) if reasons[i] == "in_obstacle" else None
         if stops[i].shipment < 0:
-            out.append(Unassigned(target=stops[i].id, reason=reasons[i]))
+            out.append(Unassigned(target=stops[i].id, reason=reasons[i],
+                                  cause=cause))  # type: ignore[arg-type]
         elif stops[i].shipment not in seen:
             seen.add(stops[i].shipment)
-            out.append(Unassigned(target=named(i), reason=reasons[i]))
+            out.append(Unassigned(target=named(i), reason=reasons[i],
+                                  cause=cause))  # type: ignore[arg-type]
     return out

@@ -94,6 +94,7 @@ def test_viewer_runs_a_plan_and_draws_every_busy_route(page: Any, server: Server
     assert request["targets"][0]["location"] == pytest.approx([3.0, 16.0], abs=0.1)
     request["targets"] += [{"id": "east", "location": [16, 3]},
                            {"id": "in-rock", "location": [9.5, 9.5]}]
+    request["snap_radius"] = 0  # the viewer's default would move "in-rock" out of the rock
     page.fill("#request", json.dumps(request))
     page.click("#apply")
     assert page.locator("#layer-points .target").count() == 3
@@ -123,7 +124,8 @@ def test_viewer_runs_a_plan_and_draws_every_busy_route(page: Any, server: Server
         assert json.loads(cell.get_attribute("data-value")) == answer["summary"][field]
         shown = cell.inner_text()
         value = answer["summary"][field]
-        assert shown == (f"{value:.3f}" if isinstance(value, float) else str(value))
+        assert shown == {"total_distance": f"{value:.1f} m", "makespan": f"{value:.1f} s"}.get(
+            field, str(value))
     reasons = [(li.get_attribute("data-target"), li.get_attribute("data-reason"))
                for li in page.locator("#unassigned li[data-target]").all()]
     assert reasons == [(u["target"], u["reason"]) for u in answer["unassigned"]]

@@ -60,7 +60,8 @@ def test_mixed_fleet_plan_and_replan(server: Server) -> None:
         answer = r.json()
         check_plan_answer(body, answer)
         assert [route["profile"] for route in answer["routes"]] == [None, "hauler", None]
-        assert {"target": "in-rock", "reason": "in_obstacle"} in answer["unassigned"]
+        assert {"target": "in-rock", "reason": "in_obstacle",
+                "cause": "obstacle"} in answer["unassigned"]
         served = [t for route in answer["routes"] for t in route["targets"]]
         assert "sample:pickup" in served  # the shipment fits
         assert "ridge-foot" in answer["routes"][1]["targets"]  # only the hauler has a crane

@@ -38,7 +38,8 @@ def test_serve_route_matrix_plan_and_restart(server: Server, terrain: dict) -> N
         assert plan.status_code == 200, plan.text
         answer = plan.json()
         assert [r["robot"] for r in answer["routes"]] == ["r1", "r2"]
-        assert answer["unassigned"] == [{"target": "in-rock", "reason": "in_obstacle"}]
+        assert answer["unassigned"] == [{"target": "in-rock", "reason": "in_obstacle",
+                                        "cause": "obstacle"}]
         assert sorted(t for r in answer["routes"] for t in r["targets"]) == ["t1", "t2", "t3"]
         bad = c.post(f"/v1/maps/{mid}/route", json={"from": [-5, 1], "to": [2, 2]})
         assert bad.status_code == 422 and bad.json()["code"] == "OutsideMap"

@@ -1,4 +1,5 @@
-"""``/v1/maps/{map_id}/route`` and ``/v1/maps/{map_id}/matrix``."""
+"""``/v1/maps/{map_id}/route``, ``/v1/maps/{map_id}/matrix`` and the ground under one
+point, ``/v1/maps/{map_id}/point``."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import time
 from fastapi import APIRouter
 
 from schemas.paths import MatrixRequest, MatrixResponse, RouteRequest, RouteResponse
+from schemas.terrain import PointInfo
 from service.api.deps import PoolDep, SettingsDep, SolversDep
 from service.api.docs import errors
 from service.usecases import paths
@@ -33,3 +35,11 @@ async def matrix(map_id: str, body: MatrixRequest, solvers: SolversDep, settings
     deadline = time.monotonic() + settings.compute_timeout_s
     return await pool.compute(settings.compute_timeout_s, paths.compute_matrix, solvers,
                               map_id, body, deadline=deadline)
+
+
+@router.get("/point", response_model=PointInfo, responses=errors(401, 404, 422, 503))
+async def read_point(map_id: str, x: float, y: float, solvers: SolversDep, settings: SettingsDep,
+                     pool: PoolDep, snap_radius: float = 0.0) -> PointInfo:
+    """The ground under one point: height, slope, passable or why not, where it snaps to."""
+    return await pool.compute(settings.compute_timeout_s, paths.point_info, solvers, map_id,
+                              x, y, snap_radius)
