@@ -92,7 +92,8 @@ def test_the_viewer_explains_the_ground_and_the_plan(page: Any, server: Server,
     assert page.input_value("#map-select") == map_id
     bar = page.locator("#scale-bar")
     assert bar.count() == 1 and float(bar.get_attribute("data-length")) in (1, 2, 5)
-    assert "m" in page.inner_text("#scale-bar")
+    length = float(bar.get_attribute("data-length"))
+    assert bar.locator("text").text_content() == f"{length:g} m"
 
     # the readout of the point under the pointer
     page.mouse.move(*to_screen(page, 3.3, 4.6))

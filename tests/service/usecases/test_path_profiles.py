@@ -88,7 +88,8 @@ def test_start_passable_for_the_map_but_not_the_profile(client: TestClient, ridg
                     json={"sources": [[2.0, 2.0]], "destinations": [[15.0, 15.0], [12.0, 9.0]],
                           "profile": {"clearance": 1.5}})
     body = error(m, 422, "InObstacle")
-    assert body["detail"] == {"field": "destinations", "index": 1, "profile": True}
+    assert body["detail"] == {"field": "destinations", "index": 1, "profile": True,
+                              "cause": "profile"}
     assert body["message"].startswith("destinations[1] [12.0, 9.0] is passable on the map")
     # inside the rock itself it is the map's own obstacle, profile or not
     body = error(route(client, map_id, **{"from": [9.5, 9.5], "to": [2.0, 2.0]},

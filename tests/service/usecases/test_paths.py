@@ -110,7 +110,7 @@ def test_matrix_point_errors_name_the_index(client: TestClient, map_id: str, err
     body = error(client.post(f"/v1/maps/{map_id}/matrix",
                              json={"sources": [[1, 1]], "destinations": [[2, 2], [10, 10]]}),
                  422, "InObstacle")
-    assert body["detail"] == {"field": "destinations", "index": 1}
+    assert body["detail"] == {"field": "destinations", "index": 1, "cause": "obstacle"}
 
 
 def test_matrix_cell_limit(make_app, body, error) -> None:
