@@ -168,17 +168,28 @@ def _rasterise(xy: NDArray[np.float64], faces: NDArray[np.int64], level: NDArray
 def _vertex_normals(vertices: NDArray[np.float64], faces: NDArray[np.int64]
                     ) -> NDArray[np.float64]:
     """``(N, 3)`` area-weighted unit normals, z up."""
-    p0, p1, p2 = vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]]
-    e1, e2 = p1 - p0, p2 - p0
-    cross = np.empty((len(faces), 3))
-    cross[:, 0] = e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1]
-    cross[:, 1] = e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2]
-    cross[:, 2] = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
-    cross *= np.where(cross[:, 2] < 0, -1.0, 1.0)[:, None]  # either winding; faces look up
-    normals = np.zeros_like(vertices)
-    for corner in range(3):
-        for d in range(3):
-            normals[:, d] += np.bincount(faces[:, corner], weights=cross[:, d],
-                                         minlength=len(vertices))
+    normals = _normal_sums(np.ascontiguousarray(vertices), np.ascontiguousarray(faces))
     normals[:, 2] = np.where(np.abs(normals).sum(axis=1) > 0, normals[:, 2], 1.0)
     return normals / np.linalg.norm(normals, axis=1, keepdims=True)
+
+
+@njit(cache=True, nogil=True)
+def _normal_sums(vertices: NDArray[np.float64], faces: NDArray[np.int64]
+                 ) -> NDArray[np.float64]:
+    """Sum over each vertex's faces of their upward cross products (twice their area
+    times their unit normal), ``(N, 3)``: one pass over the faces."""
+    out = np.zeros((vertices.shape[0], 3))
+    for f in range(faces.shape[0]):
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        e1 = vertices[b] - vertices[a]
+        e2 = vertices[c] - vertices[a]
+        nx = e1[1] * e2[2] - e1[2] * e2[1]
+        ny = e1[2] * e2[0] - e1[0] * e2[2]
+        nz = e1[0] * e2[1] - e1[1] * e2[0]
+        if nz < 0:  # faces may wind either way; the surface faces up
+            nx, ny, nz = -nx, -ny, -nz
+        for v in (a, b, c):
+            out[v, 0] += nx
+            out[v, 1] += ny
+            out[v, 2] += nz
+    return out
