@@ -26,7 +26,6 @@ follows Chen and Han (1990) with the filter of Xin and Wang (2009).
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -65,7 +64,7 @@ from planner.terrain import (
     check_query_points,
 )
 from planner.terrain.locate import Located
-from planner.terrain.snap import PassableSnapper, Placed, place_points
+from planner.terrain.snap import LazySnapper, Placed, classify_points, place_points
 
 __all__ = ["METHODS", "BoundedMatrix", "SurfacePath", "SurfaceSolver", "distance_matrix",
            "shortest_path"]
@@ -142,8 +141,7 @@ class SurfaceSolver:
         if self._blocked is not None:
             shapely.prepare(self._blocked)
         self._scale = float(np.ptp(verts, axis=0).max()) or 1.0
-        self._snapper: PassableSnapper | None = None
-        self._snapper_lock = threading.Lock()
+        self._snapper = LazySnapper(verts, terrain.faces, terrain.passable)
         # the edge graph's weights are the edges' lengths, each edge twice
         weights = self.vertex_graph.weights
         self.edge_length = float(weights.mean()) if len(weights) else 0.0
@@ -193,10 +191,8 @@ class SurfaceSolver:
     # ------------------------------------------------------------------ points
     def classify(self, points: ArrayLike, *, snap_radius: float = 0.0
                  ) -> tuple[NDArray[np.float64], list[str]]:
-        """Drop points onto the surface without raising.
-
-        ``snap_radius``: points in closed ground within that xy distance of passable
-        ground move to the nearest passable surface point (see :meth:`place`).
+        """Drop points onto the surface without raising (those in closed ground within
+        ``snap_radius`` of passable ground moved, see :meth:`place`).
 
         Returns
         -------
@@ -208,14 +204,9 @@ class SurfaceSolver:
 
     def place(self, points: ArrayLike, *, snap_radius: float = 0.0) -> Placed:
         """Drop points onto the surface, say why closed ones are closed, and move those
-        within ``snap_radius`` (xy) of passable ground to its nearest point.
-
-        Returns
-        -------
-        Placed
-        """
+        within ``snap_radius`` (xy) of passable ground to its nearest point."""
         xy = check_query_points(points)
-        return place_points(xy, self._classify, self.terrain.cause, self._passable_snapper,
+        return place_points(xy, self._classify, self.terrain.cause, self._snapper,
                             float(snap_radius))
 
     def under(self, points: ArrayLike) -> Located:
@@ -223,28 +214,10 @@ class SurfaceSolver:
         (a passable face where a rim is shared)."""
         return self._locator.locate(check_query_points(points))
 
-    def _passable_snapper(self) -> PassableSnapper:
-        """The nearest-passable-point search of this surface, built on first use."""
-        with self._snapper_lock:
-            if self._snapper is None:
-                t = self.terrain
-                self._snapper = PassableSnapper(t.vertices, t.faces, t.passable)
-            return self._snapper
-
     def _classify(self, xy: NDArray[np.float64]
                   ) -> tuple[NDArray[np.int64], NDArray[np.float64], list[str]]:
         """Faces (of the whole mesh), surface points and statuses of validated ``xy``."""
-        loc = self._locator.locate(xy)
-        status = np.where(loc.face < 0, "outside_map",
-                          np.where(loc.passable, "ok", "in_obstacle")).astype(object)
-        if self._blocked is not None and len(xy):
-            # an obstacle's rim is inside the map, with the same tolerance as the map's rim
-            inside = shapely.contains_xy(self._blocked, xy[:, 0], xy[:, 1])
-            near_rim = shapely.distance(self._blocked.boundary,
-                                        shapely.points(xy)) <= 1e-9 * self._scale
-            status[(status == "ok") & inside & ~near_rim] = "in_obstacle"
-        xyz = np.where((status == "ok")[:, None], loc.xyz, np.nan)
-        return loc.face, xyz, [str(s) for s in status]
+        return classify_points(self._locator, self._blocked, 1e-9 * self._scale, xy)
 
     def locate(self, points: ArrayLike, *, snap_radius: float = 0.0) -> NDArray[np.float64]:
         """Drop points onto the surface (moving those in closed ground within
@@ -263,11 +236,10 @@ class SurfaceSolver:
 
     def _snap(self, points: ArrayLike, what: str, snap_radius: float = 0.0) -> Snapped:
         xy = check_query_points(points, what)
-        placed = place_points(xy, self._classify, self.terrain.cause, self._passable_snapper,
+        placed = place_points(xy, self._classify, self.terrain.cause, self._snapper,
                               float(snap_radius))
         placed.check(what, xy)
-        face = self._locator.locate(xy).face if not placed.moved.any() else \
-            self._locator.locate(np.ascontiguousarray(placed.xyz[:, :2])).face
+        face = self._locator.locate(np.ascontiguousarray(placed.xyz[:, :2])).face
         return Snapped(face=self._to_pass[face], xyz=placed.xyz)
 
     # ----------------------------------------------------------------- queries

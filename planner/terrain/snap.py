@@ -15,18 +15,30 @@ and move those within the snap radius.
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+import shapely
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
 from planner.errors import InObstacle, OutsideMap
 from planner.terrain.causes import CAUSE_NAMES, OBSTACLE
+from planner.terrain.locate import FaceLocator
 
-__all__ = ["Classify", "NearestPassable", "PassableSnapper", "Placed", "closed_ground",
-           "nearest_on_triangles", "place_points"]
+__all__ = [
+    "Classify",
+    "LazySnapper",
+    "NearestPassable",
+    "PassableSnapper",
+    "Placed",
+    "classify_points",
+    "closed_ground",
+    "nearest_on_triangles",
+    "place_points",
+]
 
 # (point, face) pairs examined at once
 _BLOCK = 1 << 20
@@ -216,6 +228,23 @@ whole mesh under each (-1 outside), the surface point (nan unless passable) and 
 status ``"ok"``, ``"outside_map"`` or ``"in_obstacle"``."""
 
 
+def classify_points(locator: FaceLocator, blocked: shapely.Geometry | None, tol: float,
+                    xy: NDArray[np.float64]
+                    ) -> tuple[NDArray[np.int64], NDArray[np.float64], list[str]]:
+    """A surface's :data:`Classify`: faces (of the whole mesh), surface points and
+    statuses of validated ``xy``.  A point inside an obstacle polygon (``blocked``) is
+    ``"in_obstacle"`` unless within ``tol`` of its rim, like the map's own rim."""
+    loc = locator.locate(xy)
+    status = np.where(loc.face < 0, "outside_map",
+                      np.where(loc.passable, "ok", "in_obstacle")).astype(object)
+    if blocked is not None and len(xy):
+        inside = shapely.contains_xy(blocked, xy[:, 0], xy[:, 1])
+        near_rim = shapely.distance(blocked.boundary, shapely.points(xy)) <= tol
+        status[(status == "ok") & inside & ~near_rim] = "in_obstacle"
+    xyz = np.where((status == "ok")[:, None], loc.xyz, np.nan)
+    return loc.face, xyz, [str(s) for s in status]
+
+
 @dataclass(frozen=True)
 class Placed:
     """Points placed on a surface: dropped on it, moved off closed ground when allowed.
@@ -341,3 +370,26 @@ def _inside(snap: PassableSnapper, to: NDArray[np.float64], face: NDArray[np.int
     step /= np.maximum(np.linalg.norm(step[:, :2], axis=1), 1e-300)[:, None]
     out[off] = to[off] + 1e-9 * size[:, None] * step
     return out
+
+
+class LazySnapper:
+    """A :class:`PassableSnapper` of one mesh, built on the first call (thread-safe).
+
+    Parameters
+    ----------
+    vertices : (N, 3) float64
+    faces : (M, 3) int64
+    passable : (M,) bool
+    """
+
+    def __init__(self, vertices: NDArray[np.float64], faces: NDArray[np.int64],
+                 passable: NDArray[np.bool_]) -> None:
+        self._mesh = (vertices, faces, passable)
+        self._lock = threading.Lock()
+        self._built: PassableSnapper | None = None
+
+    def __call__(self) -> PassableSnapper:
+        with self._lock:
+            if self._built is None:
+                self._built = PassableSnapper(*self._mesh)
+            return self._built
