@@ -175,7 +175,8 @@ class PassableSnapper:
         NearestPassable
             A point already on a passable face comes back where it is (distance 0).
         """
-        pts = np.asarray(xy, dtype=np.float64).reshape(len(xy), -1)[:, :2]
+        pts = np.asarray(xy, dtype=np.float64)
+        pts = pts.reshape(len(pts), -1)[:, :2]
         k = len(pts)
         out = np.full((k, 3), np.nan)
         face = np.full(k, -1, dtype=np.int64)

@@ -159,7 +159,6 @@ def point_info(solvers: SolverCache, map_id: str, x: float, y: float,
     snapped = None
     if placed.moved[0]:
         snapped = PointSnap(to=xyz_list(placed.xyz[:1])[0], distance=float(placed.distance[0]))
-    status = "ok" if placed.cause[0] is None else "in_obstacle"
-    return PointInfo(x=x, y=y, status=status, point=xyz_list(under.xyz[:1])[0],
-                     slope_deg=slope, cause=placed.cause[0],  # type: ignore[arg-type]
+    return PointInfo(x=x, y=y, status="ok" if placed.cause[0] is None else "in_obstacle",
+                     point=xyz_list(under.xyz[:1])[0], slope_deg=slope, cause=placed.cause[0],  # type: ignore[arg-type]
                      snapped=snapped, max_slope_deg=terrain.max_slope_deg)

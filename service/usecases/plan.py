@@ -535,14 +535,14 @@ def _routes(surfaces: list[SurfaceSolver], robot_profile: list[int],
                                                   strict=True))]
         distance = float(sum(leg.distance for leg in legs))
         spec = profiles[p]
-        known = [e for e in built.terrain if e is not None]
-        whole = len(known) == len(built.terrain)
+        measured = [e for e in built.terrain if e is not None]
+        whole = len(measured) == len(built.terrain)
         out.append(RoutePlan(robot=robot.id, targets=list(plan.targets), distance=distance,
                              duration=float(finish - start), legs=legs, start_time=start,
                              end_time=finish, profile=None if spec is None else spec.id,
-                             climb=float(sum(e.climb for e in known)) if whole else None,
-                             descent=float(sum(e.descent for e in known)) if whole else None,
-                             max_slope_deg=max((e.max_slope_deg for e in known), default=0.0)
+                             climb=float(sum(e.climb for e in measured)) if whole else None,
+                             descent=float(sum(e.descent for e in measured)) if whole else None,
+                             max_slope_deg=max((e.max_slope_deg for e in measured), default=0.0)
                              if whole else None))
     return out
 
