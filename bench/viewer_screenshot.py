@@ -145,7 +145,7 @@ def main() -> int:
                 print(f"plan job: {time.perf_counter() - t0:.1f} s: {page.inner_text('#message')}")
                 summary = {dd.get_attribute("data-field"):
                            json.loads(dd.get_attribute("data-value"))
-                           for dd in page.locator("#summary dd").all()}
+                           for dd in page.locator("#summary dd[data-field]").all()}
                 print("summary:", json.dumps(summary))
                 page.mouse.move(*to_screen(page, *spots[0]))
                 page.wait_for_function(

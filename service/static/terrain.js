@@ -126,7 +126,7 @@ function drawProfile(box, route, colour, limitDeg) {
   if (prof.along.length < 2) return null;
   const W = 560;
   const H = 150;
-  const M = { left: 52, right: 10, top: 10, bottom: 28 };
+  const M = { left: 66, right: 10, top: 10, bottom: 28 };
   const zMin = Math.min(...prof.height);
   const zMax = Math.max(...prof.height);
   const span = Math.max(zMax - zMin, 1e-9);
