@@ -10,17 +10,22 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
 
 __all__ = [
+    "DATE_TIME",
     "ErrorBody",
+    "ErrorCode",
     "FiniteFloat",
     "Id",
+    "Integer",
     "LineString",
     "Method",
+    "NonNegInt",
     "Point",
     "Point2",
     "Point3",
+    "PositiveInt",
     "RobotProfile",
     "StrictModel",
     "SurfacePoint",
@@ -28,6 +33,46 @@ __all__ = [
 
 FiniteFloat = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 """A finite JSON number (integers are accepted and converted)."""
+
+
+def _integral(value: object) -> object:
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    return value
+
+
+# (bounds go inside each alias: pydantic drops them from the JSON schema when they are
+# added on top of a type with a validator)
+Integer = Annotated[int, Field(strict=True), BeforeValidator(_integral)]
+"""A JSON integer: as in JSON Schema, a number with no fraction (``3`` or ``3.0``) and no
+string or boolean."""
+NonNegInt = Annotated[int, Field(strict=True, ge=0), BeforeValidator(_integral)]
+"""An :data:`Integer` >= 0."""
+PositiveInt = Annotated[int, Field(strict=True, gt=0), BeforeValidator(_integral)]
+"""An :data:`Integer` > 0."""
+
+DATE_TIME: dict[str, Any] = {"format": "date-time"}
+"""``json_schema_extra`` of a UTC time written as RFC 3339 (``2026-12-13T18:00:00Z``)."""
+
+ErrorCode = Literal[
+    "InvalidInput",
+    "MapNotFound",
+    "JobNotFound",
+    "TooBig",
+    "OutsideMap",
+    "InObstacle",
+    "Unreachable",
+    "Timeout",
+    "ClusterUnavailable",
+    "Interrupted",
+    "Unauthorized",
+    "NotFound",
+    "MethodNotAllowed",
+    "NotReady",
+    "StoreUnavailable",
+    "InternalError",
+]
+"""Every error code of the contract (``shared/design/API.md``, "Errors")."""
 
 Point = Annotated[
     list[FiniteFloat],
@@ -111,10 +156,12 @@ class LineString(BaseModel):
 class ErrorBody(BaseModel):
     """The body of every error answer."""
 
-    code: str = Field(
-        description="Machine-readable error code: `InvalidInput`, `MapNotFound`, `TooBig`, "
-        "`OutsideMap`, `InObstacle`, `Unreachable`, `Timeout`, `Unauthorized`, `NotFound`, "
-        "`MethodNotAllowed`, `NotReady`, `StoreUnavailable` or `InternalError`.",
+    code: ErrorCode = Field(
+        description="Machine-readable error code: `InvalidInput` (400/422), `OutsideMap`, "
+        "`InObstacle`, `Unreachable` (422), `MapNotFound`, `JobNotFound`, `NotFound` (404), "
+        "`Unauthorized` (401), `MethodNotAllowed` (405), `TooBig` (413), `Timeout`, "
+        "`ClusterUnavailable`, `NotReady`, `StoreUnavailable` (503), `InternalError` (500); "
+        "`Interrupted` only in a failed job's `error`.",
         examples=["OutsideMap"],
     )
     message: str = Field(

@@ -2,17 +2,17 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal, Self
+from typing import Annotated, Any, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from schemas.common import FiniteFloat, Point, Point3, StrictModel
+from schemas.common import DATE_TIME, FiniteFloat, NonNegInt, Point, Point3, StrictModel
 
-__all__ = ["Bounds", "Heightmap", "ImportOptions", "MapCreate", "MapList", "MapMeta", "Obstacle",
-           "TriangleMesh"]
+__all__ = ["QUICK_START_MAP", "QUICK_START_MAP_ID", "TERRAIN_FORMS", "Bounds", "Heightmap",
+           "ImportOptions", "MapCreate", "MapList", "MapMeta", "Obstacle", "TriangleMesh"]
 
 PositiveFloat = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0)]
-VertexIndex = Annotated[int, Field(strict=True, ge=0)]
+VertexIndex = NonNegInt
 
 
 class Heightmap(StrictModel):
@@ -97,24 +97,7 @@ class MapCreate(StrictModel):
         examples=[35.0],
     )
 
-    model_config = ConfigDict(
-        json_schema_extra={
-            "examples": [
-                {
-                    "name": "quarry-north",
-                    "heightmap": {
-                        "z": [[0.1, 0.2, 0.2], [0.3, 0.4, 0.3], [0.2, 0.3, 0.5]],
-                        "spacing": 0.25,
-                        "origin": [0.0, 1.0],
-                    },
-                    "obstacles": [
-                        {"id": "rock-1", "polygon": [[0.2, 1.2], [0.3, 1.2], [0.3, 1.3]]}
-                    ],
-                    "max_slope_deg": 35.0,
-                }
-            ]
-        }
-    )
+    model_config = ConfigDict(json_schema_extra=lambda schema: _one_terrain_form(schema))
 
     @model_validator(mode="after")
     def _exactly_one_source(self) -> Self:
@@ -135,6 +118,49 @@ class MapCreate(StrictModel):
         if self.heightmap is not None:
             return "heightmap"
         return "points" if self.points is not None else "mesh"
+
+
+TERRAIN_FORMS = ("heightmap", "points", "mesh")
+"""The three forms of a terrain in `POST /v1/maps`; a body gives exactly one."""
+
+QUICK_START_MAP: dict[str, Any] = {
+    "name": "quarry-north",
+    "heightmap": {"z": [[0, 0, 0, 0], [0, 1, 1, 0], [0, 1, 1, 0], [0, 0, 0, 0]],
+                  "spacing": 1.0, "origin": [0, 0]},
+    "obstacles": [{"id": "rock-1", "polygon": [[1.2, 1.2], [1.8, 1.2], [1.8, 1.8]]}],
+    "max_slope_deg": 60,
+}
+"""The README's quick-start map: a 4 x 4 grid with a hill and a rock (the examples of the
+other requests are on it)."""
+
+QUICK_START_MAP_ID = "m_34ed50520906"
+"""The content-derived id of :data:`QUICK_START_MAP`, as the service stores it."""
+
+
+def _one_terrain_form(schema: dict[str, Any]) -> None:
+    """Say in :class:`MapCreate`'s JSON schema what its validator checks: the body is
+    ``oneOf`` three objects, each with every other field, its own terrain form (required,
+    not null) and the other two forms absent or null."""
+    properties = schema.pop("properties")
+    required = schema.pop("required", [])
+    closed = schema.pop("additionalProperties", False)
+    schema.pop("type", None)
+    variants = []
+    for form in TERRAIN_FORMS:
+        given = {k: v for k, v in properties[form].items() if k not in ("anyOf", "default")}
+        given.update(next(b for b in properties[form]["anyOf"] if b != {"type": "null"}))
+        absent = {other: {"type": "null", "description": f"Not given with `{form}`."}
+                  for other in TERRAIN_FORMS if other != form}
+        variants.append({
+            "title": f"MapFrom{form.capitalize()}",
+            "description": f"A terrain given as `{form}`.",
+            "type": "object",
+            "properties": {**properties, form: given, **absent},
+            "required": [*required, form],
+            "additionalProperties": closed,
+        })
+    schema["oneOf"] = variants
+    schema["examples"] = [QUICK_START_MAP]
 
 
 class ImportOptions(StrictModel):
@@ -172,7 +198,7 @@ class MapMeta(BaseModel):
 
     map_id: str = Field(
         description="Content-derived id, `m_` + 12 hex digits.",
-        examples=["m_1f3a9c0d2b4e"],
+        examples=[QUICK_START_MAP_ID],
         pattern=r"^m_[0-9a-f]{12}$",
     )
     name: str | None = Field(default=None, examples=["quarry-north"])
@@ -182,7 +208,8 @@ class MapMeta(BaseModel):
     obstacles: int = Field(description="Number of obstacle polygons.", examples=[1])
     bounds: Bounds
     created_at: str = Field(
-        description="UTC time of the first upload (ISO 8601).", examples=["2026-12-13T18:00:00Z"]
+        description="UTC time of the first upload (RFC 3339).", examples=["2026-12-13T18:00:00Z"],
+        json_schema_extra=DATE_TIME,
     )
     source: Literal["heightmap", "points", "mesh"] | None = Field(
         default=None, description="Which terrain form was uploaded.", examples=["heightmap"]

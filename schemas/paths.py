@@ -26,8 +26,13 @@ _PROFILE_DOC = (
 class RouteRequest(StrictModel):
     """Two points to join by the shortest passable path on the surface."""
 
-    from_: Point = Field(validation_alias="from", serialization_alias="from", examples=[[0.0, 1.0]])
-    to: Point = Field(examples=[[16.0, 17.0]])
+    model_config = ConfigDict(json_schema_extra={"examples": [
+        {"from": [0, 0], "to": [3, 3], "method": "extended"},
+        {"from": [0, 0], "to": [3, 3], "profile": {"max_slope_deg": 50, "clearance": 0.3}},
+    ]})
+
+    from_: Point = Field(validation_alias="from", serialization_alias="from", examples=[[0.0, 0.0]])
+    to: Point = Field(examples=[[3.0, 3.0]])
     method: Method = Field(default="extended", description=_METHOD_DOC)
     profile: RobotProfile | None = Field(default=None, description=_PROFILE_DOC)
 
@@ -51,9 +56,13 @@ class RouteResponse(BaseModel):
 class MatrixRequest(StrictModel):
     """Sources and destinations of a distance matrix (at most the configured cell count)."""
 
-    sources: list[Point] = Field(min_length=1, examples=[[[0, 1], [2, 5.25]]])
+    model_config = ConfigDict(json_schema_extra={"examples": [
+        {"sources": [[0, 0], [3, 0]], "destinations": [[0, 3], [3, 3]]},
+    ]})
+
+    sources: list[Point] = Field(min_length=1, examples=[[[0, 0], [3, 0]]])
     destinations: list[Point] | None = Field(
-        default=None, min_length=1, description="Defaults to `sources`.", examples=[[[6, 7]]]
+        default=None, min_length=1, description="Defaults to `sources`.", examples=[[[0, 3]]]
     )
     method: Method = Field(default="extended", description=_METHOD_DOC)
     effort: Effort = Field(

@@ -2,13 +2,26 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal, Self
+from typing import Annotated, Any, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from schemas.common import Id, LineString, Method, Point, RobotProfile, StrictModel
+from schemas.common import (
+    FiniteFloat,
+    Id,
+    Integer,
+    LineString,
+    Method,
+    NonNegInt,
+    Point,
+    PositiveInt,
+    RobotProfile,
+    StrictModel,
+)
+from schemas.maps import QUICK_START_MAP_ID
 
 __all__ = [
+    "PLAN_EXAMPLE",
     "Leg",
     "PlanProfile",
     "PlanRequest",
@@ -25,7 +38,6 @@ __all__ = [
 ]
 
 NonNegFloat = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0)]
-FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 # closing before opening and negative amounts are the planner's to refuse (InvalidInput)
 Window = Annotated[list[FiniteFloat], Field(min_length=2, max_length=2)]
 Amounts = list[FiniteFloat]
@@ -43,6 +55,18 @@ UnassignedReason = Literal[
 ]
 
 
+PLAN_EXAMPLE: dict[str, Any] = {
+    "map_id": QUICK_START_MAP_ID,
+    "robots": [{"id": "r1", "start": [0, 0]}, {"id": "r2", "start": [3, 0],
+                                                "return_to_start": True}],
+    "targets": [{"id": "t1", "location": [0, 3]}, {"id": "t2", "location": [3, 3],
+                                                    "priority": 2}],
+    "objective": "makespan",
+    "time_limit_ms": 2000,
+}
+"""A plan on the README's quick-start map (:data:`schemas.maps.QUICK_START_MAP`)."""
+
+
 class RobotIn(StrictModel):
     """A robot: where it starts, where it must end, and what bounds its route."""
 
@@ -50,7 +74,7 @@ class RobotIn(StrictModel):
     start: Point
     end: Point | None = Field(default=None, description="Where the route must end (optional).")
     return_to_start: bool = Field(default=False, description="End the route back at `start`.")
-    max_targets: Annotated[int, Field(strict=True, ge=0)] | None = Field(
+    max_targets: NonNegInt | None = Field(
         default=None, description="At most this many targets."
     )
     max_distance: NonNegFloat | None = Field(default=None, description="Route length bound.")
@@ -86,9 +110,9 @@ class TargetIn(StrictModel):
     """A place to visit."""
 
     id: Id = Field(examples=["t1"])
-    location: Point = Field(examples=[[6, 7]])
+    location: Point = Field(examples=[[0, 3]])
     service_time: NonNegFloat = Field(default=0.0, description="Seconds spent at the target.")
-    priority: Annotated[int, Field(strict=True)] = Field(
+    priority: Integer = Field(
         default=0, description="Higher priorities are dropped last when not everything fits."
     )
     skills: list[str] = Field(
@@ -118,7 +142,7 @@ class ShipmentIn(StrictModel):
     pickup: ShipmentStop
     delivery: ShipmentStop
     amount: Amounts = Field(default_factory=list, description="Amount per dimension.")
-    priority: Annotated[int, Field(strict=True)] = 0
+    priority: Integer = 0
     skills: list[str] = Field(default_factory=list)
 
 
@@ -131,7 +155,9 @@ class PlanProfile(RobotProfile):
 class PlanRequest(StrictModel):
     """A fleet planning problem on one stored map."""
 
-    map_id: str = Field(examples=["m_1f3a9c0d2b4e"])
+    model_config = ConfigDict(json_schema_extra={"examples": [PLAN_EXAMPLE]})
+
+    map_id: str = Field(examples=[QUICK_START_MAP_ID])
     robots: list[RobotIn] = Field(min_length=1)
     targets: list[TargetIn] = Field(default_factory=list)
     objective: Literal["total_distance", "makespan"] = Field(
@@ -139,7 +165,7 @@ class PlanRequest(StrictModel):
         description="`total_distance`: sum of route lengths; `makespan`: longest duration.",
     )
     method: Method = "extended"
-    time_limit_ms: Annotated[int, Field(strict=True, gt=0)] = Field(
+    time_limit_ms: PositiveInt = Field(
         default=2000,
         description="Bounds the request's solving time (distance matrix + solver); "
         "above the configured maximum the request is rejected with `TooBig`.",

@@ -17,6 +17,7 @@ from fastapi.middleware.cors import CORSMiddleware
 from fastapi.openapi.utils import get_openapi
 from fastapi.security import APIKeyHeader
 from fastapi_offline import FastAPIOffline
+from pydantic import TypeAdapter
 
 from planner.parallel import usable_cpus
 from schemas.jobs import JobCreate
@@ -159,10 +160,12 @@ def _declare_raw_bodies(api: FastAPI) -> None:
             schema = get_openapi(title=api.title, version=api.version,
                                  description=api.description, routes=api.routes)
             components = schema.setdefault("components", {}).setdefault("schemas", {})
-            for model in (MapCreate, JobCreate):
-                extra = model.model_json_schema(ref_template="#/components/schemas/{model}")
+            adapters: tuple[tuple[str, TypeAdapter[Any]], ...] = (
+                ("MapCreate", TypeAdapter(MapCreate)), ("JobCreate", TypeAdapter(JobCreate)))
+            for name, adapter in adapters:
+                extra = adapter.json_schema(ref_template="#/components/schemas/{model}")
                 components.update(extra.pop("$defs", {}))
-                components[model.__name__] = extra
+                components[name] = extra
             api.openapi_schema = schema
         return api.openapi_schema
 

@@ -18,7 +18,6 @@ finished ones are kept ``job_retention_s`` (at least 10 minutes), then forgotten
 from __future__ import annotations
 
 import asyncio
-import json
 import secrets
 import threading
 import time
@@ -27,12 +26,20 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from fastapi.exceptions import RequestValidationError
-from pydantic import BaseModel, ValidationError
+from pydantic import BaseModel, TypeAdapter, ValidationError
 
 from planner import cancel
-from planner.errors import Cancelled, InvalidInput
-from schemas.common import ErrorBody
-from schemas.jobs import JobCreate, JobKind, JobPhase, JobStatus, JobView
+from planner.errors import Cancelled
+from schemas.jobs import (
+    JobCreate,
+    JobKind,
+    JobPhase,
+    JobStatus,
+    JobView,
+    MapJobCreate,
+    MatrixJobCreate,
+    PlanJobCreate,
+)
 from schemas.maps import MapCreate
 from schemas.paths import MatrixRequest
 from schemas.plan import PlanRequest
@@ -169,50 +176,39 @@ class JobSpec:
 
 
 def parse_job(body: bytes, settings: Settings) -> JobSpec:
-    """Validate a ``POST /v1/jobs`` body as its endpoint would validate the inner request.
+    """Validate a ``POST /v1/jobs`` body: :data:`schemas.jobs.JobCreate`, told apart by
+    ``kind``, with the inner request validated as its endpoint validates it.
 
-    Errors are FastAPI's 422 with locations under ``body.request``; the size limits of
-    the endpoints (matrix cells, plan robots and targets, time limit) answer 413 here,
+    Errors are FastAPI's 422 with locations under ``body``; the size limits of the
+    endpoints (matrix cells, plan robots and targets, time limit) answer 413 here,
     before anything is queued.
     """
     try:
-        envelope = json.loads(body)
-    except (ValueError, UnicodeDecodeError) as exc:
-        raise InvalidInput(f"the body is not valid JSON: {exc}") from None
-    job = _validated(JobCreate, envelope, ("body",), json_mode=False)
-    request = dict(job.request)
-    if job.kind == "map":
-        # validated from JSON text, as POST /v1/maps does
-        parsed: Any = _validated(MapCreate, json.dumps(request), ("body", "request"),
-                                 json_mode=True)
-        return JobSpec("map", parsed)
-    if job.kind == "matrix":
-        inner_id = request.pop("map_id", None)
-        if inner_id is not None and job.map_id is not None and inner_id != job.map_id:
-            raise InvalidInput("map_id is given twice with different values",
-                                 {"map_id": job.map_id, "request.map_id": inner_id})
-        map_id = job.map_id if job.map_id is not None else inner_id
-        if not isinstance(map_id, str):
-            raise InvalidInput("a matrix job needs map_id (beside request or inside it)",
-                                 {"field": "map_id"})
-        matrix = _validated(MatrixRequest, request, ("body", "request"), json_mode=False)
-        queries.check_matrix_size(matrix, settings.max_matrix_cells)
-        return JobSpec("matrix", matrix, map_id)
-    plan = _validated(PlanRequest, request, ("body", "request"), json_mode=False)
-    planning.check_plan_size(plan, settings)
-    return JobSpec("plan", plan)
-
-
-def _validated(model: type[Any], value: Any, loc: tuple[str, ...], *, json_mode: bool) -> Any:
-    try:
-        if json_mode:
-            return model.model_validate_json(value)
-        return model.model_validate(value)
+        job = _JOB_CREATE.validate_json(body)
     except ValidationError as exc:
+        errors = exc.errors(include_url=False, include_input=False)
+        # pydantic puts the union's tag first; the location is the body's own
         raise RequestValidationError(
-            [{**err, "loc": (*loc, *err["loc"])}
-             for err in exc.errors(include_url=False, include_input=False)]
+            [{**err, "loc": ("body", *err["loc"][1:]) if _tagged(err) else ("body", *err["loc"]),
+              **({"loc": ("body", "kind")} if err["type"].startswith("union_tag") else {})}
+             for err in errors]
         ) from None
+    if isinstance(job, MapJobCreate):
+        return JobSpec("map", job.request)
+    if isinstance(job, MatrixJobCreate):
+        queries.check_matrix_size(job.request, settings.max_matrix_cells)
+        return JobSpec("matrix", job.request, job.target_map)
+    planning.check_plan_size(job.request, settings)
+    return JobSpec("plan", job.request)
+
+
+def _tagged(error: Any) -> bool:
+    loc = error["loc"]
+    return bool(loc) and loc[0] in ("plan", "matrix", "map") and not str(
+        error["type"]).startswith("union_tag")
+
+
+_JOB_CREATE: TypeAdapter[PlanJobCreate | MatrixJobCreate | MapJobCreate] = TypeAdapter(JobCreate)
 
 
 @dataclass
@@ -232,13 +228,12 @@ class Job:
 
     def view(self) -> JobView:
         """The job as ``GET /v1/jobs/{job_id}`` answers it."""
-        return JobView(job_id=self.job_id, kind=self.kind, status=self.status,
-                       progress=self.progress.value, phase=self.progress.current_phase,
-                       created_at=_iso(self.created),
-                       finished_at=None if self.finished is None else _iso(self.finished),
-                       result=self.result,
-                       error=None if self.error is None else ErrorBody(**self.error),
-                       error_status=self.error_status)
+        return JobView.model_validate({
+            "job_id": self.job_id, "kind": self.kind, "status": self.status,
+            "progress": self.progress.value, "phase": self.progress.current_phase,
+            "created_at": _iso(self.created),
+            "finished_at": None if self.finished is None else _iso(self.finished),
+            "result": self.result, "error": self.error, "error_status": self.error_status})
 
     @property
     def done(self) -> bool:

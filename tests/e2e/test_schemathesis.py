@@ -1,0 +1,96 @@
+"""Schemathesis against a real ``surfplan serve``: every check, every phase, no failure.
+
+The run is the ``st`` command line, as a client's CI would run it, against a server on a
+temporary data dir that holds the README's quick-start map (the examples name it).
+Every check is on; ``positive_data_acceptance`` lets 413 and 422 through (a schema
+cannot say that a point lies on the map) and ``schemathesis_checks.py`` checks instead
+that such a 422 names no rule the schema states.  The case count is bounded
+(``MAX_EXAMPLES`` per operation and phase) so the run fits the suite; the count of the
+run is reported in pytest's closing summary.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+from server_process import Server
+
+from schemas.maps import QUICK_START_MAP, QUICK_START_MAP_ID
+
+MAX_EXAMPLES = 10
+"""Cases per operation in the fuzzing phase (examples and coverage are what the schema
+gives; the stateful phase runs as many scenarios)."""
+
+ST = Path(sys.executable).parent / "st"
+HERE = Path(__file__).parent
+
+CONFIG = f"""\
+workers = 2
+request-timeout = 60
+seed = 20261219
+hooks = "schemathesis_checks"
+
+[generation]
+mode = "all"
+max-examples = {MAX_EXAMPLES}
+database = "none"
+
+[phases]
+enabled = true
+
+[checks]
+enabled = true
+positive_data_acceptance.expected-statuses = ["2xx", "401", "404", "409", "413", "422"]
+"""
+
+
+@pytest.fixture
+def served(tmp_path: Path) -> Iterator[Server]:
+    srv = Server(tmp_path / "data", tmp_path)
+    srv.start()
+    try:
+        with srv.client() as c:
+            created = c.post("/v1/maps", json=QUICK_START_MAP)
+            assert created.status_code == 201, created.text
+            assert created.json()["map_id"] == QUICK_START_MAP_ID
+        yield srv
+    finally:
+        srv.kill()
+
+
+def run_schemathesis(url: str, workdir: Path) -> tuple[subprocess.CompletedProcess[str],
+                                                         dict[str, Any]]:
+    (workdir / "schemathesis.toml").write_text(CONFIG)
+    report = workdir / "report.json"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+        [str(HERE), *filter(None, [os.environ.get("PYTHONPATH")])])}
+    done = subprocess.run(
+        [str(ST), "--config-file", str(workdir / "schemathesis.toml"), "--no-color", "run",
+         f"{url}/openapi.json", "--report", "json", "--report-json-path", str(report)],
+        capture_output=True, text=True, timeout=1500, cwd=workdir, env=env, check=False)
+    return done, json.loads(report.read_text()) if report.exists() else {}
+
+
+def test_schemathesis_finds_no_failure(served: Server, tmp_path: Path,
+                                       record_property: Any) -> None:
+    done, report = run_schemathesis(served.url, tmp_path)
+    out = done.stdout + done.stderr
+    generated = re.search(r"(\d+) generated", out)
+    assert generated is not None, out[-4000:]
+    record_property("schemathesis", f"{generated.group(0)} cases, every check and phase "
+                    f"({MAX_EXAMPLES} examples per operation)")
+    assert done.returncode == 0, out[-12000:]
+    for phase in ("Examples", "Coverage", "Fuzzing", "Stateful"):
+        assert re.search(rf"✅\s+{phase}", out), f"{phase} did not pass:\n{out[-6000:]}"
+    assert re.search(r"\b0 failures\b|\bNo issues found\b", out) or " failures" not in out, out
+    # nothing the run sent left the server unable to answer
+    assert httpx.get(f"{served.url}/healthz", timeout=5).status_code == 200
