@@ -19,3 +19,17 @@ def pytest_configure(config: pytest.Config) -> None:
         from planner.warmup import warmup
 
         warmup()
+
+
+def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
+    """Close the run with what some tests measured (their ``record_property("note", ...)``
+    and ``record_property("schemathesis", ...)``: e.g. the schemathesis run's case count)."""
+    notes = [f"{report.nodeid}: {value}"
+             for reports in terminalreporter.stats.values() for report in reports
+             if getattr(report, "when", None) == "call"
+             for name, value in getattr(report, "user_properties", ())
+             if name in ("note", "schemathesis")]
+    if notes:
+        terminalreporter.section("notes")
+        for note in notes:
+            terminalreporter.write_line(note)

@@ -56,45 +56,72 @@ def _client_commands(commands: Any) -> None:
 
 
 def _run_client(args: argparse.Namespace) -> int:
-    from service import client
+    from service.client import ClientError, SurfplanClient
 
     try:
-        if args.command == "import":
-            options: dict[str, Any] = {}
-            if args.name is not None:
-                options["name"] = args.name
-            if args.max_slope_deg is not None:
-                options["max_slope_deg"] = args.max_slope_deg
-            if args.obstacles is not None:
-                options["obstacles"] = json.loads(args.obstacles.read_text())
-            answer = client.import_file(args.url, args.file, api_key=args.api_key,
-                                        options=options or None, quiet=args.quiet)
-        else:
-            text = sys.stdin.read() if args.request == "-" else Path(args.request).read_text()
-            job = client.submit_job(args.url, args.command, json.loads(text),
-                                    api_key=args.api_key, map_id=getattr(args, "map_id", None))
-            try:
-                job = client.follow_job(args.url, job, api_key=args.api_key, quiet=args.quiet)
-            except KeyboardInterrupt:
-                print(f"surfplan: job {job['job_id']} cancelled", file=sys.stderr)
-                return 130
-            if job["status"] != "done":
-                error = job.get("error") or {"code": "Cancelled", "message": job["status"]}
-                print(f"surfplan: job {job['job_id']} {job['status']}: {error['code']}: "
-                      f"{error['message']}", file=sys.stderr)
-                print(json.dumps(error), file=sys.stderr)
-                return 1
-            answer = job["result"]
-    except client.ClientError as exc:
+        with SurfplanClient(args.url, api_key=args.api_key, timeout_s=600.0) as client:
+            answer = _client_command(client, args)
+    except ClientError as exc:
         print(f"surfplan: {exc}", file=sys.stderr)
         if exc.body is not None:
             print(json.dumps(exc.body), file=sys.stderr)
         return 1
+    except KeyboardInterrupt as exc:
+        print(f"surfplan: job {exc.args[0] if exc.args else ''} cancelled", file=sys.stderr)
+        return 130
     except (OSError, ValueError) as exc:
         print(f"surfplan: {exc}", file=sys.stderr)
         return 2
-    print(json.dumps(answer))
+    if isinstance(answer, int):
+        return answer
+    print(answer.model_dump_json(by_alias=True))
     return 0
+
+
+def _client_command(client: Any, args: argparse.Namespace) -> Any:
+    """Run one client command; its answer (a model) or an exit status."""
+    from tqdm import tqdm
+
+    from schemas.jobs import JobView
+
+    if args.command == "import":
+        options: dict[str, Any] = {}
+        if args.name is not None:
+            options["name"] = args.name
+        if args.max_slope_deg is not None:
+            options["max_slope_deg"] = args.max_slope_deg
+        if args.obstacles is not None:
+            options["obstacles"] = json.loads(args.obstacles.read_text())
+        with tqdm(total=args.file.stat().st_size, unit="B", unit_scale=True,
+                  desc=f"upload {args.file.name}", file=sys.stderr, disable=args.quiet,
+                  leave=False) as bar:
+            return client.import_map(args.file, options or None, on_read=bar.update)
+    text = sys.stdin.read() if args.request == "-" else Path(args.request).read_text()
+    body: dict[str, Any] = {"kind": args.command, "request": json.loads(text)}
+    if getattr(args, "map_id", None) is not None:
+        body["map_id"] = args.map_id
+    job: JobView = client.create_job(body)
+    with tqdm(total=1.0, desc=job.phase or job.status, file=sys.stderr, disable=args.quiet,
+              bar_format="{desc:<10} {percentage:3.0f}%|{bar}| {elapsed}") as bar:
+
+        def show(view: JobView) -> None:
+            bar.set_description_str(view.status if view.status in ("done", "failed",
+                                                                   "cancelled")
+                                    else view.phase or view.status)
+            bar.update(view.progress - bar.n)
+
+        try:
+            job = client.wait_job(job, on_progress=show)
+        except KeyboardInterrupt:
+            raise KeyboardInterrupt(job.job_id) from None
+    if job.status != "done" or job.result is None:
+        error = job.error.model_dump() if job.error is not None else {
+            "code": "Cancelled", "message": job.status}
+        print(f"surfplan: job {job.job_id} {job.status}: {error['code']}: "
+              f"{error['message']}", file=sys.stderr)
+        print(json.dumps(error), file=sys.stderr)
+        return 1
+    return job.result
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,70 +1,268 @@
-"""The command-line client of the long work: ``surfplan import``, ``plan`` and ``matrix``.
+"""The typed Python client of the HTTP contract, on httpx and the contract's own models.
 
-It talks to a running service over HTTP only, as any client of the contract would:
-``import`` uploads a terrain file to ``POST /v1/maps/import`` (a bar follows the
-upload); ``plan`` and ``matrix`` submit a job to ``POST /v1/jobs`` and follow it with
-a progress bar named after the job's phase.  The answer's JSON goes to standard
-output, the bar and messages to standard error.  Ctrl-C cancels the job
-(``DELETE /v1/jobs/{id}``) before exiting.
+:class:`SurfplanClient` has one method per operation of ``/openapi.json`` (named after its
+``operationId``): requests are the :mod:`schemas` models (or mappings validated into them
+before anything is sent), answers come back as those models, and an error answer raises
+:class:`ClientError` carrying the envelope as an :class:`~schemas.common.ErrorBody`::
+
+    with SurfplanClient("http://127.0.0.1:8000") as client:
+        meta = client.create_map(QUICK_START_MAP)
+        plan = client.plan({"map_id": meta.map_id, "robots": [...], "targets": [...]})
+        job = client.wait_job(client.create_job({"kind": "plan", "request": {...}}))
+
+It talks to a running service over HTTP only, as any client of the contract would; the
+``surfplan import``, ``plan`` and ``matrix`` commands use it.
 """
 
 from __future__ import annotations
 
 import json
-import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
-from typing import IO, Any, cast
+from types import TracebackType
+from typing import IO, Any, Self, TypeVar, cast
 
 import httpx
-from tqdm import tqdm
+from pydantic import BaseModel, TypeAdapter
 
-__all__ = ["ClientError", "follow_job", "import_file", "submit_job"]
+from schemas.common import ErrorBody
+from schemas.jobs import JobCreate, JobView, MapJobCreate, MatrixJobCreate, PlanJobCreate
+from schemas.maps import ImportOptions, MapCreate, MapList, MapMeta
+from schemas.paths import MatrixRequest, MatrixResponse, RouteRequest, RouteResponse
+from schemas.plan import PlanRequest, PlanResponse
 
-_FINISHED = ("done", "failed", "cancelled")
-_POLL_S = 0.25
+__all__ = ["FINISHED", "ClientError", "SurfplanClient"]
+
+FINISHED = ("done", "failed", "cancelled")
+"""Job statuses after which a job does not change any more."""
+
+_Model = TypeVar("_Model", bound=BaseModel)
+_JOB_CREATE: TypeAdapter[PlanJobCreate | MatrixJobCreate | MapJobCreate] = TypeAdapter(JobCreate)
 
 
 class ClientError(Exception):
-    """The service answered an error (its envelope in ``body``) or could not be reached."""
+    """The service answered an error, or could not be reached.
 
-    def __init__(self, message: str, body: Any = None, status: int | None = None) -> None:
+    Attributes
+    ----------
+    status : int or None
+        The HTTP status (None: no answer).
+    error : ErrorBody or None
+        The contract's error envelope (None when the answer was not one).
+    body : Any
+        The answer's JSON as it came (None when there was none).
+    retry_after : float or None
+        Seconds the service asked to wait before trying again (a 503's ``Retry-After``).
+    """
+
+    def __init__(self, message: str, *, status: int | None = None,
+                 error: ErrorBody | None = None, body: Any = None,
+                 retry_after: float | None = None) -> None:
         super().__init__(message)
-        self.body = body
         self.status = status
+        self.error = error
+        self.body = body
+        self.retry_after = retry_after
+
+    @property
+    def code(self) -> str | None:
+        """The envelope's ``code`` (``OutsideMap``, ``Timeout``, ...), if any."""
+        return None if self.error is None else self.error.code
 
 
-def _client(url: str, api_key: str | None, timeout_s: float) -> httpx.Client:
-    headers = {"X-API-Key": api_key} if api_key else {}
-    return httpx.Client(base_url=url.rstrip("/"), headers=headers, timeout=timeout_s)
+def _as(model: type[_Model], value: _Model | Mapping[str, Any]) -> _Model:
+    return value if isinstance(value, model) else model.model_validate(value)
 
 
-def _answer(response: httpx.Response) -> Any:
+def _json(model: BaseModel) -> Any:
+    # only what was set: the service applies its own defaults, as for any other client
+    return model.model_dump(mode="json", by_alias=True, exclude_unset=True)
+
+
+class SurfplanClient:
+    """A client of one Surfplan service.
+
+    Parameters
+    ----------
+    url : str
+        The service's base URL.
+    api_key : str, optional
+        Sent as ``X-API-Key`` (needed when the service sets ``SURFPLAN_API_KEY``).
+    timeout_s : float
+        Bound of each HTTP exchange (a route, matrix or plan answers within it, or use a job).
+    transport : httpx.BaseTransport, optional
+        For an in-process app (``httpx.ASGITransport`` is async only; tests use a server).
+    """
+
+    def __init__(self, url: str = "http://127.0.0.1:8000", *, api_key: str | None = None,
+                 timeout_s: float = 60.0, transport: httpx.BaseTransport | None = None) -> None:
+        self.url = url.rstrip("/")
+        headers = {"X-API-Key": api_key} if api_key else {}
+        self._http = httpx.Client(base_url=self.url, headers=headers, timeout=timeout_s,
+                                  transport=transport)
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Close the connections."""
+        self._http.close()
+
+    # --- maps
+    def create_map(self, body: MapCreate | Mapping[str, Any]) -> MapMeta:
+        """``POST /v1/maps``: store a terrain; its metadata (the same for the same content)."""
+        request = _as(MapCreate, body)
+        return MapMeta.model_validate(self._call("POST", "/v1/maps", json=_json(request)))
+
+    def import_map(self, path: Path | str, options: ImportOptions | Mapping[str, Any] | None = None,
+                   *, on_read: Callable[[int], None] | None = None) -> MapMeta:
+        """``POST /v1/maps/import``: store a terrain file (GeoTIFF, PLY/OBJ/STL, LAS/LAZ).
+
+        ``on_read(n)`` is called as the file's bytes are sent (a progress bar's update).
+        """
+        path = Path(path)
+        data = None if options is None else {
+            "options": json.dumps(_json(_as(ImportOptions, options)))}
+        with open(path, "rb") as file:
+            upload = cast(IO[bytes], _Reading(file, on_read)) if on_read else file
+            answer = self._call("POST", "/v1/maps/import", data=data,
+                                files={"file": (path.name, upload)})
+        return MapMeta.model_validate(answer)
+
+    def list_maps(self) -> list[MapMeta]:
+        """``GET /v1/maps``: every stored map."""
+        return MapList.model_validate(self._call("GET", "/v1/maps")).maps
+
+    def get_map(self, map_id: str) -> MapMeta:
+        """``GET /v1/maps/{map_id}``: one map's metadata."""
+        return MapMeta.model_validate(self._call("GET", f"/v1/maps/{map_id}"))
+
+    def delete_map(self, map_id: str) -> None:
+        """``DELETE /v1/maps/{map_id}``."""
+        self._call("DELETE", f"/v1/maps/{map_id}")
+
+    def hillshade(self, map_id: str, width: int = 800) -> bytes:
+        """``GET /v1/maps/{map_id}/hillshade.png``: the shaded map as PNG bytes."""
+        response = self._send("GET", f"/v1/maps/{map_id}/hillshade.png",
+                              params={"width": width})
+        return response.content
+
+    # --- paths and plans
+    def route(self, map_id: str, body: RouteRequest | Mapping[str, Any]) -> RouteResponse:
+        """``POST /v1/maps/{map_id}/route``: the shortest passable surface path."""
+        request = _as(RouteRequest, body)
+        return RouteResponse.model_validate(
+            self._call("POST", f"/v1/maps/{map_id}/route", json=_json(request)))
+
+    def matrix(self, map_id: str, body: MatrixRequest | Mapping[str, Any]) -> MatrixResponse:
+        """``POST /v1/maps/{map_id}/matrix``: surface distances, None where unreachable."""
+        request = _as(MatrixRequest, body)
+        return MatrixResponse.model_validate(
+            self._call("POST", f"/v1/maps/{map_id}/matrix", json=_json(request)))
+
+    def plan(self, body: PlanRequest | Mapping[str, Any]) -> PlanResponse:
+        """``POST /v1/plan``: allocate and sequence the targets over the fleet."""
+        request = _as(PlanRequest, body)
+        return PlanResponse.model_validate(self._call("POST", "/v1/plan", json=_json(request)))
+
+    # --- jobs
+    def create_job(self, body: PlanJobCreate | MatrixJobCreate | MapJobCreate
+                   | Mapping[str, Any]) -> JobView:
+        """``POST /v1/jobs``: start a plan, a matrix or a map upload in the background."""
+        request = body if isinstance(body, BaseModel) else _JOB_CREATE.validate_python(body)
+        return JobView.model_validate(self._call("POST", "/v1/jobs", json=_json(request)))
+
+    def get_job(self, job_id: str) -> JobView:
+        """``GET /v1/jobs/{job_id}``: status, progress, phase; result or error once finished."""
+        return JobView.model_validate(self._call("GET", f"/v1/jobs/{job_id}"))
+
+    def cancel_job(self, job_id: str) -> JobView:
+        """``DELETE /v1/jobs/{job_id}``: cancel; the work stops."""
+        return JobView.model_validate(self._call("DELETE", f"/v1/jobs/{job_id}"))
+
+    def wait_job(self, job: JobView | str, *, poll_s: float = 0.25,
+                 timeout_s: float | None = None,
+                 on_progress: Callable[[JobView], None] | None = None) -> JobView:
+        """Poll a job until it finishes; the final job (``done``, ``failed`` or ``cancelled``).
+
+        ``on_progress`` sees every state read.  Past ``timeout_s`` it raises
+        :class:`TimeoutError` (the job goes on: cancel it or wait again).  Ctrl-C cancels
+        the job and raises ``KeyboardInterrupt``.
+        """
+        view = self.get_job(job) if isinstance(job, str) else job
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        try:
+            while True:
+                if on_progress is not None:
+                    on_progress(view)
+                if view.status in FINISHED:
+                    return view
+                if deadline is not None and time.monotonic() > deadline:
+                    raise TimeoutError(f"job {view.job_id} is still {view.status}")
+                time.sleep(poll_s)
+                view = self.get_job(view.job_id)
+        except KeyboardInterrupt:
+            self.cancel_job(view.job_id)
+            raise
+
+    # --- operations
+    def healthz(self) -> bool:
+        """Whether the process answers ``/healthz``."""
+        return self._send("GET", "/healthz", check=False).status_code == 200
+
+    def readyz(self) -> bool:
+        """Whether the service is ready (path kernels loaded, store usable)."""
+        return self._send("GET", "/readyz", check=False).status_code == 200
+
+    # --- the exchange
+    def _call(self, method: str, path: str, **kwargs: Any) -> Any:
+        response = self._send(method, path, **kwargs)
+        return None if response.status_code == 204 or not response.content else response.json()
+
+    def _send(self, method: str, path: str, *, check: bool = True,
+              **kwargs: Any) -> httpx.Response:
+        try:
+            response = self._http.request(method, path, **kwargs)
+        except httpx.HTTPError as exc:
+            raise ClientError(f"cannot reach {self.url}: {exc}") from None
+        if check and response.is_error:
+            raise _error(response)
+        return response
+
+
+def _error(response: httpx.Response) -> ClientError:
     try:
         body = response.json()
     except ValueError:
         body = None
-    if response.is_error:
-        if isinstance(body, dict) and "code" in body:
-            raise ClientError(f"{body['code']}: {body.get('message')}", body, response.status_code)
-        raise ClientError(f"HTTP {response.status_code}: {response.text[:200]}", body,
-                          response.status_code)
-    return body
+    retry = response.headers.get("retry-after")
+    retry_after = float(retry) if retry is not None and retry.replace(".", "", 1).isdigit() \
+        else None
+    try:
+        error = ErrorBody.model_validate(body)
+    except ValueError:
+        return ClientError(f"HTTP {response.status_code}: {response.text[:200]}",
+                           status=response.status_code, body=body, retry_after=retry_after)
+    return ClientError(f"{error.code}: {error.message}", status=response.status_code,
+                       error=error, body=body, retry_after=retry_after)
 
 
 class _Reading:
-    """A file whose reads move a progress bar (httpx streams the multipart part from it)."""
+    """A file whose reads are reported (httpx streams the multipart part from it)."""
 
-    def __init__(self, file: IO[bytes], bar: tqdm) -> None:
+    def __init__(self, file: IO[bytes], on_read: Callable[[int], None]) -> None:
         self._file = file
-        self._bar = bar
+        self._on_read = on_read
 
     def fileno(self) -> int:  # lets httpx send a Content-Length
         return self._file.fileno()
 
     def seek(self, offset: int, whence: int = 0) -> int:
-        self._bar.reset()
         return self._file.seek(offset, whence)
 
     def tell(self) -> int:
@@ -72,66 +270,9 @@ class _Reading:
 
     def read(self, size: int = -1) -> bytes:
         data = self._file.read(size)
-        self._bar.update(len(data))
+        self._on_read(len(data))
         return data
 
     def __iter__(self) -> Iterator[bytes]:
         while chunk := self.read(1 << 16):
             yield chunk
-
-
-def import_file(url: str, path: Path, *, api_key: str | None = None,
-                options: dict[str, Any] | None = None, timeout_s: float = 600.0,
-                quiet: bool = False) -> Any:
-    """Upload the terrain file ``path``; the map's metadata (raises :class:`ClientError`)."""
-    size = path.stat().st_size
-    data = {"options": json.dumps(options)} if options else None
-    with (_client(url, api_key, timeout_s) as client, open(path, "rb") as file,
-          tqdm(total=size, unit="B", unit_scale=True, desc=f"upload {path.name}",
-               file=sys.stderr, disable=quiet, leave=False) as bar):
-        upload = cast(IO[bytes], _Reading(file, bar))
-        try:
-            response = client.post("/v1/maps/import", data=data,
-                                   files={"file": (path.name, upload)})
-        except httpx.HTTPError as exc:
-            raise ClientError(f"cannot reach {url}: {exc}") from None
-    return _answer(response)
-
-
-def submit_job(url: str, kind: str, request: dict[str, Any], *, api_key: str | None = None,
-               map_id: str | None = None, timeout_s: float = 60.0) -> dict[str, Any]:
-    """``POST /v1/jobs``; the job as first answered."""
-    body: dict[str, Any] = {"kind": kind, "request": request}
-    if map_id is not None:
-        body["map_id"] = map_id
-    with _client(url, api_key, timeout_s) as client:
-        try:
-            job: dict[str, Any] = _answer(client.post("/v1/jobs", json=body))
-        except httpx.HTTPError as exc:
-            raise ClientError(f"cannot reach {url}: {exc}") from None
-    return job
-
-
-def follow_job(url: str, job: dict[str, Any], *, api_key: str | None = None,
-               quiet: bool = False, poll_s: float = _POLL_S) -> dict[str, Any]:
-    """Poll a job until it finishes, moving a bar; the final job.  Ctrl-C cancels it
-    (the final job then says ``cancelled``) and raises ``KeyboardInterrupt``."""
-    job_id = job["job_id"]
-    with (_client(url, api_key, 30.0) as client,
-          tqdm(total=1.0, desc=job["phase"] or job["status"], file=sys.stderr, disable=quiet,
-               bar_format="{desc:<10} {percentage:3.0f}%|{bar}| {elapsed}") as bar):
-        try:
-            while job["status"] not in _FINISHED:
-                bar.set_description_str(job["phase"] or job["status"])
-                bar.update(job["progress"] - bar.n)
-                time.sleep(poll_s)
-                job = _answer(client.get(f"/v1/jobs/{job_id}"))
-            bar.set_description_str(job["status"])
-            bar.update(job["progress"] - bar.n)
-        except KeyboardInterrupt:
-            bar.set_description_str("cancelling")
-            _answer(client.delete(f"/v1/jobs/{job_id}"))
-            raise
-        except httpx.HTTPError as exc:
-            raise ClientError(f"lost {url} while following job {job_id}: {exc}") from None
-    return job

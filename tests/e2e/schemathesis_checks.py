@@ -15,7 +15,7 @@ from typing import Any
 
 import schemathesis
 
-__all__ = ["SCHEMA_RULES", "schema_valid_is_not_refused_by_shape"]
+__all__ = ["JSON_TEXT_PARTS", "SCHEMA_RULES", "schema_valid_is_not_refused_by_shape"]
 
 SCHEMA_RULES = frozenset({
     "missing", "extra_forbidden", "literal_error", "enum", "none_required",
@@ -28,6 +28,11 @@ SCHEMA_RULES = frozenset({
 })
 """pydantic error types of rules a JSON schema states (type, required, bounds, lengths,
 enums, patterns)."""
+
+
+JSON_TEXT_PARTS = [["body", "options"]]
+"""Parts the document gives as a JSON text (a string whose ``contentSchema`` no generator
+fills in): the rules of the text are the service's to check."""
 
 
 @schemathesis.check
@@ -43,7 +48,8 @@ def schema_valid_is_not_refused_by_shape(ctx: Any, response: Any, case: Any) -> 
     if body.get("code") != "InvalidInput" or not isinstance(body.get("detail"), list):
         return None
     broken = [item for item in body["detail"]
-              if isinstance(item, dict) and item.get("type") in SCHEMA_RULES]
+              if isinstance(item, dict) and item.get("type") in SCHEMA_RULES
+              and list(item.get("loc", []))[:2] not in JSON_TEXT_PARTS]
     if broken:
         raise AssertionError(
             "a request that matches the schema was refused for a rule the schema states "

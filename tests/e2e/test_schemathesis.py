@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -84,13 +83,17 @@ def test_schemathesis_finds_no_failure(served: Server, tmp_path: Path,
                                        record_property: Any) -> None:
     done, report = run_schemathesis(served.url, tmp_path)
     out = done.stdout + done.stderr
-    generated = re.search(r"(\d+) generated", out)
-    assert generated is not None, out[-4000:]
-    record_property("schemathesis", f"{generated.group(0)} cases, every check and phase "
-                    f"({MAX_EXAMPLES} examples per operation)")
-    assert done.returncode == 0, out[-12000:]
-    for phase in ("Examples", "Coverage", "Fuzzing", "Stateful"):
-        assert re.search(rf"✅\s+{phase}", out), f"{phase} did not pass:\n{out[-6000:]}"
-    assert re.search(r"\b0 failures\b|\bNo issues found\b", out) or " failures" not in out, out
+    assert report, out[-6000:]
+    cases = report["test_cases"]
+    record_property("schemathesis", f"{cases['generated']} cases, every check, phases "
+                    f"{', '.join(report['phases'])}, {len(report['failures'])} failures "
+                    f"(fuzzing: {MAX_EXAMPLES} cases per operation)")
+    assert report["failures"] == [] and report["errors"] == [], out[-12000:]
+    assert cases["with_failures"] == 0 and cases["errored"] == 0, out[-12000:]
+    assert {name: phase["status"] for name, phase in report["phases"].items()} == {
+        "examples": "success", "coverage": "success", "fuzzing": "success",
+        "stateful": "success"}, out[-6000:]
+    assert report["operations"]["tested"] == report["operations"]["total"], report["operations"]
+    assert done.returncode == 0, out[-6000:]
     # nothing the run sent left the server unable to answer
     assert httpx.get(f"{served.url}/healthz", timeout=5).status_code == 200
