@@ -151,6 +151,17 @@ def test_readme_examples_answer_2xx_as_written(server: Server, tmp_path: Path) -
     assert (tmp_path / "map.png").read_bytes().startswith(b"\x89PNG")
 
 
+def test_readme_python_runs_as_written(server: Server, capsys: pytest.CaptureFixture[str]) -> None:
+    blocks = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
+    assert blocks, "the README has no Python example"
+    for block in blocks:
+        # the one change: the service's address is this test's server
+        exec(compile(block.replace("http://127.0.0.1:8000", server.url), "README.md", "exec"),
+             {"__name__": "readme"})
+    printed = capsys.readouterr().out.splitlines()
+    assert printed[0].startswith("r1 ") and any(line.startswith("done ") for line in printed)
+
+
 def resolve(doc: dict[str, Any], schema: dict[str, Any]) -> dict[str, Any]:
     while "$ref" in schema:
         name = schema["$ref"].rsplit("/", 1)[-1]
