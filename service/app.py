@@ -15,13 +15,10 @@ from typing import Any
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.openapi.utils import get_openapi
-from fastapi.security import APIKeyHeader
 from fastapi_offline import FastAPIOffline
-from pydantic import TypeAdapter
 
 from planner.parallel import usable_cpus
-from schemas.jobs import JobCreate
-from schemas.maps import MapCreate
+from service.api.openapi import contract_document, operation_id
 from service.cluster import connect
 from service.errors import install_error_handlers
 from service.jobs import JobRegistry
@@ -112,7 +109,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     # fastapi-offline package, served under /static-offline-docs: no CDN, so the docs
     # work on a site network without internet.  No online validator badge either.
     api = FastAPIOffline(title="Surfplan", version="0.1.0", description=_DESCRIPTION,
-                         lifespan=lifespan, swagger_ui_parameters={"validatorUrl": None})
+                         lifespan=lifespan, swagger_ui_parameters={"validatorUrl": None},
+                         generate_unique_id_function=operation_id)
     api.state.settings = settings
     api.state.store = store
     api.state.solvers = solvers
@@ -123,15 +121,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     api.state.hillshades = HillshadeCache(store)
     api.state.cluster = cluster
 
-    v1_deps: list[Any] = []
-    if settings.api_key:
-        # Enforced by GuardMiddleware before the body is read; declared here so the
-        # docs page shows the scheme and its Authorize button.
-        from fastapi import Security
-
-        v1_deps = [Security(APIKeyHeader(name="X-API-Key", auto_error=False))]
+    # the API key is enforced by GuardMiddleware before the body is read, and declared
+    # in the document as a security scheme (the docs page's Authorize button)
     for router in (maps_router, paths_router, plan_router, jobs_router, pictures_router):
-        api.include_router(router, dependencies=v1_deps)
+        api.include_router(router)
     api.include_router(ops_router)
     api.include_router(viewer_router)
     install_error_handlers(api)
@@ -147,26 +140,18 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     # every image on the service, so the browser never sends that request
     api.add_middleware(HeaderMiddleware, paths=("/docs", "/redoc"),
                        headers={"content-security-policy": "img-src 'self' data: blob:"})
-    _declare_raw_bodies(api)
+    _declare_raw_bodies(api, api_key_required=bool(settings.api_key))
     return api
 
 
-def _declare_raw_bodies(api: FastAPI) -> None:
-    """Add :class:`MapCreate` and :class:`JobCreate` (validated off the event loop, not by
-    FastAPI) to OpenAPI."""
+def _declare_raw_bodies(api: FastAPI, *, api_key_required: bool) -> None:
+    """Serve the finished contract document (:func:`service.api.openapi.contract_document`)."""
 
     def openapi() -> dict[str, Any]:
         if api.openapi_schema is None:
             schema = get_openapi(title=api.title, version=api.version,
                                  description=api.description, routes=api.routes)
-            components = schema.setdefault("components", {}).setdefault("schemas", {})
-            adapters: tuple[tuple[str, TypeAdapter[Any]], ...] = (
-                ("MapCreate", TypeAdapter(MapCreate)), ("JobCreate", TypeAdapter(JobCreate)))
-            for name, adapter in adapters:
-                extra = adapter.json_schema(ref_template="#/components/schemas/{model}")
-                components.update(extra.pop("$defs", {}))
-                components[name] = extra
-            api.openapi_schema = schema
+            api.openapi_schema = contract_document(schema, api_key_required=api_key_required)
         return api.openapi_schema
 
     api.openapi = openapi  # type: ignore[method-assign]

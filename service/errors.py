@@ -17,10 +17,12 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
 
 from planner.errors import PlannerError
 
 __all__ = [
+    "RETRY_AFTER_S",
     "STATUS_BY_CODE",
     "BodyTooLarge",
     "ClusterUnavailable",
@@ -31,6 +33,7 @@ __all__ = [
     "Timeout",
     "TooBig",
     "Unauthorized",
+    "allowed_methods",
     "error_body",
     "error_response",
     "install_error_handlers",
@@ -128,14 +131,19 @@ class BodyTooLarge(StarletteHTTPException):
         self.limit = limit
 
 
+RETRY_AFTER_S = 2
+"""``Retry-After`` of a 503 whose cause names no other (every 503 carries one)."""
+
+
 def error_response(code: str, message: str, detail: Any = None, *, status: int | None = None,
                    headers: Mapping[str, str] | None = None) -> JSONResponse:
     """Build the envelope answer for ``code`` (status from :data:`STATUS_BY_CODE`)."""
-    return JSONResponse(
-        {"code": code, "message": message, "detail": detail},
-        status_code=status or STATUS_BY_CODE.get(code, 500),
-        headers=dict(headers or {}),
-    )
+    status = status or STATUS_BY_CODE.get(code, 500)
+    headers = dict(headers or {})
+    if status == 503 and not any(k.lower() == "retry-after" for k in headers):
+        headers["Retry-After"] = str(RETRY_AFTER_S)
+    return JSONResponse({"code": code, "message": message, "detail": detail},
+                        status_code=status, headers=headers)
 
 
 def error_body(exc: Exception) -> tuple[int, dict[str, Any]]:
@@ -190,16 +198,40 @@ def _validation_item(error: Mapping[str, Any]) -> dict[str, Any]:
 
 def _http_error(request: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, StarletteHTTPException)
-    code = _CODE_BY_STATUS.get(exc.status_code, "InvalidInput"
-                               if 400 <= exc.status_code < 500 else "InternalError")
-    if exc.status_code == 404:
+    status = exc.status_code
+    headers = dict(exc.headers or {})
+    detail: Any = {"limit_bytes": exc.limit} if isinstance(exc, BodyTooLarge) else None
+    if status == 404:
         message = f"no such endpoint: {request.method} {request.url.path}"
-    elif exc.status_code == 405:
-        message = f"method {request.method} is not allowed on {request.url.path}"
+    elif status == 405:
+        allowed = allowed_methods(request.app.router.routes, request.scope)
+        headers["Allow"] = ", ".join(allowed)
+        message = (f"method {request.method} is not allowed on {request.url.path}; "
+                   f"allowed: {', '.join(allowed)}")
+        detail = {"allowed": allowed}
+    elif status in (400, 415):
+        # a body that cannot be read (bytes that are not UTF-8, a broken multipart body)
+        # is invalid input like any other: 422, as the document says
+        status = 422
+        message = f"the request body cannot be read: {exc.detail}"
     else:
         message = str(exc.detail)
-    detail = {"limit_bytes": exc.limit} if isinstance(exc, BodyTooLarge) else None
-    return error_response(code, message, detail, status=exc.status_code, headers=exc.headers)
+    code = _CODE_BY_STATUS.get(status, "InvalidInput" if 400 <= status < 500 else "InternalError")
+    return error_response(code, message, detail, status=status, headers=headers)
+
+
+def allowed_methods(routes: Sequence[Any], scope: Mapping[str, Any]) -> list[str]:
+    """Every method some route takes at the scope's path (``Allow`` of a 405).
+
+    Asked of the routes themselves, one method at a time, so an included router's
+    routes count as well as the app's own.
+    """
+    return [method for method in _METHODS
+            if any(route.matches({**scope, "method": method})[0] == Match.FULL
+                   for route in routes)]
+
+
+_METHODS = ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE", "OPTIONS")
 
 
 def _unexpected(request: Request, exc: Exception) -> JSONResponse:

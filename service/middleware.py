@@ -76,7 +76,7 @@ class GuardMiddleware:
                 length = int(declared)
             except ValueError:
                 await error_response("InvalidInput", "Content-Length is not a number",
-                                     status=400)(scope, receive, send)
+                                     {"content_length": declared})(scope, receive, send)
                 return
             if length > self.max_body_bytes:
                 await error_response(

@@ -3,11 +3,9 @@
 from __future__ import annotations
 
 import asyncio
-from typing import Any
 
 from fastapi import APIRouter, Request, Response, status
 
-from schemas.common import ErrorBody
 from schemas.jobs import JobView
 from service import jobs
 from service.deps import JobsDep, SettingsDep
@@ -24,9 +22,6 @@ _JOB_CREATE_BODY = {
         "content": {"application/json": {"schema": {"$ref": "#/components/schemas/JobCreate"}}},
     }
 }
-_JOB_NOT_FOUND: dict[int | str, dict[str, Any]] = {
-    404: {"model": ErrorBody, "description": "`JobNotFound`: unknown job id, or finished "
-          "longer ago than the retention time."}}
 
 
 @router.post("", response_model=JobView, status_code=status.HTTP_202_ACCEPTED,
@@ -43,14 +38,14 @@ async def create_job(request: Request, response: Response, registry: JobsDep,
     return job.view()
 
 
-@router.get("/{job_id}", response_model=JobView, responses={**errors(401), **_JOB_NOT_FOUND})
+@router.get("/{job_id}", response_model=JobView, responses=errors(401, "404-job", 503))
 async def get_job(job_id: str, registry: JobsDep) -> JobView:
     """Status, progress and phase of a job; its result or error once finished."""
     return registry.get(job_id).view()
 
 
 @router.delete("/{job_id}", response_model=JobView,
-               responses={**errors(401), **_JOB_NOT_FOUND})
+               responses=errors(401, "404-job", 503))
 async def cancel_job(job_id: str, registry: JobsDep) -> JobView:
     """Cancel a job: its work stops (a finished job is left as it is)."""
     return (await registry.cancel(job_id)).view()

@@ -5,18 +5,29 @@ from __future__ import annotations
 from typing import Annotated
 
 from fastapi import APIRouter, File, Form, Request, Response, UploadFile, status
+from starlette.convertors import StringConvertor, register_url_convertor
 
 from schemas.maps import MapList, MapMeta
 from service import imports, maps
 from service.deps import PoolDep, SettingsDep, SolversDep, StoreDep
 from service.routes._docs import errors
 
-__all__ = ["IMPORT_PATH", "MAP_CREATE_BODY", "router"]
+__all__ = ["IMPORT_PATH", "MAP_CREATE_BODY", "MapIdConvertor", "router"]
 
 router = APIRouter(prefix="/v1/maps", tags=["maps"])
 
 IMPORT_PATH = "/v1/maps/import"
 """The one ``/v1`` write that takes ``multipart/form-data`` instead of JSON."""
+
+
+class MapIdConvertor(StringConvertor):
+    """A map id in a path: any segment but ``import`` (``/v1/maps/import`` takes only
+    POST, so a GET or DELETE there is 405 with ``Allow: POST``, not a map lookup)."""
+
+    regex = "(?!import$)[^/]+"
+
+
+register_url_convertor("map_id", MapIdConvertor())
 
 # The upload body is parsed and validated in a worker thread (a 256 MiB JSON body would
 # otherwise block the event loop), so its schema is declared here for the docs page;
@@ -73,13 +84,13 @@ async def list_maps(store: StoreDep, settings: SettingsDep, pool: PoolDep) -> Ma
     return MapList(maps=await pool.run(settings.compute_timeout_s, store.list))
 
 
-@router.get("/{map_id}", response_model=MapMeta, responses=errors(401, 404, 503))
+@router.get("/{map_id:map_id}", response_model=MapMeta, responses=errors(401, 404, 503))
 async def get_map(map_id: str, store: StoreDep, settings: SettingsDep, pool: PoolDep) -> MapMeta:
     """Metadata of one stored map."""
     return await pool.run(settings.compute_timeout_s, store.get, map_id)
 
 
-@router.delete("/{map_id}", status_code=status.HTTP_204_NO_CONTENT,
+@router.delete("/{map_id:map_id}", status_code=status.HTTP_204_NO_CONTENT,
                response_class=Response, responses=errors(401, 404, 503))
 async def delete_map(map_id: str, store: StoreDep, solvers: SolversDep, settings: SettingsDep,
                      pool: PoolDep) -> Response:
