@@ -17,7 +17,9 @@ __all__ = [
     "ErrorBody",
     "ErrorCode",
     "FiniteFloat",
+    "Flag",
     "Id",
+    "Index",
     "Integer",
     "LineString",
     "Method",
@@ -41,15 +43,21 @@ def _integral(value: object) -> object:
     return value
 
 
-# (bounds go inside each alias: pydantic drops them from the JSON schema when they are
-# added on top of a type with a validator)
-Integer = Annotated[int, Field(strict=True), BeforeValidator(_integral)]
+# Integers stay within JSON's interoperable range (RFC 8259: +-2**53), so every one fits
+# the arrays it becomes.  (Bounds go inside each alias: pydantic drops them from the JSON
+# schema when they are added on top of a type with a validator.)
+_SAFE = 2**53
+Integer = Annotated[int, Field(strict=True, ge=-_SAFE, le=_SAFE), BeforeValidator(_integral)]
 """A JSON integer: as in JSON Schema, a number with no fraction (``3`` or ``3.0``) and no
-string or boolean."""
-NonNegInt = Annotated[int, Field(strict=True, ge=0), BeforeValidator(_integral)]
+string or boolean, within +-2**53."""
+NonNegInt = Annotated[int, Field(strict=True, ge=0, le=_SAFE), BeforeValidator(_integral)]
 """An :data:`Integer` >= 0."""
-PositiveInt = Annotated[int, Field(strict=True, gt=0), BeforeValidator(_integral)]
+PositiveInt = Annotated[int, Field(strict=True, gt=0, le=_SAFE), BeforeValidator(_integral)]
 """An :data:`Integer` > 0."""
+Index = Annotated[int, Field(strict=True, ge=0, lt=2**31), BeforeValidator(_integral)]
+"""A 0-based index into an array (below 2**31)."""
+Flag = Annotated[bool, Field(strict=True)]
+"""A JSON boolean (``true`` or ``false``; no ``0``, ``1`` or strings)."""
 
 DATE_TIME: dict[str, Any] = {"format": "date-time"}
 """``json_schema_extra`` of a UTC time written as RFC 3339 (``2026-12-13T18:00:00Z``)."""

@@ -6,13 +6,13 @@ from typing import Annotated, Any, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from schemas.common import DATE_TIME, FiniteFloat, NonNegInt, Point, Point3, StrictModel
+from schemas.common import DATE_TIME, FiniteFloat, Index, Point, Point3, StrictModel
 
 __all__ = ["QUICK_START_MAP", "QUICK_START_MAP_ID", "TERRAIN_FORMS", "Bounds", "Heightmap",
            "ImportOptions", "MapCreate", "MapList", "MapMeta", "Obstacle", "TriangleMesh"]
 
 PositiveFloat = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0)]
-VertexIndex = NonNegInt
+VertexIndex = Index
 
 
 class Heightmap(StrictModel):

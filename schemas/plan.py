@@ -8,6 +8,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from schemas.common import (
     FiniteFloat,
+    Flag,
     Id,
     Integer,
     LineString,
@@ -73,7 +74,7 @@ class RobotIn(StrictModel):
     id: Id
     start: Point
     end: Point | None = Field(default=None, description="Where the route must end (optional).")
-    return_to_start: bool = Field(default=False, description="End the route back at `start`.")
+    return_to_start: Flag = Field(default=False, description="End the route back at `start`.")
     max_targets: NonNegInt | None = Field(
         default=None, description="At most this many targets."
     )
@@ -170,7 +171,7 @@ class PlanRequest(StrictModel):
         description="Bounds the request's solving time (distance matrix + solver); "
         "above the configured maximum the request is rejected with `TooBig`.",
     )
-    geometry: bool = Field(default=True, description="Include each leg's surface polyline.")
+    geometry: Flag = Field(default=True, description="Include each leg's surface polyline.")
     profiles: list[PlanProfile] = Field(
         default_factory=list, description="Robot types, each a passable surface of the map."
     )

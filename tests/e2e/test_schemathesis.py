@@ -4,7 +4,8 @@ The run is the ``st`` command line, as a client's CI would run it, against a ser
 temporary data dir that holds the README's quick-start map (the examples name it).
 Every check is on; ``positive_data_acceptance`` lets 413 and 422 through (a schema
 cannot say that a point lies on the map) and ``schemathesis_checks.py`` checks instead
-that such a 422 names no rule the schema states.  The case count is bounded
+that such a 422 names no rule the schema states; a 503 (``Timeout`` when the machine is
+busy, with ``Retry-After``) is the documented answer to try again, not a server error.  The case count is bounded
 (``MAX_EXAMPLES`` per operation and phase) so the run fits the suite; the count of the
 run is reported in pytest's closing summary.
 """
@@ -48,7 +49,10 @@ enabled = true
 
 [checks]
 enabled = true
-positive_data_acceptance.expected-statuses = ["2xx", "401", "404", "409", "413", "422"]
+# 503 is the contract's "try again" answer (Timeout under load, with Retry-After), not a
+# server error; 500 stays one
+not_a_server_error.expected-statuses = ["2xx", "3xx", "4xx", "503"]
+positive_data_acceptance.expected-statuses = ["2xx", "401", "404", "409", "413", "422", "503"]
 """
 
 
