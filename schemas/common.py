@@ -14,6 +14,7 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
 
 __all__ = [
     "DATE_TIME",
+    "Count",
     "ErrorBody",
     "ErrorCode",
     "FiniteFloat",
@@ -56,6 +57,8 @@ PositiveInt = Annotated[int, Field(strict=True, gt=0, le=_SAFE), BeforeValidator
 """An :data:`Integer` > 0."""
 Index = Annotated[int, Field(strict=True, ge=0, lt=2**31), BeforeValidator(_integral)]
 """A 0-based index into an array (below 2**31)."""
+Count = Index
+"""A count of things (below 2**31)."""
 Flag = Annotated[bool, Field(strict=True)]
 """A JSON boolean (``true`` or ``false``; no ``0``, ``1`` or strings)."""
 

@@ -7,13 +7,13 @@ from typing import Annotated, Any, Literal, Self
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from schemas.common import (
+    Count,
     FiniteFloat,
     Flag,
     Id,
     Integer,
     LineString,
     Method,
-    NonNegInt,
     Point,
     PositiveInt,
     RobotProfile,
@@ -75,7 +75,7 @@ class RobotIn(StrictModel):
     start: Point
     end: Point | None = Field(default=None, description="Where the route must end (optional).")
     return_to_start: Flag = Field(default=False, description="End the route back at `start`.")
-    max_targets: NonNegInt | None = Field(
+    max_targets: Count | None = Field(
         default=None, description="At most this many targets."
     )
     max_distance: NonNegFloat | None = Field(default=None, description="Route length bound.")

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import shapely
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial import Delaunay, cKDTree
+from scipy.spatial import Delaunay, QhullError, cKDTree
 
 from planner.errors import InvalidInput, InvalidMesh
 from planner.terrain.validation import check_grid, check_mesh, check_points, check_polygons
@@ -231,7 +231,11 @@ def terrain_from_points(points: ArrayLike, *, obstacles: Sequence[ArrayLike] = (
                         robot_radius: float = 0.0) -> TerrainMesh:
     """Mesh scattered ``[x, y, z]`` samples by Delaunay triangulation in xy."""
     pts = check_points(points)
-    tri = Delaunay(pts[:, :2])
+    try:
+        tri = Delaunay(pts[:, :2])
+    except QhullError as exc:  # coordinates so far apart that qhull's arithmetic overflows
+        raise InvalidInput(f"the points cannot be triangulated: {str(exc).splitlines()[0]}",
+                           {"field": "points"}) from None
     faces = np.asarray(tri.simplices, dtype=np.int64)
     p0, p1, p2 = (pts[faces[:, i], :2] for i in range(3))
     cross = (p1[:, 0] - p0[:, 0]) * (p2[:, 1] - p0[:, 1]) - \

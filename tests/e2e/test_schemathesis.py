@@ -5,9 +5,9 @@ temporary data dir that holds the README's quick-start map (the examples name it
 Every check is on; ``positive_data_acceptance`` lets 413 and 422 through (a schema
 cannot say that a point lies on the map) and ``schemathesis_checks.py`` checks instead
 that such a 422 names no rule the schema states; a 503 (``Timeout`` when the machine is
-busy, with ``Retry-After``) is the documented answer to try again, not a server error.  The case count is bounded
-(``MAX_EXAMPLES`` per operation and phase) so the run fits the suite; the count of the
-run is reported in pytest's closing summary.
+busy, with ``Retry-After``) is the documented answer to try again, not a server error.
+The case count is bounded (``MAX_EXAMPLES`` per operation in fuzzing) so the run fits
+the suite; the run's count is reported in pytest's closing summary.
 """
 
 from __future__ import annotations
