@@ -14,7 +14,11 @@ def test_routing_errors_use_the_envelope(client: TestClient, error) -> None:
     error(client.get("/v1/maps/m_0123456789ab/route"), 405, "MethodNotAllowed")
     r = client.put("/v1/maps")
     error(r, 405, "MethodNotAllowed")
-    assert "allow" in r.headers
+    assert r.headers["allow"] == "GET, POST"  # every method of the path, not the first route's
+    r = client.get("/v1/maps/import")  # not a map id: the import path takes POST only
+    error(r, 405, "MethodNotAllowed")
+    assert r.headers["allow"] == "POST"
+    assert client.options("/v1/maps/m_0123456789ab").headers["allow"] == "GET, DELETE"
 
 
 @pytest.mark.parametrize("path", ["/v1/maps", "/v1/maps/m_0123456789ab/route", "/v1/plan"])
@@ -85,7 +89,14 @@ def test_streamed_body_too_large(make_app, body, error) -> None:
 def test_bad_content_length(client: TestClient, error) -> None:
     r = client.post("/v1/maps", content=b"{}", headers={"content-type": "application/json",
                                                          "content-length": "many"})
-    error(r, 400, "InvalidInput")
+    error(r, 422, "InvalidInput")
+
+
+@pytest.mark.parametrize("path", ["/v1/maps/m_0123456789ab/route", "/v1/plan", "/v1/maps"])
+def test_bytes_that_are_not_json_text_are_invalid_input(client: TestClient, error,
+                                                        path: str) -> None:
+    r = client.post(path, content=b"\xff\xfe{", headers={"content-type": "application/json"})
+    error(r, 422, "InvalidInput")
 
 
 class TestApiKey:

@@ -218,7 +218,7 @@ def test_import_needs_a_form_and_a_file(client: TestClient, error) -> None:
     assert "file" in json.dumps(error(no_file, 422, "InvalidInput")["detail"])
     error(client.post("/v1/maps/import", content=b"not a form",
                       headers={"content-type": "multipart/form-data; boundary=x"}),
-          400, "InvalidInput")
+          422, "InvalidInput")
     assert client.get("/v1/maps").json() == {"maps": []}
 
 
