@@ -10,6 +10,7 @@ counts the streamed body so a chunked or lying upload stops at the limit too.
 from __future__ import annotations
 
 import hmac
+import re
 import logging
 import time
 from email.message import Message as EmailMessage
@@ -26,6 +27,7 @@ __all__ = ["GuardMiddleware", "HeaderMiddleware", "ObserveMiddleware"]
 access_log = logging.getLogger("surfplan.request")
 
 _WRITE_METHODS = frozenset({"POST", "PUT", "PATCH"})
+_CONVERTOR = re.compile(r"\{(\w+):\w+\}")
 
 
 def _is_api(path: str) -> bool:
@@ -153,7 +155,8 @@ class ObserveMiddleware:
 
     def _template(self, scope: Scope) -> str:
         path = getattr(scope.get("route"), "path", None)
-        return path if isinstance(path, str) else match_route(self.router, scope)[0]
+        path = path if isinstance(path, str) else match_route(self.router, scope)[0]
+        return _CONVERTOR.sub(r"{\1}", path)  # as documented: /v1/maps/{map_id}
 
 
 def match_route(router: Router, scope: Scope) -> tuple[str, bool]:
