@@ -10,8 +10,8 @@ counts the streamed body so a chunked or lying upload stops at the limit too.
 from __future__ import annotations
 
 import hmac
-import re
 import logging
+import re
 import time
 from email.message import Message as EmailMessage
 
