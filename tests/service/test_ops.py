@@ -94,8 +94,9 @@ def test_docs_and_openapi(client: TestClient) -> None:
     components = schema["components"]["schemas"]
     assert paths["/v1/maps"]["post"]["requestBody"]["content"]["application/json"]["schema"] == {
         "$ref": "#/components/schemas/MapCreate"}
-    assert {"heightmap", "points", "mesh", "obstacles", "max_slope_deg"} <= set(
-        components["MapCreate"]["properties"])
+    for form in components["MapCreate"]["oneOf"]:  # one per terrain form, every field each
+        assert {"heightmap", "points", "mesh", "obstacles", "max_slope_deg"} <= set(
+            form["properties"])
     assert "from" in components["RouteRequest"]["properties"]
     for name in ("RouteRequest", "MatrixRequest", "PlanRequest", "MapMeta"):
         for prop in components[name]["properties"].values():
