@@ -67,7 +67,7 @@ def validate_problem(robot_to_target: ArrayLike, target_to_target: ArrayLike,
                         max_targets, max_distance, has_end, skilled, reachable, shift, windows,
                         capacity, delivery, pickup, change, partner, is_pickup,
                         tuple(shipments), fixed, timed, loaded)
-    _check_fixed_prefixes(prob, robots)
+    _check_fixed_prefixes(prob, robots, targets)
     return prob
 
 
@@ -205,15 +205,32 @@ def _check_shipments_servable(shipments: Sequence[Shipment], skilled: NDArray[np
                                  {"shipment": ship.id})
 
 
-def _check_fixed_prefixes(prob: FleetProblem, robots: Sequence[Robot]) -> None:
+_FIXED_BREAKS = {
+    "unreachable": "cannot be reached: no passable path on the robot's surface (the map's, "
+                   "less what its profile closes) joins them in this order from its start",
+    "max_targets": "are more than its max_targets",
+    "capacity": "carry more than its capacity",
+    "time_window": "cannot be served in this order inside their time windows",
+    "shift": "do not fit in its shift in this order",
+    "max_distance": "are further in this order than its max_distance",
+    "precedence": "put a shipment's delivery before its pickup",
+}
+"""How a robot's fixed targets break each rule of :func:`violations`, as a sentence."""
+
+
+def _check_fixed_prefixes(prob: FleetProblem, robots: Sequence[Robot],
+                          targets: Sequence[Target]) -> None:
     """Each robot's fixed targets alone break no rule (shipments may stay open)."""
     for r, prefix in enumerate(prob.fixed):
         if prefix:
             broken = violations(prob, r, list(prefix), final=False)
             if broken:
-                raise InvalidProblem(f"robot {robots[r].id!r}: its fixed targets alone break "
-                                     f"{broken[0]}", {"robot": robots[r].id, "field": "fixed",
-                                                      "rule": broken[0]})
+                ids = [targets[t].id for t in prefix]
+                cause = _FIXED_BREAKS.get(broken[0], f"break the rule {broken[0]!r}")
+                raise InvalidProblem(f"robot {robots[r].id!r}: its fixed targets "
+                                     f"{', '.join(ids)} {cause}",
+                                     {"robot": robots[r].id, "field": "fixed",
+                                      "targets": ids, "rule": broken[0]})
 
 
 def _interval(pair: object, what: str, where: dict[str, object]) -> tuple[float, float]:
