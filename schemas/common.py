@@ -168,7 +168,7 @@ class ErrorBody(BaseModel):
     """The body of every error answer."""
 
     code: ErrorCode = Field(
-        description="Machine-readable error code: `InvalidInput` (400/422), `OutsideMap`, "
+        description="Machine-readable error code: `InvalidInput` (422), `OutsideMap`, "
         "`InObstacle`, `Unreachable` (422), `MapNotFound`, `JobNotFound`, `NotFound` (404), "
         "`Unauthorized` (401), `MethodNotAllowed` (405), `TooBig` (413), `Timeout`, "
         "`ClusterUnavailable`, `NotReady`, `StoreUnavailable` (503), `InternalError` (500); "

@@ -42,6 +42,11 @@ _LOCATION = {"description": "Where to follow the job: `/v1/jobs/{job_id}`.", "re
 _RETRY_AFTER = {"description": "Seconds to wait before trying again.", "required": True,
                 "schema": {"type": "integer", "minimum": 0, "examples": [2]}}
 _FRAMEWORK_ERRORS = ("HTTPValidationError", "ValidationError")
+_NAMED_ENUMS = {"method": "Method", "effort": "Effort", "objective": "Objective",
+                "status": "JobStatus", "phase": "JobPhase", "kind": "JobKind",
+                "source": "TerrainSource", "reason": "UnassignedReason", "code": "ErrorCode"}
+"""Enums (pydantic writes a ``Literal`` inline) named once as components, by the property
+that holds them, so a generated client has one ``Method`` type, not one per model."""
 
 
 def operation_id(route: Any) -> str:
@@ -87,7 +92,30 @@ def contract_document(document: dict[str, Any], *, api_key_required: bool) -> di
                                          if media.startswith("image/") else {"type": "string"})
     for name in _FRAMEWORK_ERRORS:
         schemas.pop(name, None)
+    _name_enums(schemas)
     return document
+
+
+def _name_enums(schemas: dict[str, Any]) -> None:
+    """Replace the inline enums of :data:`_NAMED_ENUMS` by a reference to one component
+    each (only where the values are those of the first one met)."""
+    named: dict[str, dict[str, Any]] = {}
+    for schema in list(schemas.values()):
+        for variant in [schema, *schema.get("oneOf", [])]:
+            for prop, spec in variant.get("properties", {}).items():
+                name = _NAMED_ENUMS.get(prop)
+                if name is None:
+                    continue
+                for holder in [spec, *spec.get("anyOf", [])]:
+                    if "enum" not in holder or holder.get("type") != "string":
+                        continue
+                    enum = {"type": "string", "enum": holder["enum"], "title": name}
+                    if named.setdefault(name, enum)["enum"] != holder["enum"]:
+                        continue
+                    for key in ("enum", "type", "title", "const"):
+                        holder.pop(key, None)
+                    holder["$ref"] = f"#/components/schemas/{name}"
+    schemas.update(named)
 
 
 def _operations(document: dict[str, Any]) -> Iterator[tuple[str, dict[str, Any]]]:

@@ -7,6 +7,7 @@ import importlib
 import os
 import subprocess
 import sys
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from types import ModuleType
@@ -65,7 +66,10 @@ def test_the_client_generates_without_warnings(generated: tuple[Any, Path]) -> N
     assert {"create_map", "import_map", "list_maps", "get_map", "delete_map", "route", "matrix",
             "plan", "create_job", "get_job", "cancel_job", "hillshade"} <= set(api), api
     models = [p.stem for p in (root / PACKAGE / "models").glob("*.py")]
-    assert not [m for m in models if "http_validation_error" in m or "_v1_" in m], models
+    assert not [m for m in models if "http_validation_error" in m or "_v1_" in m
+                or "type_0" in m], models
+    assert {"method", "job_phase", "error_code", "map_from_heightmap", "plan_job_create"} <= set(
+        models), models
 
 
 def test_the_generated_client_drives_map_route_matrix_plan_job_and_hillshade(
@@ -94,7 +98,7 @@ def test_the_generated_client_drives_map_route_matrix_plan_job_and_hillshade(
             map_id="m_000000000000", client=client,
             body=models.RouteRequest.from_dict({"from": [0, 0], "to": [3, 3]}))
         assert isinstance(missing, models.ErrorBody)
-        assert missing.code == models.ErrorBodyCode.MAPNOTFOUND
+        assert missing.code == models.ErrorCode.MAPNOTFOUND
 
         matrix = module("api.paths.matrix").sync(
             map_id=meta.map_id, client=client,
@@ -114,10 +118,11 @@ def test_the_generated_client_drives_map_route_matrix_plan_job_and_hillshade(
         assert job.status_code == 202 and job.headers["location"].endswith(job.parsed.job_id)
         view = job.parsed
         get_job = module("api.jobs.get_job")
-        deadline = 120
-        while view.status not in ("done", "failed", "cancelled") and deadline > 0:
+        deadline = time.monotonic() + 120
+        while view.status not in ("done", "failed", "cancelled"):
+            assert time.monotonic() < deadline, view
+            time.sleep(0.05)
             view = get_job.sync(job_id=view.job_id, client=client)
-            deadline -= 1
         assert view.status == "done", view
         assert isinstance(view.result, models.PlanResponse)
         assert view.result.routes[0].targets == ["t1"]

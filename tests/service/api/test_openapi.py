@@ -41,7 +41,9 @@ def test_every_error_is_the_envelope_and_no_framework_error_is_left(client: Test
             assert {"401", "503"} <= set(op["responses"]), (path, method)
         if "requestBody" in op:
             assert {"413", "422"} <= set(op["responses"]), (path, method)
-    codes = doc["components"]["schemas"]["ErrorBody"]["properties"]["code"]["enum"]
+    code = doc["components"]["schemas"]["ErrorBody"]["properties"]["code"]
+    assert code["$ref"] == "#/components/schemas/ErrorCode"
+    codes = doc["components"]["schemas"]["ErrorCode"]["enum"]
     assert {"InvalidInput", "MapNotFound", "TooBig", "OutsideMap", "InObstacle", "Unreachable",
             "Timeout", "JobNotFound", "ClusterUnavailable", "Interrupted", "NotReady"} <= set(codes)
 
@@ -61,6 +63,11 @@ def test_bodies_and_answers_are_typed(client: TestClient) -> None:
               for s in schemas["JobView"]["properties"]["result"]["anyOf"]}
     assert result == {"PlanResponse", "MatrixResponse", "MapMeta", ""}
     assert schemas["MapMeta"]["properties"]["created_at"]["format"] == "date-time"
+    # one named enum each, not one per model
+    for model, prop, enum in (("RouteRequest", "method", "Method"), ("PlanRequest", "method",
+                               "Method"), ("JobView", "phase", "JobPhase"),
+                              ("MapMeta", "source", "TerrainSource")):
+        assert f"#/components/schemas/{enum}" in json.dumps(schemas[model]["properties"][prop])
     png = doc["paths"]["/v1/maps/{map_id}/hillshade.png"]["get"]["responses"]["200"]
     assert png["content"]["image/png"]["schema"] == {"type": "string", "format": "binary"}
 

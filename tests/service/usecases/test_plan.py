@@ -301,3 +301,19 @@ def test_plan_degenerate_v1_1_inputs(client: TestClient, map_id: str, error,
               "targets": [{"id": "t", "location": [3, 3]}], **change}
     body = error(plan(client, map_id, **fields), 422, "InvalidInput")
     assert words in body["message"] or words in str(body.get("detail"))
+
+
+def test_fixed_targets_a_profile_cannot_reach_are_named_in_a_sentence(client: TestClient,
+                                                                      error) -> None:
+    from schemas.maps import QUICK_START_MAP
+
+    map_id = client.post("/v1/maps", json=QUICK_START_MAP).json()["map_id"]
+    # 12 degrees and 1.5 m of clearance close every way from [0, 0] to [0, 3] on that map
+    body = error(plan(client, map_id,
+                      profiles=[{"id": "hauler", "max_slope_deg": 12, "clearance": 1.5}],
+                      robots=[{"id": "r1", "start": [0, 0], "profile": "hauler",
+                               "fixed": ["t1"]}],
+                      targets=[{"id": "t1", "location": [0, 3]}]), 422, "InvalidInput")
+    assert body["message"].startswith("robot 'r1': its fixed targets t1 cannot be reached: ")
+    assert body["detail"] == {"robot": "r1", "field": "fixed", "targets": ["t1"],
+                              "rule": "unreachable"}
