@@ -144,7 +144,12 @@ def profile_surface(terrain: TerrainMesh, *, max_slope_deg: float | None = None,
     vertices, faces, passable = terrain.vertices, terrain.faces, terrain.passable
     if profile.clearance > 0.0 and terrain.obstacles:
         blocked = shapely.union_all([shapely.Polygon(r) for r in terrain.obstacles])
-        grown = _grown(blocked, profile.clearance)
+        # no point of the map lies further than ``reach`` from the obstacles: a larger
+        # clearance closes what ``reach`` closes (and keeps GEOS's arithmetic finite)
+        lo, hi = vertices[:, :2].min(axis=0), vertices[:, :2].max(axis=0)
+        reach = float(np.hypot(*(hi - lo))) + float(
+            shapely.distance(shapely.box(lo[0], lo[1], hi[0], hi[1]), blocked))
+        grown = _grown(blocked, min(profile.clearance, 2.0 * reach + 1.0))
         vertices, faces, outside, owner = cut_obstacles(vertices, faces, grown)
         passable = passable[owner] & outside
     limit = terrain.max_slope_deg

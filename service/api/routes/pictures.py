@@ -24,7 +24,8 @@ viewer_router = APIRouter(tags=["pictures"])
                              "transparent outside the surface."},
                        **errors(401, 404, 422, 503)})
 async def hillshade(map_id: str, hillshades: HillshadesDep, settings: SettingsDep, pool: PoolDep,
-                    width: Annotated[int, Query(ge=1, le=MAX_SIDE)] = 800) -> Response:
+                    width: Annotated[int, Query(ge=1, le=MAX_SIDE, examples=[256])] = 800,
+                    ) -> Response:
     """The map shaded (light from the north-west), impassable faces red, obstacles dark red."""
     png = await pool.run(settings.compute_timeout_s, hillshades.png, map_id, width)
     return Response(png, media_type="image/png",
