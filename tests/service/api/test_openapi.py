@@ -10,7 +10,8 @@ from fastapi import FastAPI
 from fastapi.testclient import TestClient
 
 OPERATIONS = {"create_map", "import_map", "list_maps", "get_map", "delete_map", "route",
-              "matrix", "plan", "create_job", "get_job", "cancel_job", "hillshade", "healthz",
+              "read_point", "matrix", "plan", "create_job", "get_job", "cancel_job", "hillshade",
+              "healthz",
               "readyz", "metrics", "viewer"}
 
 
