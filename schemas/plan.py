@@ -2,13 +2,28 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal, Self
+from typing import Annotated, Any, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from schemas.common import Id, LineString, Method, Point, RobotProfile, StrictModel
+from schemas.common import (
+    Count,
+    FiniteFloat,
+    Flag,
+    Id,
+    Integer,
+    LineString,
+    Method,
+    Point,
+    PositiveInt,
+    RobotProfile,
+    StrictModel,
+)
+from schemas.maps import QUICK_START_MAP_ID
+from schemas.terrain import Cause, Climb, Descent, MaxSlope, SnappedPoint, SnapRadius
 
 __all__ = [
+    "PLAN_EXAMPLE",
     "Leg",
     "PlanProfile",
     "PlanRequest",
@@ -25,7 +40,6 @@ __all__ = [
 ]
 
 NonNegFloat = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0)]
-FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 # closing before opening and negative amounts are the planner's to refuse (InvalidInput)
 Window = Annotated[list[FiniteFloat], Field(min_length=2, max_length=2)]
 Amounts = list[FiniteFloat]
@@ -43,14 +57,26 @@ UnassignedReason = Literal[
 ]
 
 
+PLAN_EXAMPLE: dict[str, Any] = {
+    "map_id": QUICK_START_MAP_ID,
+    "robots": [{"id": "r1", "start": [0, 0]}, {"id": "r2", "start": [3, 0],
+                                                "return_to_start": True}],
+    "targets": [{"id": "t1", "location": [0, 3]}, {"id": "t2", "location": [3, 3],
+                                                    "priority": 2}],
+    "objective": "makespan",
+    "time_limit_ms": 2000,
+}
+"""A plan on the README's quick-start map (:data:`schemas.maps.QUICK_START_MAP`)."""
+
+
 class RobotIn(StrictModel):
     """A robot: where it starts, where it must end, and what bounds its route."""
 
     id: Id
     start: Point
     end: Point | None = Field(default=None, description="Where the route must end (optional).")
-    return_to_start: bool = Field(default=False, description="End the route back at `start`.")
-    max_targets: Annotated[int, Field(strict=True, ge=0)] | None = Field(
+    return_to_start: Flag = Field(default=False, description="End the route back at `start`.")
+    max_targets: Count | None = Field(
         default=None, description="At most this many targets."
     )
     max_distance: NonNegFloat | None = Field(default=None, description="Route length bound.")
@@ -86,9 +112,9 @@ class TargetIn(StrictModel):
     """A place to visit."""
 
     id: Id = Field(examples=["t1"])
-    location: Point = Field(examples=[[6, 7]])
+    location: Point = Field(examples=[[0, 3]])
     service_time: NonNegFloat = Field(default=0.0, description="Seconds spent at the target.")
-    priority: Annotated[int, Field(strict=True)] = Field(
+    priority: Integer = Field(
         default=0, description="Higher priorities are dropped last when not everything fits."
     )
     skills: list[str] = Field(
@@ -118,7 +144,7 @@ class ShipmentIn(StrictModel):
     pickup: ShipmentStop
     delivery: ShipmentStop
     amount: Amounts = Field(default_factory=list, description="Amount per dimension.")
-    priority: Annotated[int, Field(strict=True)] = 0
+    priority: Integer = 0
     skills: list[str] = Field(default_factory=list)
 
 
@@ -131,7 +157,9 @@ class PlanProfile(RobotProfile):
 class PlanRequest(StrictModel):
     """A fleet planning problem on one stored map."""
 
-    map_id: str = Field(examples=["m_1f3a9c0d2b4e"])
+    model_config = ConfigDict(json_schema_extra={"examples": [PLAN_EXAMPLE]})
+
+    map_id: str = Field(examples=[QUICK_START_MAP_ID])
     robots: list[RobotIn] = Field(min_length=1)
     targets: list[TargetIn] = Field(default_factory=list)
     objective: Literal["total_distance", "makespan"] = Field(
@@ -139,16 +167,17 @@ class PlanRequest(StrictModel):
         description="`total_distance`: sum of route lengths; `makespan`: longest duration.",
     )
     method: Method = "extended"
-    time_limit_ms: Annotated[int, Field(strict=True, gt=0)] = Field(
+    time_limit_ms: PositiveInt = Field(
         default=2000,
         description="Bounds the request's solving time (distance matrix + solver); "
         "above the configured maximum the request is rejected with `TooBig`.",
     )
-    geometry: bool = Field(default=True, description="Include each leg's surface polyline.")
+    geometry: Flag = Field(default=True, description="Include each leg's surface polyline.")
     profiles: list[PlanProfile] = Field(
         default_factory=list, description="Robot types, each a passable surface of the map."
     )
     shipments: list[ShipmentIn] = Field(default_factory=list)
+    snap_radius: SnapRadius = 0.0
 
     @model_validator(mode="after")
     def _unique_ids(self) -> Self:
@@ -193,6 +222,9 @@ class Leg(BaseModel):
                            "leg), seconds from the plan's start.")
     waiting: float = Field(description="Seconds waited at `to` before its service.")
     load: list[float] = Field(description="Load after the service at `to`, per dimension.")
+    climb: Climb = None
+    descent: Descent = None
+    max_slope_deg: MaxSlope = None
 
 
 class RoutePlan(BaseModel):
@@ -207,6 +239,9 @@ class RoutePlan(BaseModel):
     start_time: float = Field(description="Departure, seconds from the plan's start.")
     end_time: float = Field(description="Arrival at the end point, or the last service end.")
     profile: str | None = Field(description="The robot's profile id (null: the map as stored).")
+    climb: Climb = None
+    descent: Descent = None
+    max_slope_deg: MaxSlope = None
 
 
 class Unassigned(BaseModel):
@@ -214,6 +249,8 @@ class Unassigned(BaseModel):
 
     target: str = Field(description="Target id, or shipment id.")
     reason: UnassignedReason
+    cause: Cause | None = Field(default=None, exclude_if=lambda v: v is None,
+                                description="With `in_obstacle`: why the ground is closed.")
 
 
 class Timings(BaseModel):
@@ -232,6 +269,9 @@ class PlanSummary(BaseModel):
     assigned: int
     unassigned: int
     timings_ms: Timings
+    snapped: list[SnappedPoint] | None = Field(
+        default=None, exclude_if=lambda v: v is None,
+        description="Every point moved off closed ground (with `snap_radius` > 0).")
 
 
 class PlanResponse(BaseModel):

@@ -36,9 +36,7 @@ from numpy.typing import ArrayLike, NDArray
 from planner import cancel
 from planner.cancel import CancelToken
 from planner.errors import (
-    InObstacle,
     InvalidInput,
-    OutsideMap,
     Unreachable,
 )
 from planner.geodesic import matrix
@@ -65,6 +63,8 @@ from planner.terrain import (
     TerrainMesh,
     check_query_points,
 )
+from planner.terrain.locate import Located
+from planner.terrain.snap import LazySnapper, Placed, classify_points, place_points
 
 __all__ = ["METHODS", "BoundedMatrix", "SurfacePath", "SurfaceSolver", "distance_matrix",
            "shortest_path"]
@@ -141,6 +141,7 @@ class SurfaceSolver:
         if self._blocked is not None:
             shapely.prepare(self._blocked)
         self._scale = float(np.ptp(verts, axis=0).max()) or 1.0
+        self._snapper = LazySnapper(verts, terrain.faces, terrain.passable)
         # the edge graph's weights are the edges' lengths, each edge twice
         weights = self.vertex_graph.weights
         self.edge_length = float(weights.mean()) if len(weights) else 0.0
@@ -188,34 +189,39 @@ class SurfaceSolver:
         return self.nbytes / max(self.terrain.n_vertices, 1)
 
     # ------------------------------------------------------------------ points
-    def classify(self, points: ArrayLike) -> tuple[NDArray[np.float64], list[str]]:
-        """Drop points onto the surface without raising.
+    def classify(self, points: ArrayLike, *, snap_radius: float = 0.0
+                 ) -> tuple[NDArray[np.float64], list[str]]:
+        """Drop points onto the surface without raising (those in closed ground within
+        ``snap_radius`` of passable ground moved, see :meth:`place`).
 
         Returns
         -------
         xyz : (K, 3) float64, nan rows where the status is not ``"ok"``
         status : list of ``"ok"``, ``"outside_map"`` or ``"in_obstacle"``
         """
-        _, xyz, status = self._classify(check_query_points(points))
-        return xyz, status
+        placed = self.place(points, snap_radius=snap_radius)
+        return placed.xyz, placed.status
+
+    def place(self, points: ArrayLike, *, snap_radius: float = 0.0) -> Placed:
+        """Drop points onto the surface, say why closed ones are closed, and move those
+        within ``snap_radius`` (xy) of passable ground to its nearest point."""
+        xy = check_query_points(points)
+        return place_points(xy, self._classify, self.terrain.cause, self._snapper,
+                            float(snap_radius))
+
+    def under(self, points: ArrayLike) -> Located:
+        """The face under each point and the surface point there, closed ground included
+        (a passable face where a rim is shared)."""
+        return self._locator.locate(check_query_points(points))
 
     def _classify(self, xy: NDArray[np.float64]
                   ) -> tuple[NDArray[np.int64], NDArray[np.float64], list[str]]:
         """Faces (of the whole mesh), surface points and statuses of validated ``xy``."""
-        loc = self._locator.locate(xy)
-        status = np.where(loc.face < 0, "outside_map",
-                          np.where(loc.passable, "ok", "in_obstacle")).astype(object)
-        if self._blocked is not None and len(xy):
-            # an obstacle's rim is inside the map, with the same tolerance as the map's rim
-            inside = shapely.contains_xy(self._blocked, xy[:, 0], xy[:, 1])
-            near_rim = shapely.distance(self._blocked.boundary,
-                                        shapely.points(xy)) <= 1e-9 * self._scale
-            status[(status == "ok") & inside & ~near_rim] = "in_obstacle"
-        xyz = np.where((status == "ok")[:, None], loc.xyz, np.nan)
-        return loc.face, xyz, [str(s) for s in status]
+        return classify_points(self._locator, self._blocked, 1e-9 * self._scale, xy)
 
-    def locate(self, points: ArrayLike) -> NDArray[np.float64]:
-        """Drop points onto the surface.
+    def locate(self, points: ArrayLike, *, snap_radius: float = 0.0) -> NDArray[np.float64]:
+        """Drop points onto the surface (moving those in closed ground within
+        ``snap_radius`` of passable ground, see :meth:`place`).
 
         Returns
         -------
@@ -224,21 +230,17 @@ class SurfaceSolver:
         Raises
         ------
         OutsideMap, InObstacle
-            With ``detail={"index": i}`` for the first bad point.
+            With ``detail={"index": i}`` for the first bad point (and its ``"cause"``).
         """
-        return self._snap(points, "points").xyz
+        return self._snap(points, "points", snap_radius).xyz
 
-    def _snap(self, points: ArrayLike, what: str) -> Snapped:
+    def _snap(self, points: ArrayLike, what: str, snap_radius: float = 0.0) -> Snapped:
         xy = check_query_points(points, what)
-        face, xyz, status = self._classify(xy)
-        for i, s in enumerate(status):
-            if s == "outside_map":
-                raise OutsideMap(f"{what}[{i}] {xy[i].tolist()} lies outside the map",
-                                 {"field": what, "index": i})
-            if s == "in_obstacle":
-                raise InObstacle(f"{what}[{i}] {xy[i].tolist()} lies inside an obstacle or an "
-                                 f"impassable area", {"field": what, "index": i})
-        return Snapped(face=self._to_pass[face], xyz=xyz)
+        placed = place_points(xy, self._classify, self.terrain.cause, self._snapper,
+                              float(snap_radius))
+        placed.check(what, xy)
+        face = self._locator.locate(np.ascontiguousarray(placed.xyz[:, :2])).face
+        return Snapped(face=self._to_pass[face], xyz=placed.xyz)
 
     # ----------------------------------------------------------------- queries
     def route(self, a: ArrayLike, b: ArrayLike, *, method: str = "extended") -> SurfacePath:

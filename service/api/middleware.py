@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hmac
 import logging
+import re
 import time
 from email.message import Message as EmailMessage
 
@@ -26,6 +27,7 @@ __all__ = ["GuardMiddleware", "HeaderMiddleware", "ObserveMiddleware"]
 access_log = logging.getLogger("surfplan.request")
 
 _WRITE_METHODS = frozenset({"POST", "PUT", "PATCH"})
+_CONVERTOR = re.compile(r"\{(\w+):\w+\}")
 
 
 def _is_api(path: str) -> bool:
@@ -76,7 +78,7 @@ class GuardMiddleware:
                 length = int(declared)
             except ValueError:
                 await error_response("InvalidInput", "Content-Length is not a number",
-                                     status=400)(scope, receive, send)
+                                     {"content_length": declared})(scope, receive, send)
                 return
             if length > self.max_body_bytes:
                 await error_response(
@@ -153,7 +155,8 @@ class ObserveMiddleware:
 
     def _template(self, scope: Scope) -> str:
         path = getattr(scope.get("route"), "path", None)
-        return path if isinstance(path, str) else match_route(self.router, scope)[0]
+        path = path if isinstance(path, str) else match_route(self.router, scope)[0]
+        return _CONVERTOR.sub(r"{\1}", path)  # as documented: /v1/maps/{map_id}
 
 
 def match_route(router: Router, scope: Scope) -> tuple[str, bool]:
