@@ -29,6 +29,8 @@ from pyproj.database import get_units_map, query_utm_crs_info
 from pyproj.exceptions import CRSError, ProjError
 
 from planner.errors import InvalidInput
+from schemas.paths import MatrixRequest, MatrixResponse, RouteRequest, RouteResponse
+from schemas.plan import PlanRequest, PlanResponse
 
 __all__ = [
     "MAX_SCALE_ERROR",
@@ -38,8 +40,14 @@ __all__ = [
     "crs_name",
     "grid_node_xy",
     "height_factor",
+    "matrix_answer",
+    "matrix_in_frame",
     "parse_crs",
+    "plan_answer",
+    "plan_in_frame",
     "reprojection",
+    "route_answer",
+    "route_in_frame",
     "same_crs",
 ]
 
@@ -306,3 +314,88 @@ class PointCRS:
         xyz[:, :2] = reprojection(self.crs, self.frame).backward(xyz[:, :2])
         rows: list[list[float]] = xyz.tolist()
         return rows
+
+
+# -- requests and answers in a request's CRS -------------------------------------------
+
+def route_in_frame(request: RouteRequest, view: PointCRS | None) -> RouteRequest:
+    """``request`` with ``from`` and ``to`` in the map's frame."""
+    if view is None:
+        return request
+    a, b = view.to_frame([request.from_, request.to])
+    return request.model_copy(update={"from_": a, "to": b})
+
+
+def route_answer(answer: RouteResponse, view: PointCRS | None) -> RouteResponse:
+    """``answer`` with its points and geometry in the request's CRS."""
+    if view is None:
+        return answer
+    ends = view.from_frame([answer.from_, answer.to])
+    line = answer.geometry.model_copy(
+        update={"coordinates": view.from_frame(answer.geometry.coordinates)})
+    return answer.model_copy(update={"from_": ends[0], "to": ends[1], "geometry": line})
+
+
+def matrix_in_frame(request: MatrixRequest, view: PointCRS | None) -> MatrixRequest:
+    """``request`` with its sources and destinations in the map's frame."""
+    if view is None:
+        return request
+    n = len(request.sources)
+    points = view.to_frame([*request.sources, *(request.destinations or [])])
+    return request.model_copy(update={
+        "sources": points[:n],
+        "destinations": None if request.destinations is None else points[n:]})
+
+
+def matrix_answer(answer: MatrixResponse, view: PointCRS | None) -> MatrixResponse:
+    """``answer`` with its snapped points in the request's CRS."""
+    if view is None:
+        return answer
+    n = len(answer.sources)
+    points = view.from_frame([*answer.sources, *answer.destinations])
+    return answer.model_copy(update={"sources": points[:n], "destinations": points[n:]})
+
+
+def plan_in_frame(request: PlanRequest, view: PointCRS | None) -> PlanRequest:
+    """``request`` with every robot's start and end, target location and shipment stop in
+    the map's frame."""
+    if view is None:
+        return request
+    robots = [r.model_copy(update={
+        "start": view.to_frame([r.start])[0],
+        "end": None if r.end is None else view.to_frame([r.end])[0]}) for r in request.robots]
+    locations = view.to_frame([t.location for t in request.targets])
+    targets = [t.model_copy(update={"location": p})
+               for t, p in zip(request.targets, locations, strict=True)]
+    shipments = []
+    for s in request.shipments:
+        pickup, delivery = view.to_frame([s.pickup.location, s.delivery.location])
+        shipments.append(s.model_copy(update={
+            "pickup": s.pickup.model_copy(update={"location": pickup}),
+            "delivery": s.delivery.model_copy(update={"location": delivery})}))
+    return request.model_copy(update={"robots": robots, "targets": targets,
+                                      "shipments": shipments})
+
+
+def plan_answer(answer: PlanResponse, view: PointCRS | None) -> PlanResponse:
+    """``answer`` with every leg's geometry (and every snapped point) in the request's
+    CRS."""
+    if view is None:
+        return answer
+    routes = []
+    for r in answer.routes:
+        legs = [leg if leg.geometry is None else leg.model_copy(update={
+            "geometry": leg.geometry.model_copy(
+                update={"coordinates": view.from_frame(leg.geometry.coordinates)})})
+            for leg in r.legs]
+        routes.append(r.model_copy(update={"legs": legs}))
+    summary = answer.summary
+    snapped = getattr(summary, "snapped", None)
+    if snapped:
+        moved = []
+        for s in snapped:
+            to = view.from_frame([s.to])[0]
+            start = view.from_frame([[*s.from_[:2], 0.0]])[0][:2]
+            moved.append(s.model_copy(update={"from_": start, "to": to}))
+        summary = summary.model_copy(update={"snapped": moved})
+    return answer.model_copy(update={"routes": routes, "summary": summary})
