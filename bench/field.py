@@ -328,7 +328,7 @@ def heat_distances(client: httpx.Client, map_id: str, pairs: list[Any],
     nearest to each snapped point (read from the service's own store)."""
     import potpourri3d as pp3d
 
-    from service.store import MapStore  # the bench reads the stored mesh, as a user can't
+    from service.store.maps import MapStore  # the bench reads the stored mesh, as a user can't
 
     store = MapStore(Path(os.environ["FIELD_DATA_DIR"]))
     store.open()

@@ -21,6 +21,7 @@ __all__ = [
     "Point",
     "Point2",
     "Point3",
+    "RequestCRS",
     "RobotProfile",
     "StrictModel",
     "SurfacePoint",
@@ -28,6 +29,20 @@ __all__ = [
 
 FiniteFloat = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 """A finite JSON number (integers are accepted and converted)."""
+
+RequestCRS = Annotated[
+    str | None,
+    Field(
+        default=None,
+        min_length=1,
+        max_length=20_000,
+        description="The CRS of every point in the request and the answer (e.g. `EPSG:4326`: "
+        "`[lon, lat]` in, RFC 7946 `[lon, lat, z]` out); distances stay surface metres. "
+        "Default: the map's frame. Only for a map with a CRS.",
+        examples=["EPSG:4326"],
+    ),
+]
+"""The optional ``crs`` of route, matrix and plan requests (v1.2)."""
 
 Point = Annotated[
     list[FiniteFloat],

@@ -8,11 +8,36 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from schemas.common import FiniteFloat, Point, Point3, StrictModel
 
-__all__ = ["Bounds", "Heightmap", "ImportOptions", "MapCreate", "MapList", "MapMeta", "Obstacle",
-           "TriangleMesh"]
+__all__ = ["Bounds", "GeoOptions", "Heightmap", "ImportOptions", "MapCRS", "MapCreate", "MapList",
+           "MapMeta",
+           "Obstacle", "TriangleMesh"]
 
 PositiveFloat = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0)]
 VertexIndex = Annotated[int, Field(strict=True, ge=0)]
+
+
+CrsName = Annotated[str, Field(min_length=1, max_length=20_000)]
+_CRS_DOC = ("The CRS of the coordinates given (`origin` and `spacing`, or `points` / "
+            "`mesh.vertices`, and the obstacles), e.g. `EPSG:4326` (`[lon, lat]`) or "
+            "`EPSG:32633`; a geographic CRS is converted to a metric frame. Omitted: a local "
+            "metric frame.")
+_FRAME_DOC = ("The metric CRS the map is stored in (a projected CRS in metres). Default: the "
+              "given CRS when it is one, else the UTM zone of the map's centre.")
+_MAX_ERROR_DOC = ("Mesh an error-bounded TIN of the grid instead of every cell: no cell's "
+                  "height is further than this (metres) from the surface.")
+_RESOLUTION_DOC = "Resample the grid to cells of this size (metres) first, averaging down."
+
+
+class GeoOptions(StrictModel):
+    """The geo-reference and mesh options a terrain takes (v1.2)."""
+
+    crs: CrsName | None = Field(default=None, description=_CRS_DOC, examples=["EPSG:4326"])
+    frame: CrsName | None = Field(default=None, description=_FRAME_DOC,
+                                  examples=["EPSG:32633"])
+    max_error: PositiveFloat | None = Field(default=None, description=_MAX_ERROR_DOC,
+                                            examples=[0.1])
+    resolution: PositiveFloat | None = Field(default=None, description=_RESOLUTION_DOC,
+                                             examples=[0.5])
 
 
 class Heightmap(StrictModel):
@@ -74,7 +99,7 @@ class Obstacle(StrictModel):
     )
 
 
-class MapCreate(StrictModel):
+class MapCreate(GeoOptions):
     """A terrain to store: exactly one of `heightmap`, `points`, `mesh`."""
 
     name: str | None = Field(
@@ -127,6 +152,9 @@ class MapCreate(StrictModel):
         ids = [o.id for o in self.obstacles if o.id is not None]
         if len(ids) != len(set(ids)):
             raise ValueError("obstacle ids must be unique")
+        if self.heightmap is None and (self.max_error is not None or
+                                       self.resolution is not None):
+            raise ValueError("max_error and resolution apply to a heightmap")
         return self
 
     @property
@@ -137,7 +165,7 @@ class MapCreate(StrictModel):
         return "points" if self.points is not None else "mesh"
 
 
-class ImportOptions(StrictModel):
+class ImportOptions(GeoOptions):
     """The `options` part of `POST /v1/maps/import`: what a terrain file does not hold."""
 
     name: str | None = Field(
@@ -167,6 +195,14 @@ class Bounds(BaseModel):
     max: list[float] = Field(description="`[x, y, z]` maximum.", examples=[[16, 17, 1.9]])
 
 
+class MapCRS(BaseModel):
+    """Where a map lies on Earth."""
+
+    source: str = Field(description="The CRS the terrain came in.", examples=["EPSG:4326"])
+    frame: str = Field(description="The metric CRS of the map's coordinates.",
+                       examples=["EPSG:32614"])
+
+
 class MapMeta(BaseModel):
     """Metadata of a stored map."""
 
@@ -187,6 +223,12 @@ class MapMeta(BaseModel):
     source: Literal["heightmap", "points", "mesh"] | None = Field(
         default=None, description="Which terrain form was uploaded.", examples=["heightmap"]
     )
+    crs: MapCRS | None = Field(default=None, description="The map's CRS and metric frame "
+                               "(null: a local metric frame).")
+    max_error: float | None = Field(default=None, description="The TIN's error bound "
+                                    "(metres; null: every cell is a vertex).", examples=[0.1])
+    resolution: float | None = Field(default=None, description="The cell size the grid was "
+                                     "resampled to (metres; null: its own).", examples=[0.5])
 
 
 class MapList(BaseModel):

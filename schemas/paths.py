@@ -6,7 +6,15 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from schemas.common import LineString, Method, Point, RobotProfile, StrictModel, SurfacePoint
+from schemas.common import (
+    LineString,
+    Method,
+    Point,
+    RequestCRS,
+    RobotProfile,
+    StrictModel,
+    SurfacePoint,
+)
 
 Effort = Literal["exact", "fast"]
 
@@ -30,6 +38,7 @@ class RouteRequest(StrictModel):
     to: Point = Field(examples=[[16.0, 17.0]])
     method: Method = Field(default="extended", description=_METHOD_DOC)
     profile: RobotProfile | None = Field(default=None, description=_PROFILE_DOC)
+    crs: RequestCRS = None
 
 
 class RouteResponse(BaseModel):
@@ -65,6 +74,7 @@ class MatrixRequest(StrictModel):
         "much as `exact`).",
     )
     profile: RobotProfile | None = Field(default=None, description=_PROFILE_DOC)
+    crs: RequestCRS = None
 
 
 class MatrixResponse(BaseModel):

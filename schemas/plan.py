@@ -6,7 +6,7 @@ from typing import Annotated, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from schemas.common import Id, LineString, Method, Point, RobotProfile, StrictModel
+from schemas.common import Id, LineString, Method, Point, RequestCRS, RobotProfile, StrictModel
 
 __all__ = [
     "Leg",
@@ -149,6 +149,7 @@ class PlanRequest(StrictModel):
         default_factory=list, description="Robot types, each a passable surface of the map."
     )
     shipments: list[ShipmentIn] = Field(default_factory=list)
+    crs: RequestCRS = None
 
     @model_validator(mode="after")
     def _unique_ids(self) -> Self:

@@ -17,6 +17,7 @@ from planner.terrain.mesh import (
 )
 from planner.terrain.profile import Profile, profile_surface
 from planner.terrain.shade import hillshade
+from planner.terrain.tin import GridMesh, TINTooBig, fill_nodata, grid_mesh
 from planner.terrain.topology import MeshTopology, build_topology
 from planner.terrain.validation import (
     check_grid,
@@ -28,9 +29,11 @@ from planner.terrain.validation import (
 
 __all__ = [
     "FaceLocator",
+    "GridMesh",
     "Located",
     "MeshTopology",
     "Profile",
+    "TINTooBig",
     "TerrainMesh",
     "build_topology",
     "check_grid",
@@ -39,7 +42,9 @@ __all__ = [
     "check_polygons",
     "check_query_points",
     "face_slopes_deg",
+    "fill_nodata",
     "grid_faces",
+    "grid_mesh",
     "hillshade",
     "profile_surface",
     "terrain_from_heightmap",

@@ -247,10 +247,24 @@ def terrain_from_points(points: ArrayLike, *, obstacles: Sequence[ArrayLike] = (
 def terrain_from_mesh(vertices: ArrayLike, faces: ArrayLike, *,
                       obstacles: Sequence[ArrayLike] = (),
                       max_slope_deg: float | None = None,
-                      robot_radius: float = 0.0) -> TerrainMesh:
-    """Use an explicit triangle mesh (0-based vertex indices)."""
+                      robot_radius: float = 0.0,
+                      passable: ArrayLike | None = None) -> TerrainMesh:
+    """Use an explicit triangle mesh (0-based vertex indices).
+
+    ``passable`` (M,) bool, optional: faces passable before obstacles and slope (False:
+    e.g. a DEM's nodata); default all.
+    """
     verts, tris = check_mesh(vertices, faces)
-    return _finish(verts, tris, obstacles, max_slope_deg, robot_radius, validated=True)
+    base = None
+    if passable is not None:
+        base = np.asarray(passable, dtype=bool).reshape(-1)
+        if base.shape != (len(tris),):
+            raise InvalidInput(f"passable has {base.size} entries for {len(tris)} faces",
+                               {"field": "passable"})
+        if not base.any():
+            raise InvalidInput("no face is passable", {"field": "passable"})
+    return _finish(verts, tris, obstacles, max_slope_deg, robot_radius, validated=True,
+                   base=base)
 
 
 def _finish(vertices: NDArray[np.float64], faces: NDArray[np.int64],

@@ -124,6 +124,11 @@ class SolverCache:
             return len(self._solvers)
 
     @property
+    def store(self) -> MapStore:
+        """The map store the solvers are loaded from."""
+        return self._store
+
+    @property
     def nbytes(self) -> int:
         """Memory of the cached precomputations (a solver shared by two keys counted once)."""
         with self._lock:

@@ -36,6 +36,11 @@ class Settings(BaseSettings):
     max_map_vertices: int = Field(
         default=4_000_000, gt=0, description="Largest map: terrain plus obstacle vertices."
     )
+    max_grid_cells: int = Field(
+        default=100_000_000, gt=0,
+        description="Largest height grid (after `resolution`) an upload or a DEM file may "
+        "mesh: above `max_map_vertices` cells it needs `max_error` or `resolution` to fit.",
+    )
     max_matrix_cells: int = Field(default=250_000, gt=0, description="Largest /matrix answer.")
     max_plan_robots: int = Field(default=100, gt=0)
     max_plan_targets: int = Field(default=2_000, gt=0)

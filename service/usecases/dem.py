@@ -26,9 +26,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planner.errors import InvalidInput
-from planner.terrain import TerrainMesh, terrain_from_heightmap, terrain_from_mesh
-from planner.terrain.tin import TINTooBig, grid_mesh
-from service.errors import TooBig
+from planner.terrain import (
+    TerrainMesh,
+    TINTooBig,
+    grid_mesh,
+    terrain_from_heightmap,
+    terrain_from_mesh,
+)
+from service.core.errors import TooBig
 from service.usecases.geo import (
     GeoFrame,
     choose_frame,
@@ -44,6 +49,7 @@ __all__ = ["DemGrid", "cell_metres", "check_grid_size", "grid_geo", "grid_terrai
            "read_geotiff", "resample"]
 
 _BLOCK_CELLS = 1 << 22  # source cells read at once
+_GDAL_CACHE_MB = 64
 
 
 @dataclass(frozen=True, eq=False)
@@ -142,7 +148,8 @@ def _open(source: bytes | BinaryIO | str) -> Iterator[Any]:
     from rasterio.errors import NotGeoreferencedWarning
     from rasterio.io import MemoryFile
 
-    with warnings.catch_warnings():
+    # GDAL's block cache defaults to a share of the machine's memory: a bounded one
+    with warnings.catch_warnings(), rasterio.Env(GDAL_CACHEMAX=_GDAL_CACHE_MB):
         warnings.simplefilter("error", NotGeoreferencedWarning)
         if isinstance(source, bytes):
             with MemoryFile(source) as memory, memory.open() as ds:

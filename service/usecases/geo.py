@@ -29,6 +29,7 @@ from pyproj.database import get_units_map, query_utm_crs_info
 from pyproj.exceptions import CRSError, ProjError
 
 from planner.errors import InvalidInput
+from schemas.maps import MapMeta
 from schemas.paths import MatrixRequest, MatrixResponse, RouteRequest, RouteResponse
 from schemas.plan import PlanRequest, PlanResponse
 
@@ -46,6 +47,7 @@ __all__ = [
     "plan_answer",
     "plan_in_frame",
     "reprojection",
+    "request_view",
     "route_answer",
     "route_in_frame",
     "same_crs",
@@ -317,6 +319,12 @@ class PointCRS:
 
 
 # -- requests and answers in a request's CRS -------------------------------------------
+
+def request_view(meta: MapMeta, crs: str | None) -> PointCRS | None:
+    """The transform of a request's ``crs`` on the map ``meta`` describes (None: none)."""
+    geo = None if meta.crs is None else GeoFrame(meta.crs.source, meta.crs.frame)
+    return PointCRS.of(geo, crs, meta.bounds.min, meta.bounds.max)
+
 
 def route_in_frame(request: RouteRequest, view: PointCRS | None) -> RouteRequest:
     """``request`` with ``from`` and ``to`` in the map's frame."""

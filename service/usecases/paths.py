@@ -19,6 +19,13 @@ from schemas.paths import MatrixRequest, MatrixResponse, RouteRequest, RouteResp
 from service.compute.progress import NO_PROGRESS, Progress
 from service.compute.solvers import SolverCache
 from service.core.errors import TooBig
+from service.usecases.geo import (
+    matrix_answer,
+    matrix_in_frame,
+    request_view,
+    route_answer,
+    route_in_frame,
+)
 
 __all__ = [
     "check_matrix_size", "compute_matrix", "compute_route", "locate", "point_error",
@@ -84,7 +91,10 @@ def point_error(exc: OutsideMap | InObstacle, where: str, point: NDArray[np.floa
 
 
 def compute_route(solvers: SolverCache, map_id: str, request: RouteRequest) -> RouteResponse:
-    """Shortest surface path of one pair (on the request profile's surface, if any)."""
+    """Shortest surface path of one pair (on the request profile's surface, if any), in
+    the request's CRS."""
+    view = request_view(solvers.store.get(map_id), request.crs)
+    request = route_in_frame(request, view)
     profile = profile_of(request.profile)
     solver = solvers.get(map_id, profile)
     own = None if profile is None else (lambda: solvers.get(map_id))
@@ -92,9 +102,9 @@ def compute_route(solvers: SolverCache, map_id: str, request: RouteRequest) -> R
     b = locate(solver, xy([request.to]), "to", map_solver=own)
     path = solver.route(a[0], b[0], method=request.method)
     coords = xyz_list(path.points)
-    return RouteResponse(distance=float(path.distance), method=request.method,
-                         from_=coords[0], to=coords[-1],
-                         geometry=LineString(coordinates=coords))
+    return route_answer(RouteResponse(distance=float(path.distance), method=request.method,
+                                      from_=coords[0], to=coords[-1],
+                                      geometry=LineString(coordinates=coords)), view)
 
 
 def check_matrix_size(request: MatrixRequest, max_cells: int) -> None:
@@ -118,6 +128,8 @@ def compute_matrix(solvers: SolverCache, map_id: str, request: MatrixRequest, *,
     phases ``preparing`` (the map's solver) and ``matrix`` (pair by pair).
     """
     progress.phase("preparing")
+    view = request_view(solvers.store.get(map_id), request.crs)
+    request = matrix_in_frame(request, view)
     profile = profile_of(request.profile)
     solver = solvers.get(map_id, profile)
     own = None if profile is None else (lambda: solvers.get(map_id))
@@ -136,5 +148,6 @@ def compute_matrix(solvers: SolverCache, map_id: str, request: MatrixRequest, *,
                               progress=progress.advance, profile=profile)
     rows = [[float(d) if math.isfinite(d) else None for d in row]
             for row in np.asarray(dist, dtype=np.float64).tolist()]
-    return MatrixResponse(distances=rows, sources=xyz_list(sources),
-                          destinations=xyz_list(destinations), method=request.method)
+    return matrix_answer(MatrixResponse(distances=rows, sources=xyz_list(sources),
+                                        destinations=xyz_list(destinations),
+                                        method=request.method), view)

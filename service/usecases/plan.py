@@ -51,6 +51,7 @@ from service.compute.solvers import SolverCache
 from service.compute.workers import WorkerPool
 from service.core.errors import Timeout, TooBig
 from service.core.settings import Settings
+from service.usecases.geo import plan_answer, plan_in_frame, request_view
 from service.usecases.paths import point_error, profile_of, xy, xyz_list
 
 __all__ = ["EXACT_NEIGHBOURS", "check_plan_size", "compute_plan"]
@@ -141,6 +142,8 @@ def compute_plan(solvers: SolverCache, request: PlanRequest, *, started: float,
     would only slow the others).  ``progress`` hears of the phases ``preparing``,
     ``matrix``, ``solving`` and ``geometry``.
     """
+    view = request_view(solvers.store.get(request.map_id), request.crs)
+    request = plan_in_frame(request, view)
     progress.phase("preparing")
     before = time.monotonic()
     profiles, robot_profile = _profiles(request)
@@ -200,7 +203,7 @@ def compute_plan(solvers: SolverCache, request: PlanRequest, *, started: float,
                      progress=progress)
     geometry_ms = (time.perf_counter() - t2) * 1000.0
     unassigned = _unassigned(request, stops, pts, fleet)
-    return PlanResponse(
+    return plan_answer(PlanResponse(
         map_id=request.map_id, objective=request.objective, method=request.method,
         routes=routes, unassigned=unassigned,
         summary=PlanSummary(
@@ -210,7 +213,7 @@ def compute_plan(solvers: SolverCache, request: PlanRequest, *, started: float,
             unassigned=len(unassigned),
             timings_ms=Timings(matrix=matrix_ms, solve=solve_ms, geometry=geometry_ms),
         ),
-    )
+    ), view)
 
 
 def _profiles(request: PlanRequest) -> tuple[list[PlanProfile | None], list[int]]:

@@ -6,12 +6,15 @@
   so the grid follows the contract's ``z[row][col]`` at ``x = origin[0] + col*dx``,
   ``y = origin[1] + row*dy`` with ``dx, dy > 0``.  Nodata pixels (the nodata value,
   an internal mask, NaN or inf) are kept as a mask: faces touching them are
-  impassable (:func:`planner.terrain.terrain_from_heightmap`'s ``valid``).
+  impassable (:func:`planner.terrain.terrain_from_heightmap`'s ``valid``).  Read by
+  windows, with its CRS, ``resolution`` and heights in feet, by
+  :func:`service.usecases.dem.read_geotiff`.
 - Meshes (``.ply``, ``.obj``, ``.stl``, read by trimesh, vertices and faces as
   stored).  STL holds every facet's corners separately, so equal corners are merged
   (vertices numbered in the order they first appear).
 - Point clouds (``.las``, ``.laz``, read by laspy; LAZ through its lazrs backend):
-  every point's scaled ``x, y, z`` is a sample, meshed as ``points``.
+  every point's scaled ``x, y, z`` is a sample, meshed as ``points``; the header's CRS
+  (when it has one) is the map's.
 
 A file equal to a JSON upload gives the same :class:`Upload`, hence the same map id.
 Runs in a worker thread (reading and meshing are CPU-bound).
@@ -20,9 +23,8 @@ Runs in a worker thread (reading and meshing are CPU-bound).
 from __future__ import annotations
 
 import io
-import warnings
 from pathlib import PurePath
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 from numpy.typing import NDArray
@@ -33,6 +35,8 @@ from schemas.maps import ImportOptions, MapMeta
 from service.core.errors import TooBig, invalid_input
 from service.core.settings import Settings
 from service.store.maps import MapStore
+from service.usecases.dem import read_geotiff
+from service.usecases.geo import GeoFrame, choose_frame, crs_name, parse_crs, same_crs
 from service.usecases.maps import Upload, store_map
 
 __all__ = ["FORMATS", "import_map", "parse_options", "read_terrain_file"]
@@ -44,11 +48,16 @@ FORMATS: dict[str, str] = {
 }
 
 
-def import_map(store: MapStore, settings: Settings, filename: str | None, data: bytes,
-               options: str | bytes | None) -> tuple[MapMeta, bool]:
-    """Read, mesh and store a terrain file; ``(metadata, created)`` as ``POST /v1/maps``."""
+def import_map(store: MapStore, settings: Settings, filename: str | None,
+               data: bytes | BinaryIO, options: str | bytes | None) -> tuple[MapMeta, bool]:
+    """Read, mesh and store a terrain file; ``(metadata, created)`` as ``POST /v1/maps``.
+
+    ``data`` is the file's bytes or a binary file object (a GeoTIFF is then read by
+    windows from it, never whole).
+    """
     upload = read_terrain_file(filename, data, parse_options(options),
-                               max_vertices=settings.max_map_vertices)
+                               max_vertices=settings.max_map_vertices,
+                               max_grid_cells=settings.max_grid_cells)
     return store_map(store, settings, upload)
 
 
@@ -62,12 +71,14 @@ def parse_options(text: str | bytes | None) -> ImportOptions:
         raise invalid_input(exc, ("body", "options")) from None
 
 
-def read_terrain_file(filename: str | None, data: bytes, options: ImportOptions, *,
-                      max_vertices: int | None = None) -> Upload:
+def read_terrain_file(filename: str | None, data: bytes | BinaryIO, options: ImportOptions,
+                      *, max_vertices: int | None = None,
+                      max_grid_cells: int | None = None) -> Upload:
     """The :class:`Upload` of a terrain file, by its extension (raises InvalidInput).
 
-    A raster or point cloud declaring more than ``max_vertices`` samples is refused
-    with :class:`TooBig` before it is read.
+    A raster the limits cannot take (``max_grid_cells``; ``max_vertices`` without
+    ``max_error``), or a point cloud declaring more than ``max_vertices`` samples, is
+    refused with :class:`TooBig` (naming the option that would fit) before it is read.
     """
     suffix = PurePath(filename or "").suffix.lower()
     kind = FORMATS.get(suffix)
@@ -76,17 +87,31 @@ def read_terrain_file(filename: str | None, data: bytes, options: ImportOptions,
             f"unsupported terrain file {filename!r}: the name must end in one of "
             f"{', '.join(FORMATS)}", {"field": "file", "filename": filename,
                                       "supported": list(FORMATS)})
-    if not data:
+    if _empty(data):
         raise InvalidInput(f"the {kind} file {filename!r} is empty",
                            {"field": "file", "filename": filename})
     common: dict[str, Any] = {"name": options.name, "obstacles": options.obstacles,
                               "max_slope_deg": options.max_slope_deg}
+    if kind != "GeoTIFF" and (options.max_error is not None or options.resolution is not None):
+        raise InvalidInput(f"max_error and resolution apply to a DEM (GeoTIFF), not to a "
+                           f"{kind} file", {"field": "options", "filename": filename})
     try:
         if kind == "GeoTIFF":
-            return Upload("heightmap", **_read_geotiff(data, max_vertices), **common)
+            grid = read_geotiff(data, crs=options.crs, frame=options.frame,
+                                resolution=options.resolution, max_error=options.max_error,
+                                max_vertices=max_vertices or 2**62,
+                                max_grid_cells=max_grid_cells or 2**62)
+            return Upload.from_grid(grid, max_error=options.max_error, **common)
+        raw = data if isinstance(data, bytes) else data.read()
         if kind in ("LAS", "LAZ"):
-            return Upload("points", points=_read_las(data, max_vertices), **common)
-        vertices, faces = _read_mesh(data, suffix[1:])
+            points, file_crs = _read_las(raw, max_vertices)
+            return Upload("points", points=points,
+                          geo=_points_geo(points, file_crs, options), **common)
+        if options.frame is not None or options.crs is not None:
+            vertices, faces = _read_mesh(raw, suffix[1:])
+            return Upload("mesh", vertices=vertices, faces=faces,
+                          geo=_points_geo(vertices, None, options), **common)
+        vertices, faces = _read_mesh(raw, suffix[1:])
         return Upload("mesh", vertices=vertices, faces=faces, **common)
     except TooBig:
         raise
@@ -105,46 +130,37 @@ def _too_big(n: int, limit: int | None) -> None:
                      {"limit": "max_map_vertices", "max": limit, "got": n})
 
 
-def _read_geotiff(data: bytes, max_vertices: int | None) -> dict[str, Any]:
-    """``z`` (rows, cols), ``spacing``, ``origin`` and ``valid`` of a GeoTIFF's band 1."""
-    from rasterio.errors import NotGeoreferencedWarning
-    from rasterio.io import MemoryFile
+def _empty(data: bytes | BinaryIO) -> bool:
+    if isinstance(data, bytes):
+        return not data
+    here = data.tell()
+    data.seek(0, io.SEEK_END)
+    size = data.tell()
+    data.seek(here)
+    return size == 0
 
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", NotGeoreferencedWarning)
-        with MemoryFile(data) as memory, memory.open() as ds:
-            if ds.driver != "GTiff":
-                raise InvalidInput(f"it is a {ds.driver} raster, not a GeoTIFF")
-            if ds.count < 1:
-                raise InvalidInput("it has no raster band")
-            if np.dtype(ds.dtypes[0]).kind not in "uif":
-                raise InvalidInput(f"band 1 holds {ds.dtypes[0]} values, not heights")
-            _too_big(ds.width * ds.height, max_vertices)
-            t = ds.transform
-            if t.b != 0 or t.d != 0:
-                raise InvalidInput("its geotransform is rotated or sheared; only north-up "
-                                   "(axis-aligned) grids are supported")
-            if t.is_identity or t.a == 0 or t.e == 0:
-                raise InvalidInput("it has no geotransform (pixel size and origin)")
-            z = ds.read(1, out_dtype=np.float64)
-            valid = ds.read_masks(1) != 0
-    valid &= np.isfinite(z)
-    rows, cols = z.shape
-    dx, x0 = float(t.a), float(t.c + t.a * 0.5)
-    if dx < 0:
-        z, valid = z[:, ::-1], valid[:, ::-1]
-        dx, x0 = -dx, float(t.c + t.a * (cols - 0.5))
-    dy, y0 = float(t.e), float(t.f + t.e * 0.5)
-    if dy < 0:
-        z, valid = z[::-1], valid[::-1]
-        dy, y0 = -dy, float(t.f + t.e * (rows - 0.5))
-    if rows < 2 or cols < 2:
-        raise InvalidInput(f"the grid must be at least 2x2 pixels, got {rows}x{cols}")
-    z = np.ascontiguousarray(z)
-    valid = np.ascontiguousarray(valid)
-    return {"z": np.where(valid, z, 0.0), "spacing": (dx, dy),
-            "origin": np.array([x0, y0], dtype=np.float64),
-            "valid": None if valid.all() else valid}
+
+def _points_geo(points: NDArray[np.float64], file_crs: str | None, options: ImportOptions
+                ) -> GeoFrame | None:
+    """The geo-reference of a point cloud or mesh: the file's CRS (a LAS header's), else
+    ``options.crs``; the two must agree."""
+    crs = options.crs
+    if file_crs is not None:
+        if crs is not None and not same_crs(parse_crs(crs, "options.crs"),
+                                            parse_crs(file_crs, "file")):
+            raise InvalidInput(f"the file's CRS {crs_name(parse_crs(file_crs))!r} and "
+                               f"options.crs {crs!r} disagree",
+                               {"field": "options.crs", "crs": crs})
+        crs = file_crs
+    if crs is None:
+        if options.frame is not None:
+            raise InvalidInput("frame needs a crs: the CRS the coordinates are in",
+                               {"field": "frame"})
+        return None
+    lo, hi = points[:, :2].min(axis=0), points[:, :2].max(axis=0)
+    source = parse_crs(crs, "options.crs")
+    centre = (float(lo[0] + hi[0]) / 2, float(lo[1] + hi[1]) / 2)
+    return GeoFrame(crs_name(source), crs_name(choose_frame(source, centre, options.frame)))
 
 
 def _read_mesh(data: bytes, file_type: str) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
@@ -173,16 +189,19 @@ def _merge_corners(vertices: NDArray[np.float64], faces: NDArray[np.int64]
     return corners[first[order]], rank[inverse.reshape(-1)].reshape(-1, 3).astype(np.int64)
 
 
-def _read_las(data: bytes, max_vertices: int | None) -> NDArray[np.float64]:
-    """``(K, 3)`` float64 scaled ``x, y, z`` of a LAS or LAZ point cloud."""
+def _read_las(data: bytes, max_vertices: int | None
+              ) -> tuple[NDArray[np.float64], str | None]:
+    """``(K, 3)`` float64 scaled ``x, y, z`` of a LAS or LAZ point cloud, and its CRS
+    (WKT, when its header has one)."""
     import laspy
 
     with laspy.open(io.BytesIO(data)) as reader:
         _too_big(int(reader.header.point_count), max_vertices)
+        header_crs = reader.header.parse_crs()
         cloud = reader.read()
     points = np.column_stack([np.asarray(cloud.x, dtype=np.float64),
                               np.asarray(cloud.y, dtype=np.float64),
                               np.asarray(cloud.z, dtype=np.float64)])
     if len(points) == 0:
         raise InvalidInput("it holds no points")
-    return points
+    return points, None if header_crs is None else header_crs.to_wkt()

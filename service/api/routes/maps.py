@@ -58,9 +58,10 @@ async def import_map(
                                         '"max_slope_deg"}`, as in `POST /v1/maps`.')] = None,
 ) -> MapMeta:
     """Store a terrain file (DEM, mesh or point cloud): same answer and ids as `POST /v1/maps`."""
-    data = await file.read()
+    # the spooled upload itself: a DEM is read from it by windows, never whole
+    await file.seek(0)
     meta, created = await pool.run(settings.compute_timeout_s, terrain_files.import_map, store,
-                                   settings, file.filename, data, options)
+                                   settings, file.filename, file.file, options)
     solvers.prepare_soon(meta.map_id)
     if not created:
         response.status_code = status.HTTP_200_OK

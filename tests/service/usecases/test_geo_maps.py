@@ -249,8 +249,14 @@ def test_a_projected_crs_in_feet_goes_to_metres(client: TestClient) -> None:
     assert r.status_code == 201, r.text
     meta = r.json()
     assert meta["crs"] == {"source": "EPSG:2277", "frame": "EPSG:32614"}
-    width = meta["bounds"]["max"][0] - meta["bounds"]["min"][0]
-    assert width == pytest.approx((COLS - 1) * 100 * 1200 / 3937, rel=2e-3)
+    # the cell centres, projected here: the map's bounds (UTM is turned against the
+    # Texas grid, so the box is wider than the grid's 35 x 100 ftUS)
+    cc, rr = np.meshgrid(np.arange(COLS) + 0.5, np.arange(ROWS) + 0.5)
+    x, y = Transformer.from_crs("EPSG:2277", "EPSG:32614", always_xy=True).transform(
+        x0 + 100.0 * cc.ravel(), y0 - 100.0 * rr.ravel())
+    np.testing.assert_allclose(meta["bounds"]["min"][:2], [x.min(), y.min()], atol=1e-6)
+    np.testing.assert_allclose(meta["bounds"]["max"][:2], [x.max(), y.max()], atol=1e-6)
+    assert x.max() - x.min() > (COLS - 1) * 100 * 1200 / 3937  # metres, not feet
 
 
 def test_a_named_frame(client: TestClient) -> None:
