@@ -349,7 +349,7 @@ def heat_distances(client: httpx.Client, map_id: str, pairs: list[Any],
 
 
 def run_sweep(client: httpx.Client, label: str, path: Path, pairs: list[Any],
-              errors: list[float]) -> None:
+              errors: list[float], others: dict[str, str] | None = None) -> None:
     map_id, exact, dijkstra, heat, took, vertices = full_reference(client, path, pairs,
                                                                    f"{label}-full")
     extra = {"crs": "EPSG:4326"} if label == "Jacksboro" else {}
@@ -363,6 +363,10 @@ def run_sweep(client: httpx.Client, label: str, path: Path, pairs: list[Any],
         print(f"| {name} | {n} | {s} | {100 * change.mean():+.3f} % | "
               f"{100 * change[np.argmax(np.abs(change))]:+.3f} % |")
 
+    for name, other in (others or {}).items():
+        values = [route(client, other, a, b, **extra)["distance"] for a, b in pairs]
+        meta = client.get(f"/v1/maps/{other}").json()
+        row(name, values, f"{meta['vertices']:,}", "")
     row("full grid, traditional Dijkstra", dijkstra, f"{vertices:,}", "")
     row("full grid, heat method (vertex to vertex)", heat, f"{vertices:,}", "")
     for max_error in errors:
@@ -390,18 +394,10 @@ def main() -> None:
                 jack = run_jacksboro(client, tmp)
                 survey = run_survey(srv, client, tmp)
                 if survey:
-                    pairs = crop_pairs(6, seed=9)
-                    # the TIN of the whole survey against the full-resolution crop
-                    _, exact, *_ = full_reference(client, survey["crop"], pairs, "crop")
-                    values = [route(client, survey["map_id"], a, b)["distance"]
-                              for a, b in pairs]
-                    change = np.array(values) / np.array(exact) - 1.0
-                    print(f"\nRoutes on the whole survey's TIN (max_error 0.1) against the "
-                          f"full-resolution 1001 x 1001 crop: mean {100 * change.mean():+.3f} "
-                          f"%, worst {100 * change[np.argmax(np.abs(change))]:+.3f} % "
-                          f"(target within 1 %).")
-                    run_sweep(client, "Survey crop 1001 x 1001, 0.2 m", survey["crop"], pairs,
-                              [0.02, 0.05, 0.1, 0.25])
+                    run_sweep(client, "Survey crop 1001 x 1001, 0.2 m", survey["crop"],
+                              crop_pairs(6, seed=9), [0.02, 0.05, 0.1, 0.25],
+                              {"the whole 5000 x 5000 survey's TIN, max_error 0.1 (target "
+                               "within 1 %)": survey["map_id"]})
                 run_sweep(client, "Jacksboro", jack["path"], jack["pairs"], [1.0, 2.0, 5.0])
         finally:
             srv.stop()

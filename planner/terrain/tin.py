@@ -147,14 +147,15 @@ def grid_mesh(z: ArrayLike, *, spacing: tuple[float, float] = (1.0, 1.0),
         raise InvalidInput("the height grid holds a value that is not finite",
                            {"field": "heightmap.z"})
     if max_error is None:
-        faces = grid_faces(rows, cols, filled, float(spacing[0]), float(spacing[1]))
+        faces = grid_faces(rows, cols, np.asarray(filled, dtype=np.float64), float(spacing[0]),
+                           float(spacing[1]))
         nodes = np.arange(rows * cols, dtype=np.int64)
         error: float | None = None
     else:
         nodes, faces, error = _tin(filled, mask, float(max_error), max_vertices)
-    passable = np.ones(len(faces), dtype=bool)
+    passable: NDArray[np.bool_] = np.ones(len(faces), dtype=bool)
     if mask is not None:
-        passable = mask.reshape(-1)[nodes[faces]].all(axis=1)
+        passable = np.asarray(mask.reshape(-1)[nodes[faces]].all(axis=1), dtype=bool)
         if not passable.any():
             raise InvalidInput("the height grid has no cell with data on all its corners",
                                {"field": "heightmap.z"})
@@ -178,8 +179,10 @@ def _tin(filled: NDArray[np.floating[Any]], mask: NDArray[np.bool_] | None, max_
         # it would miss it by more than max_error, so the refinement keeps its border
         span = float(filled.max() - filled.min())
         heights[~mask] += np.float32(2.0 * span + 10.0 * max_error + 1.0)
-    limit = {} if max_vertices is None else {"max_points": int(max_vertices) + 1}
-    tin = Delatin(heights, max_error=max_error, **limit)
+    if max_vertices is None:
+        tin = Delatin(heights, max_error=max_error)
+    else:
+        tin = Delatin(heights, max_error=max_error, max_points=int(max_vertices) + 1)
     points = np.rint(np.asarray(tin.vertices)[:, :2]).astype(np.int64)
     if max_vertices is not None and len(points) > max_vertices:
         raise TINTooBig(f"the TIN at max_error {max_error:g} needs more than {max_vertices} "

@@ -199,8 +199,7 @@ def read_geotiff(source: bytes | BinaryIO | str, *, crs: str | None = None,
             file_crs = parse_crs(crs, "options.crs")
         factor = height_factor(file_crs, (ds.units or (None,))[0])
         dx, dy = abs(float(t.a)), abs(float(t.e))
-        west, south = min(t.c, t.c + t.a * cols), min(t.f, t.f + t.e * rows)
-        origin = (west + dx / 2, south + dy / 2)
+        origin = _centre_origin(t.a, t.c, cols), _centre_origin(t.e, t.f, rows)
         geo = grid_geo(None if file_crs is None else crs_name(file_crs), frame, origin,
                        (dx, dy), (rows, cols))
         cell = cell_metres(geo, origin, (dx, dy), (rows, cols))
@@ -234,14 +233,24 @@ def read_geotiff(source: bytes | BinaryIO | str, *, crs: str | None = None,
             else:
                 z[lo:hi] = values
                 valid[lo:hi] = ok
-    spacing = (dx * cols / out_cols, dy * rows / out_rows)
-    origin = (west + spacing[0] / 2, south + spacing[1] / 2)
+    if resampled:
+        a, e = float(t.a) * cols / out_cols, float(t.e) * rows / out_rows
+        spacing = (abs(a), abs(e))
+        origin = _centre_origin(a, t.c, out_cols), _centre_origin(e, t.f, out_rows)
+    else:
+        spacing = (dx, dy)
     all_valid = bool(valid.all())
     if not all_valid:
         z[~valid] = 0.0
     return DemGrid(z=z, spacing=spacing, origin=origin, valid=None if all_valid else valid,
                    geo=geo, resolution=None if resolution is None else
                    max(cell[0] * cols / out_cols, cell[1] * rows / out_rows))
+
+
+def _centre_origin(step: float, edge: float, n: int) -> float:
+    """The first (west or south) pixel centre of a raster axis: ``edge`` is the file's
+    first pixel edge, ``step`` its (signed) pixel size, ``n`` its pixels."""
+    return float(edge + step * 0.5) if step > 0 else float(edge + step * (n - 0.5))
 
 
 def resample(grid: DemGrid, resolution: float) -> DemGrid:

@@ -63,7 +63,7 @@ class Upload:
     name: str | None = None
     obstacles: Sequence[Obstacle] = ()
     max_slope_deg: float | None = None
-    z: NDArray[np.float64] | None = None
+    z: NDArray[np.floating[Any]] | None = None
     spacing: tuple[float, float] | None = None
     origin: NDArray[np.float64] | None = None
     valid: NDArray[np.bool_] | None = None

@@ -97,8 +97,9 @@ def test_geotiff_equals_the_json_heightmap(client: TestClient, north_up: bool) -
     r = post_file(client, "dem.tif", geotiff(z, north_up=north_up), OPTIONS)
     assert r.json()["source"] == "heightmap"
     assert r.json()["bounds"]["min"][:2] == list(ORIGIN)
-    body = {**OPTIONS, "heightmap": {"z": z.tolist(), "spacing": [DX, DY],
-                                     "origin": list(ORIGIN)}}
+    # the file's CRS is the map's: the JSON upload names it too
+    body = {**OPTIONS, "crs": "EPSG:32633",
+            "heightmap": {"z": z.tolist(), "spacing": [DX, DY], "origin": list(ORIGIN)}}
     assert_same_as_json(client, r, body)
 
 
