@@ -45,6 +45,14 @@ def _client_commands(commands: Any) -> None:
     imp.add_argument("file", type=Path)
     imp.add_argument("--name", help="the map's name")
     imp.add_argument("--max-slope-deg", type=float, help="faces steeper than this are impassable")
+    imp.add_argument("--crs", help="the CRS of the file's coordinates when it names none "
+                     "(e.g. EPSG:32633)")
+    imp.add_argument("--frame", help="the metric CRS to store the map in (default: the "
+                     "file's when metric, else the UTM zone of its centre)")
+    imp.add_argument("--max-error", type=float,
+                     help="mesh an error-bounded TIN: no cell further than this (metres)")
+    imp.add_argument("--resolution", type=float,
+                     help="resample the DEM to cells of this size (metres) first")
     imp.add_argument("--obstacles", type=Path,
                      help="JSON file: a list of obstacles, as in POST /v1/maps")
     plan = commands.add_parser("plan", parents=[common],
@@ -54,6 +62,9 @@ def _client_commands(commands: Any) -> None:
                                  help="run a matrix request (JSON file, - for stdin) as a job")
     matrix.add_argument("request", help="the body of POST /v1/maps/{map_id}/matrix")
     matrix.add_argument("--map-id", help="the map (or give map_id inside the request)")
+    for command in (plan, matrix):
+        command.add_argument("--crs", help="the CRS of the request's points and of the "
+                             "answer's (e.g. EPSG:4326 for [lon, lat])")
 
 
 def _run_client(args: argparse.Namespace) -> int:
@@ -66,13 +77,19 @@ def _run_client(args: argparse.Namespace) -> int:
                 options["name"] = args.name
             if args.max_slope_deg is not None:
                 options["max_slope_deg"] = args.max_slope_deg
+            for key in ("crs", "frame", "max_error", "resolution"):
+                if getattr(args, key) is not None:
+                    options[key] = getattr(args, key)
             if args.obstacles is not None:
                 options["obstacles"] = json.loads(args.obstacles.read_text())
             answer = client.import_file(args.url, args.file, api_key=args.api_key,
                                         options=options or None, quiet=args.quiet)
         else:
             text = sys.stdin.read() if args.request == "-" else Path(args.request).read_text()
-            job = client.submit_job(args.url, args.command, json.loads(text),
+            request = json.loads(text)
+            if args.crs is not None and isinstance(request, dict):
+                request["crs"] = args.crs
+            job = client.submit_job(args.url, args.command, request,
                                     api_key=args.api_key, map_id=getattr(args, "map_id", None))
             try:
                 job = client.follow_job(args.url, job, api_key=args.api_key, quiet=args.quiet)

@@ -123,3 +123,32 @@ def test_import_command_uploads_a_terrain_file(server: Server, tmp_path: Path) -
     meta = json.loads(done.stdout)
     assert (meta["name"], meta["vertices"], meta["faces"]) == ("hill", 30, 40)
     assert httpx.get(f"{server.url}/v1/maps/{meta['map_id']}").json() == meta
+
+
+def test_crs_options_of_the_commands(server: Server, tmp_path: Path) -> None:
+    """``import --crs --frame --max-error`` and ``plan --crs``: a lon/lat DEM, a plan in
+    lon/lat."""
+    import rasterio
+    from rasterio.transform import Affine
+
+    cell = 1.0 / 1200.0
+    r, c = np.meshgrid(np.arange(20), np.arange(24), indexing="ij")
+    z = (200.0 + 10.0 * np.sin(c / 4.0) * np.cos(r / 5.0)).astype(np.float32)
+    with rasterio.open(tmp_path / "dem.tif", "w", driver="GTiff", width=24, height=20, count=1,
+                       dtype="float32", transform=Affine(cell, 0, 10.0, 0, -cell, 50.0)) as ds:
+        ds.write(z, 1)  # no CRS in the file: --crs gives it
+    done = surfplan("import", str(tmp_path / "dem.tif"), "--crs", "EPSG:4326", "--frame",
+                    "EPSG:25832", "--max-error", "0.5", "--quiet", url=server.url)
+    assert done.returncode == 0, done.stderr
+    meta = json.loads(done.stdout)
+    assert meta["crs"] == {"source": "EPSG:4326", "frame": "EPSG:25832"}
+    assert meta["max_error"] == 0.5 and meta["vertices"] < 20 * 24
+    start, target = [10.0 + 2.5 * cell, 50.0 - 3.5 * cell], [10.0 + 20.5 * cell, 50.0 - 15 * cell]
+    plan = {"map_id": meta["map_id"], "robots": [{"id": "r1", "start": start}],
+            "targets": [{"id": "t1", "location": target}], "time_limit_ms": 2000}
+    (tmp_path / "plan.json").write_text(json.dumps(plan))
+    done = surfplan("plan", str(tmp_path / "plan.json"), "--crs", "EPSG:4326", "--quiet",
+                    url=server.url)
+    assert done.returncode == 0, done.stderr
+    line = json.loads(done.stdout)["routes"][0]["legs"][0]["geometry"]["coordinates"]
+    np.testing.assert_allclose([line[0][:2], line[-1][:2]], [start, target], atol=1e-10)
