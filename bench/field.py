@@ -334,14 +334,16 @@ def heat_distances(client: httpx.Client, map_id: str, pairs: list[Any],
     store.open()
     _, arrays = store.load_arrays(map_id)
     vertices, faces = arrays["vertices"], arrays["faces"]
-    heat = pp3d.MeshHeatMethodDistanceSolver(vertices, faces)
+    # moved to the origin (geodesics do not change): UTM's millions of metres beside
+    # 0.2 m edges cost the heat method's solve its precision
+    heat = pp3d.MeshHeatMethodDistanceSolver(vertices - vertices.min(axis=0), faces)
     out = []
     for a, b in pairs:
         answer = route(client, map_id, a, b, **extra)
         ends = np.array(answer["geometry"]["coordinates"])[[0, -1]]
         if extra:
-            ends[:, :2] = Transformer.from_crs("EPSG:4326", "EPSG:32616", always_xy=True
-                                               ).transform(ends[:, 0], ends[:, 1])
+            ends[:, :2] = np.column_stack(Transformer.from_crs(
+                "EPSG:4326", "EPSG:32616", always_xy=True).transform(ends[:, 0], ends[:, 1]))
         ia, ib = (int(np.argmin(np.linalg.norm(vertices[:, :2] - e[:2], axis=1)))
                   for e in ends)
         out.append(float(heat.compute_distance(ia)[ib]))
