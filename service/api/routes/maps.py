@@ -55,7 +55,8 @@ async def import_map(
                                      "(`.ply`, `.obj`, `.stl`) or a point cloud (`.las`, "
                                      "`.laz`); the name's extension tells which.")],
     options: Annotated[str | None, Form(description='JSON `{"name", "obstacles", '
-                                        '"max_slope_deg"}`, as in `POST /v1/maps`.')] = None,
+                                        '"max_slope_deg", "crs", "frame", "max_error", '
+                                        '"resolution"}`, as in `POST /v1/maps`.')] = None,
 ) -> MapMeta:
     """Store a terrain file (DEM, mesh or point cloud): same answer and ids as `POST /v1/maps`."""
     # the spooled upload itself: a DEM is read from it by windows, never whole
