@@ -15,6 +15,7 @@ from schemas.common import (
     StrictModel,
     SurfacePoint,
 )
+from schemas.terrain import Climb, Descent, MaxSlope, SnapRadius
 
 Effort = Literal["exact", "fast"]
 
@@ -38,6 +39,7 @@ class RouteRequest(StrictModel):
     to: Point = Field(examples=[[16.0, 17.0]])
     method: Method = Field(default="extended", description=_METHOD_DOC)
     profile: RobotProfile | None = Field(default=None, description=_PROFILE_DOC)
+    snap_radius: SnapRadius = 0.0
     crs: RequestCRS = None
 
 
@@ -55,6 +57,9 @@ class RouteResponse(BaseModel):
     )
     to: SurfacePoint = Field(description="`to` snapped onto the surface.")
     geometry: LineString
+    climb: Climb = None
+    descent: Descent = None
+    max_slope_deg: MaxSlope = None
 
 
 class MatrixRequest(StrictModel):
@@ -74,6 +79,7 @@ class MatrixRequest(StrictModel):
         "much as `exact`).",
     )
     profile: RobotProfile | None = Field(default=None, description=_PROFILE_DOC)
+    snap_radius: SnapRadius = 0.0
     crs: RequestCRS = None
 
 
