@@ -6,7 +6,15 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from schemas.common import LineString, Method, Point, RobotProfile, StrictModel, SurfacePoint
+from schemas.common import (
+    LineString,
+    Method,
+    Point,
+    RequestCRS,
+    RobotProfile,
+    StrictModel,
+    SurfacePoint,
+)
 from schemas.terrain import Climb, Descent, MaxSlope, SnapRadius
 
 Effort = Literal["exact", "fast"]
@@ -37,6 +45,7 @@ class RouteRequest(StrictModel):
     method: Method = Field(default="extended", description=_METHOD_DOC)
     profile: RobotProfile | None = Field(default=None, description=_PROFILE_DOC)
     snap_radius: SnapRadius = 0.0
+    crs: RequestCRS = None
 
 
 class RouteResponse(BaseModel):
@@ -80,6 +89,7 @@ class MatrixRequest(StrictModel):
     )
     profile: RobotProfile | None = Field(default=None, description=_PROFILE_DOC)
     snap_radius: SnapRadius = 0.0
+    crs: RequestCRS = None
 
 
 class MatrixResponse(BaseModel):

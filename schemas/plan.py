@@ -16,6 +16,7 @@ from schemas.common import (
     Method,
     Point,
     PositiveInt,
+    RequestCRS,
     RobotProfile,
     StrictModel,
 )
@@ -178,6 +179,7 @@ class PlanRequest(StrictModel):
     )
     shipments: list[ShipmentIn] = Field(default_factory=list)
     snap_radius: SnapRadius = 0.0
+    crs: RequestCRS = None
 
     @model_validator(mode="after")
     def _unique_ids(self) -> Self:

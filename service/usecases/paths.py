@@ -22,6 +22,13 @@ from schemas.terrain import PointInfo, PointSnap
 from service.compute.progress import NO_PROGRESS, Progress
 from service.compute.solvers import SolverCache
 from service.core.errors import TooBig
+from service.usecases.geo import (
+    matrix_answer,
+    matrix_in_frame,
+    request_view,
+    route_answer,
+    route_in_frame,
+)
 
 __all__ = [
     "check_matrix_size", "compute_matrix", "compute_route", "locate", "point_error",
@@ -81,17 +88,20 @@ def point_error(exc: OutsideMap | InObstacle, where: str, point: NDArray[np.floa
 
 
 def compute_route(solvers: SolverCache, map_id: str, request: RouteRequest) -> RouteResponse:
-    """Shortest surface path of one pair (on the request profile's surface, if any)."""
+    """Shortest surface path of one pair (on the request profile's surface, if any), in
+    the request's CRS."""
+    view = request_view(solvers.store.get(map_id), request.crs)
+    request = route_in_frame(request, view)
     solver = solvers.get(map_id, profile_of(request.profile))
     a = locate(solver, xy([request.from_]), "from", snap_radius=request.snap_radius)
     b = locate(solver, xy([request.to]), "to", snap_radius=request.snap_radius)
     path = solver.route(a[0], b[0], method=request.method)
     coords = xyz_list(path.points)
     terrain = path_elevation(path.points)
-    return RouteResponse(distance=float(path.distance), method=request.method,
-                         from_=coords[0], to=coords[-1],
-                         geometry=LineString(coordinates=coords), climb=terrain.climb,
-                         descent=terrain.descent, max_slope_deg=terrain.max_slope_deg)
+    return route_answer(RouteResponse(
+        distance=float(path.distance), method=request.method, from_=coords[0], to=coords[-1],
+        geometry=LineString(coordinates=coords), climb=terrain.climb, descent=terrain.descent,
+        max_slope_deg=terrain.max_slope_deg), view)
 
 
 def check_matrix_size(request: MatrixRequest, max_cells: int) -> None:
@@ -115,6 +125,8 @@ def compute_matrix(solvers: SolverCache, map_id: str, request: MatrixRequest, *,
     phases ``preparing`` (the map's solver) and ``matrix`` (pair by pair).
     """
     progress.phase("preparing")
+    view = request_view(solvers.store.get(map_id), request.crs)
+    request = matrix_in_frame(request, view)
     profile = profile_of(request.profile)
     solver = solvers.get(map_id, profile)
     progress.phase("matrix")
@@ -133,8 +145,9 @@ def compute_matrix(solvers: SolverCache, map_id: str, request: MatrixRequest, *,
                               progress=progress.advance, profile=profile)
     rows = [[float(d) if math.isfinite(d) else None for d in row]
             for row in np.asarray(dist, dtype=np.float64).tolist()]
-    return MatrixResponse(distances=rows, sources=xyz_list(sources),
-                          destinations=xyz_list(destinations), method=request.method)
+    return matrix_answer(MatrixResponse(distances=rows, sources=xyz_list(sources),
+                                        destinations=xyz_list(destinations),
+                                        method=request.method), view)
 
 
 def point_info(solvers: SolverCache, map_id: str, x: float, y: float,

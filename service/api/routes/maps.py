@@ -66,12 +66,14 @@ async def import_map(
                                      "(`.ply`, `.obj`, `.stl`) or a point cloud (`.las`, "
                                      "`.laz`); the name's extension tells which.")],
     options: Annotated[str | None, Form(description='JSON `{"name", "obstacles", '
-                                        '"max_slope_deg"}`, as in `POST /v1/maps`.')] = None,
+                                        '"max_slope_deg", "crs", "frame", "max_error", '
+                                        '"resolution"}`, as in `POST /v1/maps`.')] = None,
 ) -> MapMeta:
     """Store a terrain file (DEM, mesh or point cloud): same answer and ids as `POST /v1/maps`."""
-    data = await file.read()
+    # the spooled upload itself: a DEM is read from it by windows, never whole
+    await file.seek(0)
     meta, created = await pool.run(settings.compute_timeout_s, terrain_files.import_map, store,
-                                   settings, file.filename, data, options)
+                                   settings, file.filename, file.file, options)
     solvers.prepare_soon(meta.map_id)
     if not created:
         response.status_code = status.HTTP_200_OK
