@@ -96,6 +96,22 @@ def write_dem(path: Path) -> None:
         dst.write(z, 1)
 
 
+def write_survey(path: Path) -> None:
+    """The ``survey.tif`` of the README's v1.2 import example: a 64 x 64 UTM 33N survey
+    grid at 0.5 m with centimetres of seeded noise (so the TIN keeps part of it)."""
+    import rasterio
+    from rasterio.crs import CRS
+    from rasterio.transform import from_origin
+
+    rng = np.random.default_rng(0)
+    y, x = np.mgrid[0:64, 0:64].astype(float)
+    z = (2.0 * np.sin(x / 9.0) * np.cos(y / 11.0) + rng.normal(0.0, 0.03, x.shape))
+    with rasterio.open(path, "w", driver="GTiff", width=64, height=64, count=1,
+                       dtype="float32", crs=CRS.from_epsg(32633),
+                       transform=from_origin(500_000.0, 4_600_032.0, 0.5, 0.5)) as dst:
+        dst.write(z.astype("float32"), 1)
+
+
 def follow(client: httpx.Client, job: dict[str, Any], timeout_s: float = 120.0) -> dict[str, Any]:
     deadline = time.monotonic() + timeout_s
     while job["status"] not in FINISHED:
@@ -133,6 +149,7 @@ def test_the_readme_parses_into_the_commands_it_shows() -> None:
 
 def test_readme_examples_answer_2xx_as_written(server: Server, tmp_path: Path) -> None:
     write_dem(tmp_path / "dem.tif")
+    write_survey(tmp_path / "survey.tif")
     commands = curl_commands(README.read_text())
     job_id = None
     with server.client() as client:
