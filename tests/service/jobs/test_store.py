@@ -10,7 +10,6 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
-from pg_server import postgres, postgres_url  # noqa: F401  (fixtures)
 
 from service.jobs.store import (
     INTERRUPTED,
