@@ -82,6 +82,7 @@ _SCHEMA = (
     )""",
     "CREATE INDEX IF NOT EXISTS surfplan_jobs_status ON surfplan_jobs (status, created)",
     "CREATE INDEX IF NOT EXISTS surfplan_jobs_finished ON surfplan_jobs (finished)",
+    "CREATE INDEX IF NOT EXISTS surfplan_jobs_owner ON surfplan_jobs (lease_owner)",
 )
 
 # a row that a replica may claim: waiting, or running under a lease that expired
@@ -305,6 +306,12 @@ class JobStore(ABC):
                     cancel = bool(row and row[0])
                 answer[job_id] = Beat(held, cancel)
         return answer
+
+    def cancel_flags(self, owner: str) -> set[str]:
+        """The ids of ``owner``'s running jobs whose cancel was requested (a read)."""
+        rows = self._fetchall("SELECT id FROM surfplan_jobs WHERE lease_owner = ? AND "
+                              "status = 'running' AND cancel_requested = 1", (owner,))
+        return {str(row[0]) for row in rows}
 
     def finish(self, job_id: str, owner: str, status: StoreStatus, *,
                result: Any = None, error: dict[str, Any] | None = None,

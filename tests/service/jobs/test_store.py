@@ -147,6 +147,7 @@ def test_a_cancel_reaches_the_owner_through_its_heartbeat(opener: Opener) -> Non
     a.claim("A", LEASE, now=T0 + 2)
     running = b.request_cancel("j_run", now=T0 + 3)
     assert running is not None and (running.status, running.cancel_requested) == ("running", True)
+    assert a.cancel_flags("A") == {"j_run"} and a.cancel_flags("B") == set()
     assert a.heartbeat("A", {"j_run": (0.2, "solving")}, LEASE, now=T0 + 3)["j_run"] \
         .cancel_requested
     assert a.finish("j_run", "A", "cancelled", now=T0 + 4)
