@@ -35,7 +35,7 @@ import httpx
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from load import free_point, free_port, terrain  # noqa: E402
+from load import free_point, free_port, terrain
 
 LEASE_S = 3
 
