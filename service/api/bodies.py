@@ -1,0 +1,149 @@
+"""JSON request bodies parsed off the event loop, and counted before any model is built.
+
+FastAPI parses a JSON body with the standard library on the event loop, then builds the
+request model there too: a 14 MB plan (250,000 targets, far above the limit) held the
+loop for seconds, ``/healthz`` with it.  :func:`offloaded_route` makes a route class
+whose handler instead
+
+1. reads the body (the guard middleware has already bounded its size),
+2. parses it with orjson in a worker thread (``RecursionError`` cannot happen: orjson
+   refuses nesting deeper than 1024 with a decode error, answered 422),
+3. runs the route's *precheck* on the parsed JSON in the same thread: the counting
+   limits (robots, targets, matrix cells) answer 413 ``TooBig`` before a model of
+   250,000 targets is built,
+
+and hands the parsed value to FastAPI, which validates it into the route's model: by
+then its size is within the limits, so that takes milliseconds.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Callable, Coroutine
+from email.message import Message
+from typing import Any
+
+import orjson
+from fastapi import Request, Response
+from fastapi.exceptions import RequestValidationError
+from fastapi.routing import APIRoute
+
+from service.core.errors import TooBig
+from service.core.settings import Settings
+
+__all__ = ["ParsedRequest", "Precheck", "check_job_counts", "check_matrix_counts", "check_plan_counts",
+           "offloaded_route", "parse_json"]
+
+Precheck = Callable[[Any, Settings], None]
+"""Raise :class:`TooBig` when parsed JSON is above a counting limit (or do nothing)."""
+
+
+def parse_json(body: bytes) -> Any:
+    """Parse ``body`` with orjson; a malformed or too deeply nested body raises
+    :class:`RequestValidationError` (422 ``InvalidInput``)."""
+    try:
+        return orjson.loads(body)
+    except orjson.JSONDecodeError as exc:
+        raise RequestValidationError([{
+            "type": "json_invalid", "loc": ("body", exc.pos), "msg": f"Invalid JSON: {exc.msg}",
+            "input": {}, "ctx": {"error": exc.msg}}]) from None
+
+
+def _count(value: Any, key: str) -> int:
+    items = value.get(key) if isinstance(value, dict) else None
+    return len(items) if isinstance(items, list) else 0
+
+
+def _refuse(what: str, got: int, limit: int) -> None:
+    if got > limit:
+        raise TooBig(f"{what.removeprefix('max_').replace('_', ' ')}: {got} is above the "
+                     f"limit {limit}", {"limit": what, "max": limit, "got": got})
+
+
+def check_plan_counts(value: Any, settings: Settings) -> None:
+    """The plan limits (robots; targets plus both ends of each shipment) on raw JSON."""
+    _refuse("max_plan_robots", _count(value, "robots"), settings.max_plan_robots)
+    stops = _count(value, "targets") + 2 * _count(value, "shipments")
+    _refuse("max_plan_targets", stops, settings.max_plan_targets)
+
+
+def check_matrix_counts(value: Any, settings: Settings) -> None:
+    """The matrix cell limit on raw JSON."""
+    rows = _count(value, "sources")
+    cols = _count(value, "destinations") if isinstance(value, dict) and isinstance(
+        value.get("destinations"), list) else rows
+    if rows * cols > settings.max_matrix_cells:
+        raise TooBig(f"the matrix has {rows}x{cols} = {rows * cols} cells; the limit is "
+                     f"{settings.max_matrix_cells}", {"limit": "max_matrix_cells",
+                                                     "max": settings.max_matrix_cells,
+                                                     "got": rows * cols})
+
+
+def check_job_counts(value: Any, settings: Settings) -> None:
+    """A job body's inner request, by its ``kind``."""
+    if not isinstance(value, dict):
+        return
+    kind, inner = value.get("kind"), value.get("request")
+    if kind == "plan":
+        check_plan_counts(inner, settings)
+    elif kind == "matrix":
+        check_matrix_counts(inner, settings)
+
+
+def _is_json(content_type: str | None) -> bool:
+    if not content_type:
+        return False
+    message = Message()
+    message["content-type"] = content_type
+    subtype = message.get_content_subtype()
+    return message.get_content_maintype() == "application" and (
+        subtype == "json" or subtype.endswith("+json"))
+
+
+def _read_off_loop(precheck: Precheck | None) -> Callable[[bytes, Settings], Any]:
+    def read(body: bytes, settings: Settings) -> Any:
+        value = parse_json(body)
+        if precheck is not None:
+            precheck(value, settings)
+        return value
+
+    return read
+
+
+class ParsedRequest(Request):
+    """A request whose body was read and parsed already: FastAPI reads both from here."""
+
+    def __init__(self, request: Request, body: bytes, value: Any) -> None:
+        super().__init__(request.scope, request.receive)
+        self.raw_body = body
+        self.parsed = value
+
+    async def body(self) -> bytes:
+        return self.raw_body
+
+    async def json(self) -> Any:
+        return self.parsed
+
+
+def offloaded_route(precheck: Precheck | None = None) -> type[APIRoute]:
+    """A route class (``APIRouter(route_class=...)``) whose JSON bodies are parsed and
+    prechecked in a worker thread (see the module docstring)."""
+    read = _read_off_loop(precheck)
+
+    class OffloadedRoute(APIRoute):
+        def get_route_handler(self) -> Callable[[Request], Coroutine[Any, Any, Response]]:
+            handler = super().get_route_handler()
+
+            async def offloaded(request: Request) -> Response:
+                if request.method in ("POST", "PUT", "PATCH") and _is_json(
+                        request.headers.get("content-type")):
+                    body = await request.body()
+                    if body:
+                        settings: Settings = request.app.state.services.settings
+                        value = await asyncio.to_thread(read, body, settings)
+                        request = ParsedRequest(request, body, value)
+                return await handler(request)
+
+            return offloaded
+
+    return OffloadedRoute
