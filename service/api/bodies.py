@@ -31,8 +31,8 @@ from fastapi.routing import APIRoute
 from service.core.errors import TooBig
 from service.core.settings import Settings
 
-__all__ = ["ParsedRequest", "Precheck", "check_job_counts", "check_matrix_counts", "check_plan_counts",
-           "offloaded_route", "parse_json"]
+__all__ = ["ParsedRequest", "Precheck", "check_job_counts", "check_matrix_counts",
+           "check_plan_counts", "offloaded_route", "parse_json"]
 
 Precheck = Callable[[Any, Settings], None]
 """Raise :class:`TooBig` when parsed JSON is above a counting limit (or do nothing)."""
