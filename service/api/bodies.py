@@ -14,12 +14,22 @@ whose handler instead
 
 and hands the parsed value to FastAPI, which validates it into the route's model: by
 then its size is within the limits, so that takes milliseconds.
+
+A JSON parser holds the GIL while it builds objects, so a thread alone does not keep
+the event loop free: parsing 14 MB takes orjson a few hundred milliseconds on a busy
+machine.  A body larger than ``GATE_BYTES`` is therefore first parsed and prechecked
+in a separate process (the *gate*, started on first use): only a body within the
+counting limits is parsed here, and such a body is small.
 """
 
 from __future__ import annotations
 
 import asyncio
+import atexit
+import multiprocessing
+import threading
 from collections.abc import Callable, Coroutine
+from concurrent.futures import ProcessPoolExecutor
 from email.message import Message
 from typing import Any
 
@@ -31,11 +41,16 @@ from fastapi.routing import APIRoute
 from service.core.errors import TooBig
 from service.core.settings import Settings
 
-__all__ = ["ParsedRequest", "Precheck", "check_job_counts", "check_matrix_counts",
-           "check_plan_counts", "offloaded_route", "parse_json"]
+__all__ = ["GATE_BYTES", "ParsedRequest", "Precheck", "check_job_counts",
+           "check_matrix_counts", "check_plan_counts", "gate_check", "offloaded_route",
+           "parse_json"]
 
 Precheck = Callable[[Any, Settings], None]
 """Raise :class:`TooBig` when parsed JSON is above a counting limit (or do nothing)."""
+
+
+GATE_BYTES = 1024 * 1024
+"""Bodies larger than this are prechecked in the gate process first."""
 
 
 def parse_json(body: bytes) -> Any:
@@ -110,6 +125,43 @@ def _read_off_loop(precheck: Precheck | None) -> Callable[[bytes, Settings], Any
     return read
 
 
+def gate_check(body: bytes, precheck: Precheck | None, settings: Settings) -> None:
+    """In the gate process: parse and precheck ``body``; raises what the route would."""
+    value = parse_json(body)
+    if precheck is not None:
+        precheck(value, settings)
+
+
+_gate: ProcessPoolExecutor | None = None
+_gate_lock = threading.Lock()
+
+
+def _gate_pool() -> ProcessPoolExecutor:
+    global _gate
+    with _gate_lock:
+        if _gate is None:
+            _gate = ProcessPoolExecutor(max_workers=1,
+                                        mp_context=multiprocessing.get_context("spawn"))
+            atexit.register(_gate.shutdown, wait=False, cancel_futures=True)
+        return _gate
+
+
+async def _through_gate(body: bytes, precheck: Precheck | None, settings: Settings) -> None:
+    global _gate
+    try:
+        await asyncio.get_running_loop().run_in_executor(_gate_pool(), gate_check, body,
+                                                         precheck, settings)
+    except (RequestValidationError, TooBig):
+        raise
+    except Exception:
+        # the gate process died (killed, out of memory): a fresh one next time; this
+        # body is parsed here as any other
+        with _gate_lock:
+            broken, _gate = _gate, None
+        if broken is not None:
+            broken.shutdown(wait=False, cancel_futures=True)
+
+
 class ParsedRequest(Request):
     """A request whose body was read and parsed already: FastAPI reads both from here."""
 
@@ -140,6 +192,8 @@ def offloaded_route(precheck: Precheck | None = None) -> type[APIRoute]:
                     body = await request.body()
                     if body:
                         settings: Settings = request.app.state.services.settings
+                        if len(body) > GATE_BYTES:
+                            await _through_gate(body, precheck, settings)
                         value = await asyncio.to_thread(read, body, settings)
                         request = ParsedRequest(request, body, value)
                 return await handler(request)
