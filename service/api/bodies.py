@@ -125,11 +125,20 @@ def _read_off_loop(precheck: Precheck | None) -> Callable[[bytes, Settings], Any
     return read
 
 
-def gate_check(body: bytes, precheck: Precheck | None, settings: Settings) -> None:
-    """In the gate process: parse and precheck ``body``; raises what the route would."""
-    value = parse_json(body)
-    if precheck is not None:
-        precheck(value, settings)
+def gate_check(body: bytes, precheck: Precheck | None,
+               settings: Settings) -> tuple[str, Any, Any] | None:
+    """In the gate process: parse and precheck ``body``.  None when it passes, else
+    ``("TooBig", message, detail)`` or ``("InvalidInput", errors, None)`` (plain data:
+    it crosses the process boundary)."""
+    try:
+        value = parse_json(body)
+        if precheck is not None:
+            precheck(value, settings)
+    except TooBig as exc:
+        return "TooBig", exc.message, exc.detail
+    except RequestValidationError as exc:
+        return "InvalidInput", list(exc.errors()), None
+    return None
 
 
 _gate: ProcessPoolExecutor | None = None
@@ -149,10 +158,8 @@ def _gate_pool() -> ProcessPoolExecutor:
 async def _through_gate(body: bytes, precheck: Precheck | None, settings: Settings) -> None:
     global _gate
     try:
-        await asyncio.get_running_loop().run_in_executor(_gate_pool(), gate_check, body,
-                                                         precheck, settings)
-    except (RequestValidationError, TooBig):
-        raise
+        refused = await asyncio.get_running_loop().run_in_executor(
+            _gate_pool(), gate_check, body, precheck, settings)
     except Exception:
         # the gate process died (killed, out of memory): a fresh one next time; this
         # body is parsed here as any other
@@ -160,6 +167,12 @@ async def _through_gate(body: bytes, precheck: Precheck | None, settings: Settin
             broken, _gate = _gate, None
         if broken is not None:
             broken.shutdown(wait=False, cancel_futures=True)
+        return
+    if refused is not None:
+        code, message, detail = refused
+        if code == "TooBig":
+            raise TooBig(message, detail)
+        raise RequestValidationError(message)
 
 
 class ParsedRequest(Request):
