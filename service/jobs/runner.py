@@ -120,7 +120,7 @@ class JobRunner:
                  owner: str | None = None) -> None:
         self.store = store
         self.owner = owner or replica_name()
-        self.slots = max(int(slots), 1)
+        self.slots = max(int(slots), 0)
         self.lease_s = lease_s
         self.beat_s = max(lease_s / 3.0, poll_s)
         self.poll_s = poll_s
