@@ -41,6 +41,7 @@ from service.container import Services
 from service.core.metrics import Metrics
 from service.core.settings import Settings
 from service.jobs.registry import JobRegistry
+from service.jobs.store import open_job_store
 from service.store.maps import MapStore
 from service.usecases.pictures import HillshadeCache
 
@@ -86,7 +87,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                       on_reject=metrics.rejected.inc, on_timeout=metrics.timeouts.inc,
                       kernels=kernels,
                       plan_helpers=min(settings.plan_workers, usable_cpus()) - 1)
-    jobs = JobRegistry(store, solvers, pool, settings)
+    job_store = open_job_store(settings.data_dir, settings.database_url,
+                               max_attempts=settings.job_attempts)
+    jobs = JobRegistry(job_store, store, solvers, pool, settings)
     metrics.bind(maps=store.count, cached_solvers=lambda: len(solvers),
                  cached_bytes=lambda: solvers.nbytes, in_flight=lambda: pool.in_flight)
 
@@ -101,8 +104,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         log.info("surfplan serving", extra={"data_dir": str(settings.data_dir),
                                             "workers": settings.workers,
                                             "kernels_ready": kernels.ready})
+        # this replica's runner claims and runs the queued jobs of every replica
+        jobs.start()
         yield
-        jobs.shutdown()
+        # running jobs finish within the grace (from SIGTERM on); the rest are handed back
+        await jobs.stop()
+        job_store.close()
         pool.shutdown()
         solvers.close()
         if cluster is not None:

@@ -6,15 +6,21 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
+import math
 import os
+import signal
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from types import FrameType
 from typing import Any
 
 from pydantic import ValidationError
 
-__all__ = ["build_parser", "main"]
+__all__ = ["build_parser", "graceful_server", "main"]
+
+log = logging.getLogger("surfplan.serve")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -129,9 +135,30 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ClusterUnavailable as exc:
         print(f"surfplan: {exc.message} (SURFPLAN_DASK_SCHEDULER)", file=sys.stderr)
         return 2
-    uvicorn.run(app, host=settings.host, port=settings.port, log_config=None,
-                access_log=False, server_header=False, timeout_graceful_shutdown=10)
+    # SIGTERM: stop accepting, let requests and running jobs finish within the grace,
+    # hand back the jobs still running then (the app's lifespan does that)
+    config = uvicorn.Config(app, host=settings.host, port=settings.port, log_config=None,
+                            access_log=False, server_header=False,
+                            timeout_graceful_shutdown=math.ceil(settings.shutdown_grace_s))
+    graceful_server(config, app.state.services.jobs.begin_stop,
+                    settings.shutdown_grace_s).run()
     return 0
+
+
+def graceful_server(config: Any, on_stop: Callable[[], None], grace_s: float) -> Any:
+    """A uvicorn server that calls ``on_stop`` (from the signal handler) as soon as it is
+    told to stop, before it waits for the open requests."""
+    import uvicorn
+
+    class GracefulServer(uvicorn.Server):
+        def handle_exit(self, sig: int, frame: FrameType | None) -> None:
+            if not self.should_exit:
+                log.info("stop requested: finishing requests and jobs",
+                         extra={"signal": signal.Signals(sig).name, "grace_s": grace_s})
+                on_stop()
+            super().handle_exit(sig, frame)
+
+    return GracefulServer(config)
 
 
 if __name__ == "__main__":

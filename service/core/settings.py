@@ -32,7 +32,13 @@ class Settings(BaseSettings):
     port: int = Field(default=8000, ge=0, le=65535, description="Port `surfplan serve` binds.")
     log_level: str = Field(default="info", pattern=r"^(debug|info|warning|error|critical)$")
 
-    max_body_bytes: int = Field(default=256 * MiB, gt=0, description="Largest request body.")
+    max_body_bytes: int = Field(default=256 * MiB, gt=0,
+                                description="Largest request body (a map upload's limit).")
+    max_plan_body_bytes: int = Field(
+        default=16 * MiB, gt=0,
+        description="Largest body of route, matrix, plan and job requests (refused by its "
+        "Content-Length, or as it streams in, before it is parsed).",
+    )
     max_map_vertices: int = Field(
         default=4_000_000, gt=0, description="Largest map: terrain plus obstacle vertices."
     )
@@ -79,6 +85,32 @@ class Settings(BaseSettings):
         default=1000, gt=0,
         description="Jobs kept at once (running and finished); beyond it a new job answers "
         "503 Timeout with Retry-After.",
+    )
+    database_url: str | None = Field(
+        default=None, min_length=1, pattern=r"^postgres(ql)?://",
+        description="PostgreSQL URL (`postgresql://user:password@host/db`) of the job store, "
+        "for replicas on several hosts. Unset: SQLite in `data_dir` (`jobs.sqlite3`), "
+        "shared by every replica serving that directory.",
+    )
+    job_attempts: int = Field(
+        default=3, ge=1,
+        description="Times a job may be started: a job stopped that often (its replica "
+        "killed or stopped before it finished) fails with `Interrupted`.",
+    )
+    job_lease_s: float = Field(
+        default=10.0, ge=0.5, le=3600.0,
+        description="Lease of a running job, renewed every third of it by its replica: a "
+        "job whose replica died is run again by another once its lease expired.",
+    )
+    job_slots: int | None = Field(
+        default=None, ge=0,
+        description="Jobs this replica runs at once (default: `workers`; 0: it runs none, "
+        "but still accepts, answers and cancels jobs).",
+    )
+    shutdown_grace_s: float = Field(
+        default=30.0, ge=0.0,
+        description="On SIGTERM: how long running requests and jobs may take to finish; "
+        "the jobs still running then are handed back (queued again) for another replica.",
     )
     solver_cache_size: int = Field(
         default=8, gt=0, description="Prepared map solvers kept in memory."

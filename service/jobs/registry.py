@@ -11,21 +11,27 @@ Cancelling a job sets the :class:`planner.cancel.CancelToken` the worker pool ru
 under: the exact-search kernels stop within a fraction of a second, the matrix and leg
 loops at the next pair, and a fleet solve in its solver process is killed with that
 process (:meth:`WorkerPool.in_process`).  Its progress hook raises
-:class:`JobCancelled` at the next report as well.  Jobs live in this process's memory:
-finished ones are kept ``job_retention_s`` (at least 10 minutes), then forgotten.
+:class:`JobCancelled` at the next report as well.
+
+Jobs live in the job store (:mod:`service.jobs.store`), shared by every replica: a
+job is written ``queued`` with its accepted body, claimed and run by some replica's
+runner (:mod:`service.jobs.runner`), which writes its progress back and its end; a
+``DELETE`` on any replica sets its cancel flag, which the running replica reads
+within a quarter of a second.  Finished jobs are kept ``job_retention_s`` (at least
+10 minutes), then removed.
 """
 
 from __future__ import annotations
 
 import asyncio
-import json
 import secrets
 import threading
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import Any
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass
+from typing import Any, cast
 
+import orjson
 from pydantic import BaseModel, ValidationError
 
 from planner import cancel
@@ -40,11 +46,13 @@ from service.compute.solvers import SolverCache
 from service.compute.workers import WorkerPool
 from service.core.errors import JobNotFound, Timeout, error_body, invalid_input
 from service.core.settings import Settings
+from service.jobs.runner import JobRunner, Outcome
+from service.jobs.store import JobRecord, JobStore
 from service.store.maps import MapStore
 from service.usecases import maps, paths
 from service.usecases import plan as planning
 
-__all__ = ["Job", "JobCancelled", "JobProgress", "JobRegistry", "JobSpec", "parse_job"]
+__all__ = ["JobCancelled", "JobProgress", "JobRegistry", "JobSpec", "parse_job", "view_of"]
 
 # Where each phase sits in a job's progress, by kind: (start, end) in [0, 1].
 _SPANS: dict[JobKind, dict[Phase, tuple[float, float]]] = {
@@ -176,14 +184,14 @@ def parse_job(body: bytes, settings: Settings) -> JobSpec:
     before anything is queued.
     """
     try:
-        envelope = json.loads(body)
-    except (ValueError, UnicodeDecodeError) as exc:
+        envelope = orjson.loads(body)
+    except orjson.JSONDecodeError as exc:  # nesting beyond 1024 levels too
         raise InvalidInput(f"the body is not valid JSON: {exc}") from None
     job = _validated(JobCreate, envelope, ("body",), json_mode=False)
     request = dict(job.request)
     if job.kind == "map":
         # validated from JSON text, as POST /v1/maps does
-        parsed: Any = _validated(MapCreate, json.dumps(request), ("body", "request"),
+        parsed: Any = _validated(MapCreate, orjson.dumps(request), ("body", "request"),
                                  json_mode=True)
         return JobSpec("map", parsed)
     if job.kind == "matrix":
@@ -212,106 +220,131 @@ def _validated(model: type[Any], value: Any, loc: tuple[str, ...], *, json_mode:
         raise invalid_input(exc, loc) from None
 
 
-@dataclass
-class Job:
-    """One submitted computation and what became of it."""
-
-    job_id: str
-    kind: JobKind
-    progress: JobProgress
-    created: float = field(default_factory=time.time)
-    status: JobStatus = "queued"
-    finished: float | None = None
-    result: dict[str, Any] | None = None
-    error: dict[str, Any] | None = None
-    error_status: int | None = None
-    task: asyncio.Task[None] | None = None
-
-    def view(self) -> JobView:
-        """The job as ``GET /v1/jobs/{job_id}`` answers it."""
-        return JobView(job_id=self.job_id, kind=self.kind, status=self.status,
-                       progress=self.progress.value, phase=self.progress.current_phase,
-                       created_at=_iso(self.created),
-                       finished_at=None if self.finished is None else _iso(self.finished),
-                       result=self.result,
-                       error=None if self.error is None else ErrorBody(**self.error),
-                       error_status=self.error_status)
-
-    @property
-    def done(self) -> bool:
-        """Whether the job has finished (done, failed or cancelled)."""
-        return self.finished is not None
+def view_of(record: JobRecord, tracker: JobProgress | None = None) -> JobView:
+    """A stored job as ``GET /v1/jobs/{job_id}`` answers it; ``tracker``: its progress
+    hook when it runs in this replica (fresher than the store)."""
+    progress, phase = record.progress, record.phase
+    if tracker is not None and record.status == "running":
+        progress = max(progress, tracker.value)
+        phase = tracker.current_phase or phase
+    if record.status == "done":
+        progress = 1.0
+    return JobView(job_id=record.id, kind=cast(JobKind, record.kind),
+                   status=cast(JobStatus, record.status), progress=min(max(progress, 0.0), 1.0),
+                   phase=cast(JobPhase | None, phase), created_at=_iso(record.created),
+                   finished_at=None if record.finished is None else _iso(record.finished),
+                   result=record.result,
+                   error=None if record.error is None else ErrorBody(**record.error),
+                   error_status=record.error_status)
 
 
 class JobRegistry:
-    """The jobs of one app: submit, look up, cancel, forget the old finished ones.
+    """The jobs use case: submit, look up, cancel; this replica's runner runs them.
+
+    Jobs live in the shared :class:`~service.jobs.store.JobStore`, so any replica
+    answers for any job; each replica's :class:`~service.jobs.runner.JobRunner` claims
+    queued jobs and runs them on its worker pool.
 
     Parameters
     ----------
+    jobs : JobStore
+        The job store (SQLite in the data directory, or PostgreSQL).
     store, solvers, pool, settings
         The app's collaborators, as the synchronous routes get them.
     """
 
-    def __init__(self, store: MapStore, solvers: SolverCache, pool: WorkerPool,
+    def __init__(self, jobs: JobStore, store: MapStore, solvers: SolverCache, pool: WorkerPool,
                  settings: Settings) -> None:
+        self.jobs = jobs
         self._store = store
         self._solvers = solvers
         self._pool = pool
         self._settings = settings
-        self._jobs: dict[str, Job] = {}
+        slots = settings.workers if settings.job_slots is None else settings.job_slots
+        self.runner = JobRunner(jobs, self._prepare, slots=slots,
+                                lease_s=settings.job_lease_s,
+                                retention_s=settings.job_retention_s)
+        self._stop_began: float | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
 
-    def __len__(self) -> int:
-        return len(self._jobs)
-
-    def submit(self, spec: JobSpec) -> Job:
-        """Start ``spec`` in the background (on the running event loop) and return its job."""
-        self.prune()
-        if len(self._jobs) >= self._settings.max_jobs:
-            raise Timeout(f"{len(self._jobs)} jobs are kept (the limit); retry once older "
-                          "ones are forgotten",
-                          {"reason": "jobs", "max_jobs": self._settings.max_jobs},
+    async def submit(self, spec: JobSpec, body: bytes) -> JobView:
+        """Queue ``spec`` (its accepted ``body`` is what is stored and run) and return it."""
+        kept = await self.runner.call(self.jobs.count)
+        if kept >= self._settings.max_jobs:
+            raise Timeout(f"{kept} jobs are kept (the limit); retry once older ones are "
+                          "removed", {"reason": "jobs", "max_jobs": self._settings.max_jobs},
                           headers={"Retry-After": str(self._pool.retry_after_s)})
-        job = Job(job_id="j_" + secrets.token_hex(8), kind=spec.kind,
-                  progress=JobProgress(spec.kind))
-        timeout_s, work = self._work(spec, job.progress)
-        job.task = asyncio.get_running_loop().create_task(self._run(job, timeout_s, work))
-        self._jobs[job.job_id] = job
-        return job
+        record = await self.runner.call(self.jobs.create, "j_" + secrets.token_hex(8),
+                                        spec.kind, body.decode("utf-8"))
+        self.runner.wake()
+        return view_of(record)
 
-    def get(self, job_id: str) -> Job:
-        """The job ``job_id``; raises :class:`JobNotFound`."""
-        self.prune()
-        job = self._jobs.get(job_id)
-        if job is None:
-            raise JobNotFound(f"no job {job_id!r} (unknown, or finished more than "
-                              f"{self._settings.job_retention_s:g} s ago)", {"job_id": job_id})
-        return job
+    async def get(self, job_id: str) -> JobView:
+        """The job ``job_id``, from the store; raises :class:`JobNotFound`."""
+        record = await self.runner.call(self.jobs.get, job_id)
+        if record is None:
+            raise self._not_found(job_id)
+        return view_of(record, self._tracker(job_id))
 
-    async def cancel(self, job_id: str, wait_s: float = 2.0) -> Job:
-        """Cancel ``job_id`` and wait up to ``wait_s`` for its work to stop; a finished job
-        is left as it is."""
-        job = self.get(job_id)
-        if job.done:
-            return job
-        job.progress.cancel()
-        if job.task is not None:
-            if job.status == "queued":
-                job.task.cancel()  # takes it off the pool's queue
-            await asyncio.wait([job.task], timeout=wait_s)
-        return job
+    async def cancel(self, job_id: str, wait_s: float = 2.0) -> JobView:
+        """Cancel ``job_id`` (wherever it runs) and wait up to ``wait_s`` for its work
+        to stop; a finished job is left as it is."""
+        record = await self.runner.call(self.jobs.request_cancel, job_id)
+        if record is None:
+            raise self._not_found(job_id)
+        if not record.done:
+            self.runner.cancel_local(job_id)
+            deadline = time.monotonic() + wait_s
+            while not record.done and time.monotonic() < deadline:
+                await asyncio.sleep(0.05)
+                record = await self.runner.call(self.jobs.get, job_id) or record
+        return view_of(record, self._tracker(job_id))
 
-    def prune(self, now: float | None = None) -> None:
-        """Forget the jobs that finished more than ``job_retention_s`` before ``now``."""
-        cutoff = (time.time() if now is None else now) - self._settings.job_retention_s
-        for job_id in [j.job_id for j in self._jobs.values()
-                       if j.finished is not None and j.finished < cutoff]:
-            del self._jobs[job_id]
+    def _tracker(self, job_id: str) -> JobProgress | None:
+        tracker = self.runner.tracker(job_id)
+        return tracker if isinstance(tracker, JobProgress) else None
 
-    def shutdown(self) -> None:
-        """Cancel every unfinished job (the app is stopping)."""
-        for job in self._jobs.values():
-            if not job.done:
-                job.progress.cancel()
+    def _not_found(self, job_id: str) -> JobNotFound:
+        return JobNotFound(f"no job {job_id!r} (unknown, or finished more than "
+                           f"{self._settings.job_retention_s:g} s ago)", {"job_id": job_id})
+
+    # --- life cycle (the app's lifespan, the server's signal handler)
+    def start(self) -> None:
+        """Start this replica's runner on the running event loop."""
+        self._loop = asyncio.get_running_loop()
+        self._stop_began = None
+        self.runner.start()
+
+    def begin_stop(self) -> None:
+        """A stop has begun (SIGTERM): claim no more jobs; safe from any thread."""
+        if self._stop_began is None:
+            self._stop_began = time.monotonic()
+        loop = self._loop
+        if loop is not None and not loop.is_closed():
+            loop.call_soon_threadsafe(self.runner.begin_stop)
+
+    async def stop(self) -> None:
+        """Let running jobs finish within ``shutdown_grace_s`` of the stop's beginning,
+        hand back the rest."""
+        if self._stop_began is None:
+            self._stop_began = time.monotonic()
+        await self.runner.stop(self._stop_began + self._settings.shutdown_grace_s)
+
+    # --- running a claimed job (called by the runner)
+    def _prepare(self, record: JobRecord) -> tuple[JobProgress, Callable[[], Awaitable[Outcome]]]:
+        progress = JobProgress(cast(JobKind, record.kind))
+
+        async def work() -> Outcome:
+            try:
+                spec = await asyncio.to_thread(parse_job, record.request.encode("utf-8"),
+                                               self._settings)
+            except Exception as exc:  # accepted once, refused now (e.g. a lowered limit)
+                status, body = error_body(exc)
+                return Outcome("failed", error=body, error_status=status)
+            timeout_s, fn = self._work(spec, progress)
+            return await self._run(progress, timeout_s, fn)
+
+        return progress, work
 
     def _work(self, spec: JobSpec, progress: JobProgress
               ) -> tuple[float, Callable[[], BaseModel]]:
@@ -330,7 +363,7 @@ class JobRegistry:
 
             def matrix() -> BaseModel:
                 return paths.compute_matrix(self._solvers, map_id, request, deadline=deadline,
-                                              progress=progress)
+                                            progress=progress)
 
             return settings.compute_timeout_s, matrix
         started = time.monotonic()
@@ -342,14 +375,14 @@ class JobRegistry:
 
         return request.time_limit_ms / 1000.0 + settings.compute_timeout_s, plan
 
-    async def _run(self, job: Job, timeout_s: float, work: Callable[[], BaseModel]) -> None:
+    async def _run(self, progress: JobProgress, timeout_s: float,
+                   work: Callable[[], BaseModel]) -> Outcome:
         def started() -> BaseModel:
             # runs in the worker thread, inside the pool's cancel scope
-            forget = job.progress.on_cancel(cancel.current().cancel)
+            forget = progress.on_cancel(cancel.current().cancel)
             try:
-                if job.progress.cancelled:
+                if progress.cancelled:
                     raise JobCancelled("the job was cancelled before it started")
-                job.status = "running"
                 return work()
             finally:
                 forget()
@@ -357,24 +390,21 @@ class JobRegistry:
         try:
             answer = await self._pool.run(timeout_s, started)
         except (JobCancelled, Cancelled):
-            job.status = "cancelled"
-        except asyncio.CancelledError:
-            job.status = "cancelled"
-            job.finished = time.time()
-            if not job.progress.cancelled:
-                raise  # the loop is closing, not a DELETE
-            return
+            return Outcome("cancelled")
+        except Timeout as exc:
+            if isinstance(exc.detail, dict) and exc.detail.get("reason") == "overloaded":
+                return Outcome("deferred")  # the pool is full of requests: later
+            if progress.cancelled:
+                return Outcome("cancelled")
+            status, body = error_body(exc)
+            return Outcome("failed", error=body, error_status=status)
         except Exception as exc:
-            if job.progress.cancelled:
-                job.status = "cancelled"  # the work stopped with another error on its way out
-            else:
-                job.error_status, job.error = error_body(exc)
-                job.status = "failed"
-        else:
-            job.result = answer.model_dump(mode="json", by_alias=True)
-            job.progress.finish()
-            job.status = "done"
-        job.finished = time.time()
+            if progress.cancelled:
+                return Outcome("cancelled")  # the work stopped with another error on its way
+            status, body = error_body(exc)
+            return Outcome("failed", error=body, error_status=status)
+        progress.finish()
+        return Outcome("done", result=answer.model_dump(mode="json", by_alias=True))
 
 
 def _iso(t: float) -> str:

@@ -106,7 +106,8 @@ class JobRunner:
     slots : int
         Jobs this replica runs at once.
     lease_s : float
-        A lease's length; renewed every ``lease_s / 3``.
+        A lease's length; renewed (and the progress written back) every ``lease_s / 3``,
+        at most every second.
     poll_s : float
         How often cancel flags are read and claims tried.
     retention_s : float
@@ -122,7 +123,7 @@ class JobRunner:
         self.owner = owner or replica_name()
         self.slots = max(int(slots), 0)
         self.lease_s = lease_s
-        self.beat_s = max(lease_s / 3.0, poll_s)
+        self.beat_s = max(min(lease_s / 3.0, 1.0), poll_s)
         self.poll_s = poll_s
         self.retention_s = retention_s
         self._prepare = prepare
@@ -131,6 +132,7 @@ class JobRunner:
         self._loop_task: asyncio.Task[None] | None = None
         self._wake: asyncio.Event | None = None
         self._stopping = False
+        self._halt = False
         self._last_beat = 0.0
         self._last_prune = 0.0
         self._defer_until = 0.0
@@ -180,6 +182,7 @@ class JobRunner:
         if self._loop_task is not None and not self._loop_task.done():
             return
         self._stopping = False
+        self._halt = False
         self._wake = asyncio.Event()
         self._loop_task = asyncio.get_running_loop().create_task(self._loop(),
                                                                  name="surfplan-job-runner")
@@ -211,20 +214,23 @@ class JobRunner:
                 if running.task in stuck:
                     await self._hand_back(running)
         if self._loop_task is not None:
-            self._loop_task.cancel()
+            # a flag, not Task.cancel(): a cancel that lands as the loop's wait ends can
+            # be lost (asyncio.wait_for before Python 3.12)
+            self._halt = True
+            self.wake()
             try:
-                await self._loop_task
-            except asyncio.CancelledError:
-                pass
+                await asyncio.wait_for(self._loop_task, timeout=10.0)
+            except (TimeoutError, asyncio.CancelledError):
+                self._loop_task.cancel()
             self._loop_task = None
         if self._executor is not None:
-            self._executor.shutdown(wait=True)
+            self._executor.shutdown(wait=False)
             self._executor = None
 
     # --- the loop
     async def _loop(self) -> None:
         assert self._wake is not None
-        while True:
+        while not self._halt:
             try:
                 await self._tick()
             except asyncio.CancelledError:
@@ -233,10 +239,13 @@ class JobRunner:
                 # the database is unreachable for a moment: keep trying; leases held
                 # now expire and the jobs are run again elsewhere if it lasts
                 log.exception("job runner: store call failed", extra={"owner": self.owner})
+            if self._halt:
+                break
+            waiting = asyncio.ensure_future(self._wake.wait())
             try:
-                await asyncio.wait_for(self._wake.wait(), self.poll_s)
-            except TimeoutError:
-                pass
+                await asyncio.wait({waiting}, timeout=self.poll_s)
+            finally:
+                waiting.cancel()
             self._wake.clear()
 
     async def _tick(self) -> None:
@@ -335,7 +344,8 @@ class JobRunner:
         kept = await self.call(self.store.finish, job_id, self.owner, status,
                                result=outcome.result, error=outcome.error,
                                error_status=outcome.error_status,
-                               progress=running.tracker.value)
+                               progress=running.tracker.value,
+                               phase=running.tracker.current_phase)
         log.info("job finished" if kept else "job finished, but its lease was lost",
                  extra={"job_id": job_id, "status": status,
                         "duration_ms": round((time.monotonic() - running.started) * 1000.0, 1)})

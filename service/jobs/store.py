@@ -316,10 +316,10 @@ class JobStore(ABC):
     def finish(self, job_id: str, owner: str, status: StoreStatus, *,
                result: Any = None, error: dict[str, Any] | None = None,
                error_status: int | None = None, progress: float | None = None,
-               now: float | None = None) -> bool:
+               phase: str | None = None, now: float | None = None) -> bool:
         """Record the end of ``owner``'s job: ``done`` (with ``result``), ``failed``
-        (with ``error``) or ``cancelled``.  False (nothing written) when ``owner`` no
-        longer holds the job."""
+        (with ``error``) or ``cancelled``; ``progress`` and ``phase`` as last seen.  False
+        (nothing written) when ``owner`` no longer holds the job."""
         if status not in FINISHED:
             raise ValueError(f"{status!r} is not a final status")
         t = time.time() if now is None else now
@@ -328,11 +328,11 @@ class JobStore(ABC):
             cur.execute(self._sql(
                 "UPDATE surfplan_jobs SET status = ?, result = ?, error = ?, error_status = ?, "
                 "progress = CASE WHEN progress > ? THEN progress ELSE ? END, "
-                "lease_owner = NULL, lease_until = NULL, updated = ?, finished = ? "
+                "phase = COALESCE(?, phase), lease_owner = NULL, lease_until = NULL, updated = ?, finished = ? "
                 "WHERE id = ? AND lease_owner = ? AND status = 'running'"),
                 (status, None if result is None else json.dumps(result),
                  None if error is None else json.dumps(error), error_status,
-                 keep, keep, t, t, job_id, owner))
+                 keep, keep, phase, t, t, job_id, owner))
             return bool(cur.rowcount == 1)
 
     def release(self, job_id: str, owner: str, *, count_attempt: bool = True,

@@ -9,13 +9,15 @@ from fastapi import APIRouter, Request, Response, status
 
 from schemas.common import ErrorBody
 from schemas.jobs import JobView
+from service.api.bodies import check_job_counts, offloaded_route
 from service.api.deps import JobsDep, SettingsDep
 from service.api.docs import errors
 from service.jobs.registry import parse_job
 
 __all__ = ["router"]
 
-router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
+router = APIRouter(prefix="/v1/jobs", tags=["jobs"],
+                   route_class=offloaded_route(check_job_counts))
 
 # Parsed in a worker thread (a map job carries a whole terrain), so declared here.
 _JOB_CREATE_BODY = {
@@ -38,19 +40,19 @@ async def create_job(request: Request, response: Response, registry: JobsDep,
     # validated beside the event loop but not on the pool: a job is accepted (or refused)
     # at once even while every worker is busy
     spec = await asyncio.to_thread(parse_job, body, settings)
-    job = registry.submit(spec)
+    job = await registry.submit(spec, body)
     response.headers["Location"] = f"/v1/jobs/{job.job_id}"
-    return job.view()
+    return job
 
 
 @router.get("/{job_id}", response_model=JobView, responses={**errors(401), **_JOB_NOT_FOUND})
 async def get_job(job_id: str, registry: JobsDep) -> JobView:
     """Status, progress and phase of a job; its result or error once finished."""
-    return registry.get(job_id).view()
+    return await registry.get(job_id)
 
 
 @router.delete("/{job_id}", response_model=JobView,
                responses={**errors(401), **_JOB_NOT_FOUND})
 async def cancel_job(job_id: str, registry: JobsDep) -> JobView:
     """Cancel a job: its work stops (a finished job is left as it is)."""
-    return (await registry.cancel(job_id)).view()
+    return await registry.cancel(job_id)

@@ -113,7 +113,7 @@ def test_bad_job_is_refused_before_it_is_queued(client: TestClient, error, job: 
     body = error(client.post("/v1/jobs", json=job), status, code)
     if where is not None:
         assert body["detail"][0]["loc"][:len(where)] == where
-    assert len(client.app.state.services.jobs) == 0  # type: ignore[attr-defined]
+    assert client.app.state.services.jobs.jobs.count() == 0  # type: ignore[attr-defined]
 
 
 def test_unknown_job_is_404(client: TestClient, error) -> None:
@@ -124,11 +124,12 @@ def test_unknown_job_is_404(client: TestClient, error) -> None:
 def test_finished_jobs_are_kept_for_the_retention_time(client: TestClient, map_id: str) -> None:
     job_id = submit(client, "matrix", MATRIX, map_id=map_id)["job_id"]
     final = follow(client, job_id)[-1]
-    registry = client.app.state.services.jobs  # type: ignore[attr-defined]
-    finished = registry.get(job_id).finished
-    registry.prune(now=finished + 599.0)  # 10 minutes is the contract's minimum
+    store = client.app.state.services.jobs.jobs  # type: ignore[attr-defined]
+    retention = client.app.state.services.settings.job_retention_s  # type: ignore[attr-defined]
+    finished = store.get(job_id).finished
+    store.prune(retention, now=finished + 599.0)  # 10 minutes is the contract's minimum
     assert client.get(f"/v1/jobs/{job_id}").json() == final
-    registry.prune(now=finished + client.app.state.services.settings.job_retention_s + 1.0)
+    store.prune(retention, now=finished + retention + 1.0)
     assert client.get(f"/v1/jobs/{job_id}").status_code == 404
 
 

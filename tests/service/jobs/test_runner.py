@@ -12,13 +12,14 @@ import numpy as np
 import pytest
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
+from numpy.testing import assert_allclose
 
 from service.app import create_app
 from service.core.settings import Settings
 from service.jobs.store import open_job_store
 
 
-def _rough(size: int = 65, seed: int = 3) -> dict[str, Any]:
+def _rough(size: int = 97, seed: int = 3) -> dict[str, Any]:
     rng = np.random.default_rng(seed)
     return {"name": "rough",
             "heightmap": {"z": np.round(rng.uniform(0, 3, (size, size)), 1).tolist(),
@@ -26,7 +27,7 @@ def _rough(size: int = 65, seed: int = 3) -> dict[str, Any]:
 
 
 def _matrix(map_id: str, n: int, seed: int = 5) -> dict[str, Any]:
-    pts = np.random.default_rng(seed).uniform(1.0, 63.0, (n, 2)).round(3).tolist()
+    pts = np.random.default_rng(seed).uniform(1.0, 95.0, (n, 2)).round(3).tolist()
     return {"kind": "matrix", "map_id": map_id, "request": {"sources": pts}}
 
 
@@ -62,7 +63,7 @@ def test_a_job_is_read_and_cancelled_through_the_other_replica(
     b = _app(apps, tmp_path, job_slots=0)  # b runs nothing: the job surely runs on a
     with TestClient(a) as ca, TestClient(b) as cb:
         mid = ca.post("/v1/maps", json=_rough()).json()["map_id"]
-        job_id = cb.post("/v1/jobs", json=_matrix(mid, 80)).json()["job_id"]
+        job_id = cb.post("/v1/jobs", json=_matrix(mid, 120)).json()["job_id"]
         seen = _wait(cb, job_id, lambda v: v["status"] == "running" and v["progress"] > 0.1)
         assert seen["phase"] == "matrix"
         view = cb.delete(f"/v1/jobs/{job_id}").json()
@@ -76,7 +77,7 @@ def test_a_stop_past_its_grace_hands_the_job_back_to_the_next_replica(
     a = _app(apps, tmp_path, shutdown_grace_s=0)
     with TestClient(a) as ca:
         mid = ca.post("/v1/maps", json=_rough()).json()["map_id"]
-        body = _matrix(mid, 80)
+        body = _matrix(mid, 120)
         job_id = ca.post("/v1/jobs", json=body).json()["job_id"]
         _wait(ca, job_id, lambda v: v["status"] == "running" and v["progress"] > 0.1)
     # a's lifespan ended with no grace left: the job is queued again, lease released
@@ -86,8 +87,13 @@ def test_a_stop_past_its_grace_hands_the_job_back_to_the_next_replica(
     with TestClient(b) as cb:
         view = _wait(cb, job_id, lambda v: v["status"] not in ("queued", "running"))
         assert view["status"] == "done", view
-        direct = cb.post(f"/v1/maps/{mid}/matrix", json=body["request"])
-        assert view["result"] == direct.json()
+    # the same matrix as the first one a fresh replica answers for the same body
+    c = _app(apps, tmp_path)
+    with TestClient(c) as cc:
+        direct = cc.post(f"/v1/maps/{mid}/matrix", json=body["request"]).json()
+    assert_allclose(view["result"].pop("distances"), direct.pop("distances"),
+                    rtol=1e-12, atol=1e-12)
+    assert view["result"] == direct
     assert open_job_store(tmp_path / "data").get(job_id).attempts == 2  # type: ignore[union-attr]
 
 
