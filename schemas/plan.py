@@ -157,7 +157,9 @@ class PlanRequest(StrictModel):
         for kind, ids in (
             ("robot", [r.id for r in self.robots]),
             ("target", stops),
-            ("target or shipment", [t.id for t in self.targets] + [s.id for s in self.shipments]),
+            # one namespace: a leg's ends name robots and targets alike
+            ("robot, target or shipment", [r.id for r in self.robots]
+             + [t.id for t in self.targets] + [s.id for s in self.shipments]),
             ("profile", [p.id for p in self.profiles]),
         ):
             seen: set[str] = set()

@@ -112,10 +112,32 @@ def submit_job(url: str, kind: str, request: dict[str, Any], *, api_key: str | N
     return job
 
 
+def _poll(client: httpx.Client, job_id: str, unreachable_s: float) -> dict[str, Any]:
+    """``GET /v1/jobs/{job_id}``, retried while the service is away for a moment."""
+    deadline = time.monotonic() + unreachable_s
+    while True:
+        try:
+            response = client.get(f"/v1/jobs/{job_id}")
+        except httpx.TransportError:
+            if time.monotonic() > deadline:
+                raise
+        else:
+            if response.status_code not in (502, 503, 504) or time.monotonic() > deadline:
+                answer: dict[str, Any] = _answer(response)
+                return answer
+        time.sleep(_POLL_S)
+
+
 def follow_job(url: str, job: dict[str, Any], *, api_key: str | None = None,
-               quiet: bool = False, poll_s: float = _POLL_S) -> dict[str, Any]:
+               quiet: bool = False, poll_s: float = _POLL_S,
+               unreachable_s: float = 120.0) -> dict[str, Any]:
     """Poll a job until it finishes, moving a bar; the final job.  Ctrl-C cancels it
-    (the final job then says ``cancelled``) and raises ``KeyboardInterrupt``."""
+    (the final job then says ``cancelled``) and raises ``KeyboardInterrupt``.
+
+    Jobs are kept in the service's database, so any replica answers for a job and it
+    survives a restart: while ``url`` does not answer (a replica restarting, a load
+    balancer switching over) or answers 502/503/504, polling goes on for up to
+    ``unreachable_s`` seconds."""
     job_id = job["job_id"]
     with (_client(url, api_key, 30.0) as client,
           tqdm(total=1.0, desc=job["phase"] or job["status"], file=sys.stderr, disable=quiet,
@@ -125,7 +147,7 @@ def follow_job(url: str, job: dict[str, Any], *, api_key: str | None = None,
                 bar.set_description_str(job["phase"] or job["status"])
                 bar.update(job["progress"] - bar.n)
                 time.sleep(poll_s)
-                job = _answer(client.get(f"/v1/jobs/{job_id}"))
+                job = _poll(client, job_id, unreachable_s)
             bar.set_description_str(job["status"])
             bar.update(job["progress"] - bar.n)
         except KeyboardInterrupt:

@@ -55,11 +55,12 @@ class Server:
     def log_path(self) -> Path:
         return self.log_dir / f"server-{self.starts}.log"
 
-    def start(self, timeout_s: float = 60.0, wait_kernels: bool = True) -> None:
-        """Start the server; return once it answers ``/healthz`` (and, with
-        ``wait_kernels``, once its path kernels are ready)."""
+    def start(self, timeout_s: float = 60.0, wait_kernels: bool = True,
+              port: int | None = None) -> None:
+        """Start the server (on ``port``, default a free one); return once it answers
+        ``/healthz`` (and, with ``wait_kernels``, once its path kernels are ready)."""
         self.starts += 1
-        self.port = free_port()
+        self.port = port or free_port()
         env = {k: v for k, v in os.environ.items() if not k.startswith("SURFPLAN_")}
         env.update(self.extra_env)
         limit = self.fsize_limit

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import shapely
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial import Delaunay, cKDTree
+from scipy.spatial import Delaunay, QhullError, cKDTree
 
 from planner.errors import InvalidInput, InvalidMesh
 from planner.terrain.validation import check_grid, check_mesh, check_points, check_polygons
@@ -232,12 +232,20 @@ def terrain_from_points(points: ArrayLike, *, obstacles: Sequence[ArrayLike] = (
                         robot_radius: float = 0.0) -> TerrainMesh:
     """Mesh scattered ``[x, y, z]`` samples by Delaunay triangulation in xy."""
     pts = check_points(points)
-    tri = Delaunay(pts[:, :2])
+    scale = float(np.ptp(pts[:, :2], axis=0).max())
+    if not np.isfinite(scale * scale * scale):
+        raise InvalidInput("the points' coordinates are too large to triangulate "
+                           f"(they span {scale:.3g})", {"field": "points"})
+    try:
+        tri = Delaunay(pts[:, :2])
+    except QhullError:
+        raise InvalidInput("the points span no surface that can be triangulated "
+                           "(degenerate: collinear, duplicate or too far apart)",
+                           {"field": "points"}) from None
     faces = np.asarray(tri.simplices, dtype=np.int64)
     p0, p1, p2 = (pts[faces[:, i], :2] for i in range(3))
     cross = (p1[:, 0] - p0[:, 0]) * (p2[:, 1] - p0[:, 1]) - \
         (p1[:, 1] - p0[:, 1]) * (p2[:, 0] - p0[:, 0])
-    scale = float(np.ptp(pts[:, :2], axis=0).max())
     faces = faces[np.abs(cross) > 1e-12 * scale * scale]
     faces = np.where((cross[np.abs(cross) > 1e-12 * scale * scale] < 0)[:, None],
                      faces[:, [0, 2, 1]], faces)

@@ -138,7 +138,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     install_error_handlers(api)
 
     api.add_middleware(GuardMiddleware, router=api.router, max_body_bytes=settings.max_body_bytes,
-                       api_key=settings.api_key, form_paths=frozenset({IMPORT_PATH}))
+                       api_key=settings.api_key, form_paths=frozenset({IMPORT_PATH}),
+                       max_plan_body_bytes=settings.max_plan_body_bytes,
+                       map_paths=frozenset({"/v1/maps", IMPORT_PATH}))
     if settings.cors_origins:
         api.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins,
                            allow_methods=["GET", "POST", "DELETE"],

@@ -25,7 +25,10 @@ from service.core.errors import (
     validation_summary,
 )
 
-__all__ = ["BodyTooLarge", "error_response", "install_error_handlers"]
+__all__ = ["RETRY_AFTER_S", "BodyTooLarge", "error_response", "install_error_handlers"]
+
+RETRY_AFTER_S = 2
+"""``Retry-After`` of a 503 that names no time of its own."""
 
 log = logging.getLogger("surfplan.errors")
 
@@ -44,12 +47,14 @@ class BodyTooLarge(StarletteHTTPException):
 
 def error_response(code: str, message: str, detail: Any = None, *, status: int | None = None,
                    headers: Mapping[str, str] | None = None) -> JSONResponse:
-    """Build the envelope answer for ``code`` (status from :data:`STATUS_BY_CODE`)."""
-    return JSONResponse(
-        {"code": code, "message": message, "detail": detail},
-        status_code=status or STATUS_BY_CODE.get(code, 500),
-        headers=dict(headers or {}),
-    )
+    """Build the envelope answer for ``code`` (status from :data:`STATUS_BY_CODE`); a 503
+    always says when to retry (``Retry-After``, default :data:`RETRY_AFTER_S`)."""
+    status = status or STATUS_BY_CODE.get(code, 500)
+    out = dict(headers or {})
+    if status == 503 and not any(k.lower() == "retry-after" for k in out):
+        out["Retry-After"] = str(RETRY_AFTER_S)
+    return JSONResponse({"code": code, "message": message, "detail": detail},
+                        status_code=status, headers=out)
 
 
 def _domain_error(request: Request, exc: Exception) -> JSONResponse:

@@ -51,11 +51,17 @@ class GuardMiddleware:
     """API key, body size and content type checks (see the module docstring)."""
 
     def __init__(self, app: ASGIApp, *, router: Router, max_body_bytes: int,
-                 api_key: str | None, form_paths: frozenset[str] = frozenset()) -> None:
+                 api_key: str | None, form_paths: frozenset[str] = frozenset(),
+                 max_plan_body_bytes: int | None = None,
+                 map_paths: frozenset[str] = frozenset()) -> None:
         self.app = app
         self.form_paths = form_paths  # writes that take multipart/form-data instead
         self.router = router
         self.max_body_bytes = max_body_bytes
+        # map uploads may be large; every other body (route, matrix, plan, jobs) has the
+        # smaller limit
+        self.map_paths = map_paths
+        self.max_plan_body_bytes = min(max_plan_body_bytes or max_body_bytes, max_body_bytes)
         self._key = api_key.encode() if api_key else None
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
@@ -70,6 +76,7 @@ class GuardMiddleware:
                 await error_response("Unauthorized",
                                      "missing or wrong X-API-Key header")(scope, receive, send)
                 return
+        limit = self.max_body_bytes if path in self.map_paths else self.max_plan_body_bytes
         declared = headers.get("content-length")
         if declared is not None:
             try:
@@ -78,10 +85,10 @@ class GuardMiddleware:
                 await error_response("InvalidInput", "Content-Length is not a number",
                                      status=400)(scope, receive, send)
                 return
-            if length > self.max_body_bytes:
+            if length > limit:
                 await error_response(
                     "TooBig", f"request body of {length} bytes exceeds the limit of "
-                    f"{self.max_body_bytes} bytes", {"limit_bytes": self.max_body_bytes},
+                    f"{limit} bytes", {"limit_bytes": limit},
                 )(scope, receive, send)
                 return
         if (scope["method"] in _WRITE_METHODS and _is_api(path)
@@ -96,11 +103,10 @@ class GuardMiddleware:
                     {"content_type": content_type},
                 )(scope, receive, send)
                 return
-        await self.app(scope, self._counting(receive), send)
+        await self.app(scope, self._counting(receive, limit), send)
 
-    def _counting(self, receive: Receive) -> Receive:
+    def _counting(self, receive: Receive, limit: int) -> Receive:
         total = 0
-        limit = self.max_body_bytes
 
         async def counted() -> Message:
             nonlocal total

@@ -220,13 +220,13 @@ def _validated(model: type[Any], value: Any, loc: tuple[str, ...], *, json_mode:
         raise invalid_input(exc, loc) from None
 
 
-def view_of(record: JobRecord, tracker: JobProgress | None = None) -> JobView:
-    """A stored job as ``GET /v1/jobs/{job_id}`` answers it; ``tracker``: its progress
-    hook when it runs in this replica (fresher than the store)."""
+def view_of(record: JobRecord) -> JobView:
+    """A stored job as ``GET /v1/jobs/{job_id}`` answers it.
+
+    Every replica answers from the store alone (the running replica writes progress
+    back every second), so what a client reads never goes back, whichever replica it
+    asks and whatever restarted in between."""
     progress, phase = record.progress, record.phase
-    if tracker is not None and record.status == "running":
-        progress = max(progress, tracker.value)
-        phase = tracker.current_phase or phase
     if record.status == "done":
         progress = 1.0
     return JobView(job_id=record.id, kind=cast(JobKind, record.kind),
@@ -284,7 +284,7 @@ class JobRegistry:
         record = await self.runner.call(self.jobs.get, job_id)
         if record is None:
             raise self._not_found(job_id)
-        return view_of(record, self._tracker(job_id))
+        return view_of(record)
 
     async def cancel(self, job_id: str, wait_s: float = 2.0) -> JobView:
         """Cancel ``job_id`` (wherever it runs) and wait up to ``wait_s`` for its work
@@ -298,11 +298,7 @@ class JobRegistry:
             while not record.done and time.monotonic() < deadline:
                 await asyncio.sleep(0.05)
                 record = await self.runner.call(self.jobs.get, job_id) or record
-        return view_of(record, self._tracker(job_id))
-
-    def _tracker(self, job_id: str) -> JobProgress | None:
-        tracker = self.runner.tracker(job_id)
-        return tracker if isinstance(tracker, JobProgress) else None
+        return view_of(record)
 
     def _not_found(self, job_id: str) -> JobNotFound:
         return JobNotFound(f"no job {job_id!r} (unknown, or finished more than "

@@ -328,7 +328,8 @@ class JobStore(ABC):
             cur.execute(self._sql(
                 "UPDATE surfplan_jobs SET status = ?, result = ?, error = ?, error_status = ?, "
                 "progress = CASE WHEN progress > ? THEN progress ELSE ? END, "
-                "phase = COALESCE(?, phase), lease_owner = NULL, lease_until = NULL, updated = ?, finished = ? "
+                "phase = COALESCE(?, phase), lease_owner = NULL, lease_until = NULL, "
+                "updated = ?, finished = ? "
                 "WHERE id = ? AND lease_owner = ? AND status = 'running'"),
                 (status, None if result is None else json.dumps(result),
                  None if error is None else json.dumps(error), error_status,

@@ -163,7 +163,7 @@ class MapStore:
         except OSError:
             return 0
         return sum(1 for n in names
-                   if n.endswith(_SUFFIX) and MAP_ID_RE.match(n.removesuffix(_SUFFIX)))
+                   if n.endswith(_SUFFIX) and MAP_ID_RE.fullmatch(n.removesuffix(_SUFFIX)))
 
     def list(self) -> list[MapMeta]:
         """Metadata of every intact map, oldest first."""
@@ -175,7 +175,7 @@ class MapStore:
         on_disk = set()
         for name in names:
             map_id = name.removesuffix(_SUFFIX)
-            if not name.endswith(_SUFFIX) or not MAP_ID_RE.match(map_id):
+            if not name.endswith(_SUFFIX) or not MAP_ID_RE.fullmatch(map_id):
                 continue
             on_disk.add(map_id)
             with suppress(MapNotFound):
@@ -446,7 +446,7 @@ def _corrupt_error(map_id: str) -> MapNotFound:
 
 
 def _check_id(map_id: str) -> str:
-    if not MAP_ID_RE.match(map_id):
+    if not MAP_ID_RE.fullmatch(map_id):
         raise MapNotFound(f"map {map_id!r} not found (ids look like m_1f3a9c0d2b4e)",
                           {"map_id": map_id[:64]})
     return map_id

@@ -155,13 +155,13 @@ class PreparedStore:
         with suppress(OSError):
             for entry in os.scandir(self.dir):
                 name = entry.name.removesuffix(_SUFFIX)
-                if entry.name.endswith(_SUFFIX) and MAP_ID_RE.match(name):
+                if entry.name.endswith(_SUFFIX) and MAP_ID_RE.fullmatch(name):
                     with suppress(OSError):
                         found.append((entry.stat().st_mtime, name))
         return [name for _, name in sorted(found, reverse=True)]
 
     def delete(self, map_id: str) -> None:
-        if not MAP_ID_RE.match(map_id):  # never a file name of ours
+        if not MAP_ID_RE.fullmatch(map_id):  # never a file name of ours
             return
         with suppress(FileNotFoundError):
             self.path(map_id).unlink()

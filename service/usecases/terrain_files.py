@@ -20,6 +20,7 @@ Runs in a worker thread (reading and meshing are CPU-bound).
 from __future__ import annotations
 
 import io
+import re
 import warnings
 from pathlib import PurePath
 from typing import Any
@@ -35,7 +36,7 @@ from service.core.settings import Settings
 from service.store.maps import MapStore
 from service.usecases.maps import Upload, store_map
 
-__all__ = ["FORMATS", "import_map", "parse_options", "read_terrain_file"]
+__all__ = ["FORMATS", "import_map", "parse_options", "plain_reason", "read_terrain_file"]
 
 FORMATS: dict[str, str] = {
     ".tif": "GeoTIFF", ".tiff": "GeoTIFF",
@@ -94,7 +95,7 @@ def read_terrain_file(filename: str | None, data: bytes, options: ImportOptions,
         raise InvalidInput(f"the {kind} file {filename!r} cannot be used: {exc.message}",
                            {"field": "file", "filename": filename, "format": kind}) from None
     except Exception as exc:  # each reader raises its own kinds on a broken file
-        reason = str(exc).strip() or type(exc).__name__
+        reason = plain_reason(exc)
         raise InvalidInput(f"the {kind} file {filename!r} cannot be read: {reason}",
                            {"field": "file", "filename": filename, "format": kind}) from None
 
@@ -147,6 +148,26 @@ def _read_geotiff(data: bytes, max_vertices: int | None) -> dict[str, Any]:
             "valid": None if valid.all() else valid}
 
 
+def plain_reason(exc: BaseException) -> str:
+    """A reader's error without internal paths (GDAL's ``/vsimem/...`` names of the
+    upload in memory) or the noise of chained errors."""
+    text = str(exc).strip() or type(exc).__name__
+    text = re.sub(r"/vsimem/\S*?(?=[\s:,'\"]|$)", "the file", text)
+    text = re.sub(r"\s*Read failed\. See previous exception for details\.?", "", text)
+    text = text.replace("the file: the file", "the file").strip(" :")
+    return text or type(exc).__name__
+
+
+def _check_ply_counts(data: bytes, vertices: int, faces: int) -> None:
+    """A PLY file holds as many vertices and faces as its header declares."""
+    head = data[:data.find(b"end_header")] if b"end_header" in data[:65536] else b""
+    declared = dict(re.findall(rb"^element\s+(vertex|face)\s+(\d+)\s*$", head, re.M))
+    for what, got in ((b"vertex", vertices), (b"face", faces)):
+        if what in declared and int(declared[what]) != got:
+            raise InvalidInput(f"it declares {int(declared[what])} {what.decode()} elements "
+                               f"but holds {got} (truncated?)")
+
+
 def _read_mesh(data: bytes, file_type: str) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
     """``vertices`` (N, 3) float64 and ``faces`` (M, 3) int64 of a PLY, OBJ or STL file."""
     import trimesh
@@ -157,6 +178,8 @@ def _read_mesh(data: bytes, file_type: str) -> tuple[NDArray[np.float64], NDArra
                           dtype=np.float64).reshape(-1, 3)
     if len(faces) == 0:
         raise InvalidInput("it holds no triangles")
+    if file_type == "ply":
+        _check_ply_counts(data, len(vertices), len(faces))
     if file_type == "stl":
         vertices, faces = _merge_corners(vertices, faces)
     return vertices, faces

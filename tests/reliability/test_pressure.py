@@ -38,7 +38,7 @@ def client(tmp_path_factory: pytest.TempPathFactory) -> Iterator[TestClient]:
 
 @pytest.fixture(scope="module")
 def map_id(client: TestClient) -> str:
-    r = client.post("/v1/maps", json=terrain("pressure", size=24))
+    r = client.post("/v1/maps", json=terrain("pressure", size=24, obstacles=False))
     assert r.status_code == 201, r.text
     return str(r.json()["map_id"])
 

@@ -7,13 +7,15 @@ import time
 from fastapi import APIRouter
 
 from schemas.paths import MatrixRequest, MatrixResponse, RouteRequest, RouteResponse
+from service.api.bodies import check_matrix_counts, offloaded_route
 from service.api.deps import PoolDep, SettingsDep, SolversDep
 from service.api.docs import errors
 from service.usecases import paths
 
 __all__ = ["router"]
 
-router = APIRouter(prefix="/v1/maps/{map_id}", tags=["paths"])
+router = APIRouter(prefix="/v1/maps/{map_id}", tags=["paths"],
+                   route_class=offloaded_route(check_matrix_counts))
 
 
 @router.post("/route", response_model=RouteResponse, responses=errors(401, 404, 413, 422, 503))

@@ -7,13 +7,14 @@ import time
 from fastapi import APIRouter
 
 from schemas.plan import PlanRequest, PlanResponse
+from service.api.bodies import check_plan_counts, offloaded_route
 from service.api.deps import PoolDep, SettingsDep, SolversDep
 from service.api.docs import errors
 from service.usecases import plan as planning
 
 __all__ = ["router"]
 
-router = APIRouter(prefix="/v1", tags=["plan"])
+router = APIRouter(prefix="/v1", tags=["plan"], route_class=offloaded_route(check_plan_counts))
 
 
 @router.post("/plan", response_model=PlanResponse, responses=errors(401, 404, 413, 422, 503))
