@@ -29,6 +29,12 @@ RUN python -m planner.warmup \
     && mkdir -p /data "$NUMBA_CACHE_DIR" \
     && chown -R 10001:10001 /data "$NUMBA_CACHE_DIR"
 
+# SIGTERM (docker stop) lets running requests and jobs finish within
+# SURFPLAN_SHUTDOWN_GRACE_S (30 s) and hands the rest back; give the container
+# longer than that before it is killed: docker stop -t 40, or stop_grace_period
+ENV SURFPLAN_SHUTDOWN_GRACE_S=30
+STOPSIGNAL SIGTERM
+
 USER 10001:10001
 VOLUME ["/data"]
 EXPOSE 8000

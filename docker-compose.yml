@@ -46,11 +46,18 @@ services:
 
   surfplan-1:
     <<: *surfplan
+    # SIGTERM: running requests and jobs get SURFPLAN_SHUTDOWN_GRACE_S (30 s) to
+    # finish, the rest is handed back to the other replica; then the process exits
+    stop_signal: SIGTERM
+    stop_grace_period: 40s
     environment: &replica-env
       SURFPLAN_DATA_DIR: /data
       SURFPLAN_DASK_SCHEDULER: tcp://scheduler:8786
       SURFPLAN_DASK_MIN_CELLS: "2500"
       SURFPLAN_DASK_CONNECT_TIMEOUT_S: "30"
+      # the jobs of both replicas in the shared volume's SQLite file (jobs.sqlite3);
+      # replicas on several hosts: SURFPLAN_DATABASE_URL=postgresql://...
+      SURFPLAN_SHUTDOWN_GRACE_S: "30"
     volumes:
       - surfplan-data:/data
     ports:
@@ -61,6 +68,8 @@ services:
 
   surfplan-2:
     <<: *surfplan
+    stop_signal: SIGTERM
+    stop_grace_period: 40s
     environment: *replica-env
     volumes:
       - surfplan-data:/data

@@ -21,6 +21,7 @@ distances, so arrivals, waiting and ends always agree with them.
 from __future__ import annotations
 
 import itertools
+import math
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -53,7 +54,7 @@ from service.core.errors import Timeout, TooBig
 from service.core.settings import Settings
 from service.usecases.paths import point_error, profile_of, xy, xyz_list
 
-__all__ = ["EXACT_NEIGHBOURS", "check_plan_size", "compute_plan"]
+__all__ = ["EXACT_NEIGHBOURS", "check_plan_size", "compute_plan", "needed_ms"]
 
 _CLASSIFY_REASON: dict[str, UnassignedReason] = {"outside_map": "outside_map",
                                                  "in_obstacle": "in_obstacle"}
@@ -71,6 +72,12 @@ _PREPARE_WAIT_S = 60.0
 # token is set (SurfaceSolver.bounded_matrix's pair_search)
 _PairSearch = Callable[[NDArray[np.float64], NDArray[np.float64], cancel.CancelToken],
                        NDArray[np.float64]]
+
+
+def needed_ms(matrix_ms: float) -> int:
+    """The ``time_limit_ms`` a plan whose matrix takes ``matrix_ms`` needs: the matrix
+    fits in what the legs' reserve and a minimal solve (a fifth) leave of it."""
+    return int(math.ceil(matrix_ms / (1.0 - _LEG_RESERVE - 0.2) / 100.0) * 100)
 
 
 def check_plan_size(request: PlanRequest, settings: Settings) -> None:
@@ -158,9 +165,12 @@ def compute_plan(solvers: SolverCache, request: PlanRequest, *, started: float,
     matrix_ms = (time.perf_counter() - t0) * 1000.0
     remaining = deadline - time.monotonic() - _LEG_RESERVE * limit_s
     if remaining <= 0:
+        prepared_ms = (time.monotonic() - before) * 1000.0 - matrix_ms
+        needed = needed_ms(prepared_ms + matrix_ms)
         raise Timeout(f"the distance matrix alone took {matrix_ms:.0f} ms of the "
-                      f"{request.time_limit_ms} ms time limit",
-                      {"reason": "time_limit", "phase": "matrix", "matrix_ms": matrix_ms})
+                      f"{request.time_limit_ms} ms time limit; about {needed} ms would do",
+                      {"reason": "time_limit", "phase": "matrix", "matrix_ms": matrix_ms,
+                       "needed_ms": needed})
     rejected_ids = {stops[i].id for i in pts.rejected}
     for r in request.robots:
         for fid in r.fixed:
@@ -354,9 +364,13 @@ def _matrices(surfaces: list[SurfaceSolver], robot_profile: list[int], request: 
                                                 pair_search=searches[p])
                 full, known = bounded.upper, bounded.exact
         except SolveTimeout:
+            # it needed more than all of the limit: at least twice as much, as a floor
+            needed = needed_ms(2.0 * request.time_limit_ms)
             raise Timeout(f"the distance matrix did not finish within the "
-                          f"{request.time_limit_ms} ms time limit",
-                          {"reason": "time_limit", "phase": "matrix"}) from None
+                          f"{request.time_limit_ms} ms time limit; retry with at least "
+                          f"{needed} ms (or as a job)",
+                          {"reason": "time_limit", "phase": "matrix", "needed_ms": needed,
+                           "estimate": "lower_bound"}) from None
         rows = np.asarray(mine, dtype=np.int64)
         stop_rows = k + np.arange(m)
         end_rows = k + m + np.arange(len(with_end))
@@ -440,8 +454,12 @@ def _legs(routes: list[_Route], request: PlanRequest, deadline: float,
             for (q, k), value in zip(todo, values.tolist(), strict=True):
                 routes[q].dists[k] = value
     except SolveTimeout:
-        raise Timeout("making the legs exact took too long",
-                      {"reason": "time_limit", "phase": "geometry"}) from None
+        # the whole limit went by before the legs were exact: at least twice, as a floor
+        needed = needed_ms(2.0 * request.time_limit_ms)
+        raise Timeout(f"making the legs exact took too long; retry with at least {needed} ms "
+                      "(or as a job)", {"reason": "time_limit", "phase": "geometry",
+                                        "needed_ms": needed, "estimate": "lower_bound"}
+                      ) from None
     finally:
         token.close()
 
