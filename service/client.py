@@ -187,12 +187,16 @@ class SurfplanClient:
 
     def wait_job(self, job: JobView | str, *, poll_s: float = 0.25,
                  timeout_s: float | None = None,
-                 on_progress: Callable[[JobView], None] | None = None) -> JobView:
+                 on_progress: Callable[[JobView], None] | None = None,
+                 unreachable_s: float = 120.0) -> JobView:
         """Poll a job until it finishes; the final job (``done``, ``failed`` or ``cancelled``).
 
         ``on_progress`` sees every state read.  Past ``timeout_s`` it raises
         :class:`TimeoutError` (the job goes on: cancel it or wait again).  Ctrl-C cancels
-        the job and raises ``KeyboardInterrupt``.
+        the job and raises ``KeyboardInterrupt``.  Jobs live in the service's database, so
+        any replica answers for them and they survive a restart: while the service does
+        not answer, or answers 502/503/504 (a replica restarting, a load balancer
+        switching over), polling goes on for up to ``unreachable_s`` seconds.
         """
         view = self.get_job(job) if isinstance(job, str) else job
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
@@ -205,10 +209,21 @@ class SurfplanClient:
                 if deadline is not None and time.monotonic() > deadline:
                     raise TimeoutError(f"job {view.job_id} is still {view.status}")
                 time.sleep(poll_s)
-                view = self.get_job(view.job_id)
+                view = self._poll_job(view.job_id, poll_s, unreachable_s)
         except KeyboardInterrupt:
             self.cancel_job(view.job_id)
             raise
+
+    def _poll_job(self, job_id: str, poll_s: float, unreachable_s: float) -> JobView:
+        """``get_job``, retried while the service is away for a moment."""
+        away_until = time.monotonic() + unreachable_s
+        while True:
+            try:
+                return self.get_job(job_id)
+            except ClientError as exc:
+                if exc.status not in (None, 502, 503, 504) or time.monotonic() > away_until:
+                    raise
+            time.sleep(poll_s)
 
     # --- operations
     def healthz(self) -> bool:

@@ -119,12 +119,13 @@ class Server:
     def port_path(self) -> Path:
         return self.log_dir / f"server-{self.starts}.port"
 
-    def start(self, timeout_s: float = 180.0, wait_kernels: bool = True) -> None:
-        """Start the server on a port it picks itself (``--port 0``); return once it
-        answers ``/healthz`` (and, with ``wait_kernels``, once its path kernels are
-        ready)."""
+    def start(self, timeout_s: float = 180.0, wait_kernels: bool = True,
+              port: int | None = None) -> None:
+        """Start the server on a port it picks itself (``--port 0``), or on ``port`` (a
+        restart behind the same address); return once it answers ``/healthz`` (and, with
+        ``wait_kernels``, once its path kernels are ready)."""
         self.starts += 1
-        self.port = 0
+        self.port = port or 0
         env = {k: v for k, v in os.environ.items() if not k.startswith("SURFPLAN_")}
         env.update(self.extra_env)
         limit = self.fsize_limit
@@ -138,7 +139,7 @@ class Server:
         # another server may have used these paths before (the same log_dir)
         self.port_path.unlink(missing_ok=True)
         self.log_path.write_bytes(b"")
-        command = [console_script(), "serve", "--host", "127.0.0.1", "--port", "0",
+        command = [console_script(), "serve", "--host", "127.0.0.1", "--port", str(self.port),
                    "--data-dir", str(self.data_dir), "--workers", str(self.workers)]
         if limit is None:
             command += ["--port-file", str(self.port_path)]

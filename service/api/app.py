@@ -39,6 +39,7 @@ from service.container import Services
 from service.core.metrics import Metrics
 from service.core.settings import Settings
 from service.jobs.registry import JobRegistry
+from service.jobs.store import open_job_store
 from service.store.maps import MapStore
 from service.usecases.pictures import HillshadeCache
 
@@ -84,7 +85,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                       on_reject=metrics.rejected.inc, on_timeout=metrics.timeouts.inc,
                       kernels=kernels,
                       plan_helpers=min(settings.plan_workers, usable_cpus()) - 1)
-    jobs = JobRegistry(store, solvers, pool, settings)
+    job_store = open_job_store(settings.data_dir, settings.database_url,
+                               max_attempts=settings.job_attempts)
+    jobs = JobRegistry(job_store, store, solvers, pool, settings)
     metrics.bind(maps=store.count, cached_solvers=lambda: len(solvers),
                  cached_bytes=lambda: solvers.nbytes, in_flight=lambda: pool.in_flight)
 
@@ -99,8 +102,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         log.info("surfplan serving", extra={"data_dir": str(settings.data_dir),
                                             "workers": settings.workers,
                                             "kernels_ready": kernels.ready})
+        # this replica's runner claims and runs the queued jobs of every replica
+        jobs.start()
         yield
-        jobs.shutdown()
+        # running jobs finish within the grace (from SIGTERM on); the rest are handed back
+        await jobs.stop()
+        job_store.close()
         pool.shutdown()
         solvers.close()
         if cluster is not None:
@@ -125,7 +132,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     install_error_handlers(api)
 
     api.add_middleware(GuardMiddleware, router=api.router, max_body_bytes=settings.max_body_bytes,
-                       api_key=settings.api_key, form_paths=frozenset({IMPORT_PATH}))
+                       api_key=settings.api_key, form_paths=frozenset({IMPORT_PATH}),
+                       max_plan_body_bytes=settings.max_plan_body_bytes,
+                       map_paths=frozenset({"/v1/maps", IMPORT_PATH}))
     if settings.cors_origins:
         api.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins,
                            allow_methods=["GET", "POST", "DELETE"],

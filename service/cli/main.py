@@ -10,16 +10,21 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
+import signal
 import socket
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from types import FrameType
 from typing import Any
 
 from pydantic import ValidationError
 
-__all__ = ["build_parser", "listen", "main", "write_port_file"]
+__all__ = ["build_parser", "graceful_server", "listen", "main", "write_port_file"]
+
+log = logging.getLogger("surfplan.serve")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -193,10 +198,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         write_port_file(args.port_file, port)
     logging.getLogger("surfplan.serve").info("surfplan listening", extra={
         "host": settings.host, "port": port, "url": f"http://{settings.host}:{port}"})
+    # SIGTERM: stop accepting, let requests and running jobs finish within the grace,
+    # hand back the jobs still running then (the app's lifespan does that)
     config = uvicorn.Config(app, host=settings.host, port=port, log_config=None,
                             access_log=False, server_header=False,
-                            timeout_graceful_shutdown=10)
-    uvicorn.Server(config).run(sockets=[sock])
+                            timeout_graceful_shutdown=math.ceil(settings.shutdown_grace_s))
+    graceful_server(config, app.state.services.jobs.begin_stop,
+                    settings.shutdown_grace_s).run(sockets=[sock])
     return 0
 
 
@@ -220,6 +228,22 @@ def write_port_file(path: Path, port: int) -> None:
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     tmp.write_text(f"{port}\n")
     os.replace(tmp, path)
+
+
+def graceful_server(config: Any, on_stop: Callable[[], None], grace_s: float) -> Any:
+    """A uvicorn server that calls ``on_stop`` (from the signal handler) as soon as it is
+    told to stop, before it waits for the open requests."""
+    import uvicorn
+
+    class GracefulServer(uvicorn.Server):
+        def handle_exit(self, sig: int, frame: FrameType | None) -> None:
+            if not self.should_exit:
+                log.info("stop requested: finishing requests and jobs",
+                         extra={"signal": signal.Signals(sig).name, "grace_s": grace_s})
+                on_stop()
+            super().handle_exit(sig, frame)
+
+    return GracefulServer(config)
 
 
 if __name__ == "__main__":
