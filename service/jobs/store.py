@@ -31,6 +31,7 @@ on several hosts need their clocks synchronised (NTP) to well within a lease.
 from __future__ import annotations
 
 import json
+import logging
 import sqlite3
 import threading
 import time
@@ -40,6 +41,8 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
+
+from service.core.errors import StoreUnavailable
 
 __all__ = [
     "FINISHED",
@@ -52,6 +55,8 @@ __all__ = [
     "StoreStatus",
     "open_job_store",
 ]
+
+log = logging.getLogger("surfplan.jobs")
 
 StoreStatus = Literal["queued", "running", "done", "failed", "cancelled"]
 FINISHED: tuple[StoreStatus, ...] = ("done", "failed", "cancelled")
@@ -157,6 +162,7 @@ class JobStore(ABC):
         self._local = threading.local()
         self._all: list[Any] = []
         self._all_lock = threading.Lock()
+        self._schema_ready = False
 
     # --- connections: one per thread, opened on first use
     @abstractmethod
@@ -166,10 +172,21 @@ class JobStore(ABC):
     def _conn(self) -> Any:
         conn = getattr(self._local, "conn", None)
         if conn is None:
-            conn = self._connect()
+            try:
+                conn = self._connect()
+            except Exception as exc:  # a data directory or database that cannot be opened
+                raise StoreUnavailable(f"the job database cannot be opened: {exc}") from None
             self._local.conn = conn
             with self._all_lock:
                 self._all.append(conn)
+            if not self._schema_ready:
+                # a store whose first open failed (the database was away) opens on first use
+                self._schema_ready = True
+                try:
+                    self.open()
+                except Exception:
+                    self._schema_ready = False
+                    raise
         return conn
 
     def _drop_conn(self) -> None:
@@ -216,6 +233,7 @@ class JobStore(ABC):
         with self._write() as cur:
             for statement in _SCHEMA:
                 cur.execute(self._sql(statement))
+        self._schema_ready = True
 
     # --- the life of a job
     def create(self, job_id: str, kind: str, request: str, *,
@@ -506,7 +524,12 @@ def open_job_store(data_dir: Path, database_url: str | None = None, *,
         store = PostgresJobStore(database_url, max_attempts)
     else:
         store = SqliteJobStore(Path(data_dir) / "jobs.sqlite3", max_attempts)
-    store.open()
+    try:
+        store.open()
+    except StoreUnavailable as exc:
+        # the service still starts (``/readyz`` says what is wrong); jobs answer 503
+        # StoreUnavailable until the database can be opened
+        log.error("cannot open the job store: %s", exc.message)
     return store
 
 
