@@ -44,7 +44,8 @@ _RETRY_AFTER = {"description": "Seconds to wait before trying again.", "required
 _FRAMEWORK_ERRORS = ("HTTPValidationError", "ValidationError")
 _NAMED_ENUMS = {"method": "Method", "effort": "Effort", "objective": "Objective",
                 "status": "JobStatus", "phase": "JobPhase", "kind": "JobKind",
-                "source": "TerrainSource", "reason": "UnassignedReason", "code": "ErrorCode"}
+                "source": "TerrainSource", "reason": "UnassignedReason", "code": "ErrorCode",
+                "cause": "Cause"}
 """Enums (pydantic writes a ``Literal`` inline) named once as components, by the property
 that holds them, so a generated client has one ``Method`` type, not one per model."""
 

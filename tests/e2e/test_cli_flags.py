@@ -117,9 +117,15 @@ def test_max_slope_flag_closes_the_ramp(keyed: Server, ply: Path) -> None:
     steeper = surfplan("import", str(ply), "--api-key", KEY, "--max-slope-deg", "70",
                        url=keyed.url)
     assert json.loads(steeper.stdout)["passable_faces"] == 40  # 63.4 degrees is allowed
+    with keyed.client() as c:
+        stored = len(c.get("/v1/maps", headers={"X-API-Key": KEY}).json()["maps"])
     bad = surfplan("import", str(ply), "--api-key", KEY, "--max-slope-deg", "120",
                    url=keyed.url)
-    assert bad.returncode == 1 and last_error(bad)["code"] in ("InvalidInput", "InvalidMesh")
+    # the typed client checks the options before sending them: a usage error (exit 2)
+    # naming the field, and nothing stored
+    assert bad.returncode == 2 and "max_slope_deg" in bad.stderr, bad.stderr
+    with keyed.client() as c:
+        assert len(c.get("/v1/maps", headers={"X-API-Key": KEY}).json()["maps"]) == stored
 
 
 def test_obstacles_flag_cuts_the_rock(keyed: Server, ply: Path, tmp_path: Path) -> None:

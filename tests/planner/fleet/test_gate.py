@@ -89,7 +89,7 @@ def test_a_good_problem_becomes_arrays() -> None:
       "targets": [Target("a", skills=frozenset({"x"})), Target("b"), Target("c")]},
      "needs skills"),
     ({"robots": [Robot("r1", max_distance=0.5, fixed=("a",)), Robot("r2")]},
-     "fixed targets alone break"),
+     "its fixed targets a are further in this order than its max_distance"),
     ({"shipments": (Shipment("s", 0, 0, (1.0,)),)}, "the same target"),
     ({"shipments": (Shipment("s", 0, 7, (1.0,)),)}, "is not one of"),
     ({"shipments": (Shipment("s", 0, 1, (1.0,)), Shipment("s", 2, 1, (1.0,)))},
