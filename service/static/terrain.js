@@ -207,7 +207,7 @@ function fillLegTable(tbody, plan, colourOf) {
 // ------------------------------------------------------------------- GeoJSON
 // the plan as a FeatureCollection: one LineString per leg, one Point per robot start
 // and per target (with where it went, or why not), in the map's coordinates
-function planGeoJSON(plan, request) {
+function planGeoJSON(plan, request, frame = null) {
   const features = [];
   const robotOf = {};
   for (const route of plan.routes) {
@@ -237,8 +237,16 @@ function planGeoJSON(plan, request) {
     point(t.id, t.location, { kind: "target", robot: robotOf[t.id] || null,
                               reason: u ? u.reason : null, cause: u && u.cause ? u.cause : null });
   }
-  return { type: "FeatureCollection", features,
-           properties: { map_id: plan.map_id, summary: plan.summary } };
+  const collection = { type: "FeatureCollection", features,
+                       properties: { map_id: plan.map_id, summary: plan.summary } };
+  // a geo-referenced map: name the metric frame the coordinates are in, as GIS tools
+  // (GDAL, QGIS) read it; a client wanting RFC 7946 lon/lat asks the plan with
+  // "crs": "EPSG:4326"
+  if (frame) {
+    collection.crs = { type: "name",
+                       properties: { name: `urn:ogc:def:crs:${frame.replace(":", "::")}` } };
+  }
+  return collection;
 }
 
 function downloadJSON(name, data) {

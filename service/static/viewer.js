@@ -444,7 +444,8 @@ function init() {
   $("stage").addEventListener("click", onStageClick);
   $("stage").addEventListener("mousemove", onStageMove);
   $("download").addEventListener("click", () => {
-    if (state.plan) downloadJSON(`plan-${state.plan.map_id}.geojson`, planGeoJSON(state.plan, state.planRequest));
+    if (state.plan) downloadJSON(`plan-${state.plan.map_id}.geojson`, planGeoJSON(state.plan, state.planRequest,
+                                  state.map && state.map.crs ? state.map.crs.frame : null));
   });
   $("apply").addEventListener("click", applyJson);
   $("run").addEventListener("click", runPlan);

@@ -25,6 +25,7 @@ from service.core.errors import TooBig
 from service.usecases.geo import (
     matrix_answer,
     matrix_in_frame,
+    reprojection,
     request_view,
     route_answer,
     route_in_frame,
@@ -172,6 +173,13 @@ def point_info(solvers: SolverCache, map_id: str, x: float, y: float,
     snapped = None
     if placed.moved[0]:
         snapped = PointSnap(to=xyz_list(placed.xyz[:1])[0], distance=float(placed.distance[0]))
+    meta = solvers.store.get(map_id)
+    lonlat = None
+    if meta.crs is not None:
+        # a geo-referenced map: where the point lies on Earth, [lon, lat] (EPSG:4326)
+        lon_lat = reprojection(meta.crs.frame, "EPSG:4326").forward(point)[0]
+        if np.isfinite(lon_lat).all():
+            lonlat = [float(lon_lat[0]), float(lon_lat[1])]
     return PointInfo(x=x, y=y, status="ok" if placed.cause[0] is None else "in_obstacle",
                      point=xyz_list(under.xyz[:1])[0], slope_deg=slope, cause=placed.cause[0],  # type: ignore[arg-type]
-                     snapped=snapped, max_slope_deg=terrain.max_slope_deg)
+                     snapped=snapped, max_slope_deg=terrain.max_slope_deg, lonlat=lonlat)

@@ -292,3 +292,16 @@ def test_bad_geo_uploads_are_refused(client: TestClient, error, body: dict[str, 
                                      words: str) -> None:
     assert words in error(client.post("/v1/maps", json=body), 422, "InvalidInput")["message"]
     assert client.get("/v1/maps").json() == {"maps": []}
+
+
+def test_the_point_readout_says_lon_lat(client: TestClient, geo_map: dict[str, Any],
+                                        map_id: str) -> None:
+    """The viewer's readout (``GET /point``) gives ``[lon, lat]`` on a geo-referenced map;
+    a map in a local frame has none."""
+    to_frame = Transformer.from_crs("EPSG:4326", geo_map["crs"]["frame"], always_xy=True)
+    x, y = to_frame.transform(*A)
+    info = client.get(f"/v1/maps/{geo_map['map_id']}/point", params={"x": x, "y": y})
+    assert info.status_code == 200, info.text
+    assert info.json()["lonlat"] == pytest.approx(A, abs=1e-9)
+    local = client.get(f"/v1/maps/{map_id}/point", params={"x": 1.0, "y": 1.0})
+    assert local.status_code == 200 and local.json()["lonlat"] is None
