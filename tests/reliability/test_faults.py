@@ -89,15 +89,28 @@ def test_sigkill_while_meshing_leaves_store_intact(server: Server) -> None:
     with server.client() as c:
         metas = [_upload(c, terrain("a", seed=1))]
     wait_for(lambda: server.metric("surfplan_worker_in_flight") == 0, "an idle pool")
-    body = httpx.Request("POST", "/", json=terrain("big", size=120, seed=4)).content
-    t = _post_in_background(server, body)
-    # killed once the upload is in the worker pool (meshing) and before its file exists
-    wait_for(lambda: server.metric("surfplan_worker_in_flight") >= 1 or not t.is_alive(),
-             "the upload to reach the worker pool")
-    assert t.is_alive() and not _writes_in_flight(server.data_dir / "maps")
-    server.kill()
-    t.join(timeout=60)
-    server.start()
+    maps = server.data_dir / "maps"
+    caught = False
+    for seed in range(4, 24):
+        body = httpx.Request("POST", "/", json=terrain("big", size=120, seed=seed)).content
+        t = _post_in_background(server, body)
+        # killed once the upload is in the worker pool (meshing) and before its file
+        # exists: the server is stopped (SIGSTOP) there, checked, then killed; an upload
+        # that ends first (a loaded machine) is stored whole and another one is tried
+        wait_for(lambda: server.metric("surfplan_worker_in_flight") >= 1 or not t.is_alive(),
+                 "the upload to reach the worker pool")
+        if t.is_alive():
+            server.freeze()
+            caught = t.is_alive() and not _writes_in_flight(maps)
+            server.kill()
+            t.join(timeout=60)
+            server.start()
+        else:
+            t.join(timeout=60)
+        if caught:
+            break
+        metas = _listed(server)
+    assert caught, "no upload was caught meshing in 20 tries"
     _assert_intact(server, metas)
 
 
