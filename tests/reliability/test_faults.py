@@ -97,8 +97,8 @@ def test_sigkill_while_meshing_leaves_store_intact(server: Server) -> None:
         # killed once the upload is in the worker pool (meshing) and before its file
         # exists: the server is stopped (SIGSTOP) there, checked, then killed; an upload
         # that ends first (a loaded machine) is stored whole and another one is tried
-        wait_for(lambda: server.metric("surfplan_worker_in_flight") >= 1 or not t.is_alive(),
-                 "the upload to reach the worker pool")
+        wait_for(lambda t=t: server.metric("surfplan_worker_in_flight") >= 1  # type: ignore[misc]
+                 or not t.is_alive(), "the upload to reach the worker pool")
         if t.is_alive():
             server.freeze()
             caught = t.is_alive() and not _writes_in_flight(maps)
