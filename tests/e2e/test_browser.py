@@ -7,34 +7,18 @@ from __future__ import annotations
 import json
 import re
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import httpx
-import playwright.sync_api as playwright_sync
 import pytest
 from server_process import Server
 
-CHROMIUM = Path("/usr/bin/chromium")  # Debian's; Playwright's own download is not reachable
-CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
-                 "--disable-background-networking", "--disable-component-update",
-                 "--disable-sync", "--no-first-run", "--disable-default-apps",
-                 "--disable-extensions", "--metrics-recording-only", "--mute-audio"]
 TIMEOUT_MS = 60_000
 
 
 @pytest.fixture(scope="module")
 def server(module_server: Server) -> Server:
     return module_server
-
-
-@pytest.fixture(scope="module")
-def browser() -> Iterator[Any]:
-    assert CHROMIUM.exists(), "Debian's chromium is missing: apt-get install -y chromium"
-    with playwright_sync.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS)
-        yield b
-        b.close()
 
 
 @pytest.fixture

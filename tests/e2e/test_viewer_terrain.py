@@ -16,24 +16,8 @@ import httpx
 import pytest
 from server_process import Server
 
-playwright_sync = pytest.importorskip("playwright.sync_api")
-
-CHROMIUM = Path("/usr/bin/chromium")  # Debian's; Playwright's own download is not reachable
-CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
-                 "--disable-background-networking", "--disable-component-update",
-                 "--disable-sync", "--no-first-run", "--disable-default-apps",
-                 "--disable-extensions", "--metrics-recording-only", "--mute-audio"]
 TIMEOUT_MS = 60_000
 IN_ROCK = (8.4, 9.7)  # the e2e terrain's rock spans x, y in [8, 11]: 0.4 from its west side
-
-
-@pytest.fixture(scope="module")
-def browser() -> Iterator[Any]:
-    assert CHROMIUM.exists(), "Debian's chromium is missing: apt-get install -y chromium"
-    with playwright_sync.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_ARGS)
-        yield b
-        b.close()
 
 
 @pytest.fixture
