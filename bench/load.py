@@ -12,6 +12,9 @@ and each concurrency level (1, 4, 8 clients, one thread and keep-alive connectio
 each) sends requests until ``--requests`` are done or ``--seconds`` have passed, and
 prints throughput (completed requests per second of wall time), p50/p99 latency and
 the count of non-200 answers.  The server is stopped at the end.
+
+``python bench/load.py --jobs [N]`` runs ``bench/load_jobs.py`` instead (two replicas,
+``N`` plan jobs, one replica killed mid-run; its other options pass through).
 """
 
 from __future__ import annotations
@@ -135,12 +138,17 @@ def run_level(url: str, kind: str, mid: str, clients: int, max_requests: int,
             "p99": float(np.percentile(lat, 99)) if len(lat) else float("nan")}
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if any(a == "--jobs" or a.startswith("--jobs=") for a in argv):
+        from load_jobs import main as jobs_main
+
+        return jobs_main(argv)
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=12.0, help="time bound per level")
     parser.add_argument("--requests", type=int, default=200, help="request bound per level")
     parser.add_argument("--workers", type=int, default=4, help="server worker threads")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
 
     with tempfile.TemporaryDirectory(prefix="surfplan-load-") as tmp:
         proc, url = start_server(Path(tmp) / "data", Path(tmp) / "server.log", args.workers)

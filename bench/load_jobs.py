@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import os
 import random
+import shutil
 import signal
 import subprocess
 import sys
@@ -120,14 +121,15 @@ def request(replicas: list[Replica], first: int, method: str, path: str,
         time.sleep(0.05)
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--jobs", type=int, default=120, help="plan jobs submitted")
+    parser.add_argument("--jobs", type=int, nargs="?", const=120, default=120,
+                        help="plan jobs submitted")
     parser.add_argument("--clients", type=int, default=6, help="client threads")
     parser.add_argument("--workers", type=int, default=2, help="worker threads per replica")
     parser.add_argument("--database-url", default=None,
                         help="keep the jobs in this PostgreSQL database (default: SQLite)")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
 
     root = Path(tempfile.mkdtemp(prefix="surfplan-jobs-bench-"))
     data = root / "data"
@@ -205,6 +207,7 @@ def main() -> int:
     finally:
         for r in replicas:
             r.stop()
+        shutil.rmtree(root, ignore_errors=True)
 
 
 if __name__ == "__main__":
