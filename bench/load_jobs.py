@@ -68,7 +68,9 @@ class Replica:
                 [str(exe), "serve", "--host", "127.0.0.1", "--port", str(port), "--data-dir",
                  str(self.data_dir), "--workers", str(self.workers)],
                 stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
-        deadline = time.monotonic() + 120
+        # readyz waits for the path kernels: minutes when numba compiles them on a busy
+        # machine (the first start after an install), seconds later
+        deadline = time.monotonic() + 600
         while time.monotonic() < deadline:
             try:
                 ready = httpx.get(f"{self.url}/readyz", timeout=1.0)
@@ -112,7 +114,7 @@ def request(replicas: list[Replica], first: int, method: str, path: str,
         replica = replicas[k % 2]
         if replica.up.is_set():
             try:
-                return httpx.request(method, replica.url + path, timeout=30, **kwargs)
+                return httpx.request(method, replica.url + path, timeout=120, **kwargs)
             except httpx.TransportError:
                 pass
         if time.monotonic() > deadline:
@@ -140,6 +142,10 @@ def main(argv: list[str] | None = None) -> int:
         t.start()
     for t in threads:
         t.join()
+    if not all(r.up.is_set() for r in replicas):
+        for r in replicas:
+            r.stop()
+        raise SystemExit(f"a replica did not come up; logs in {root}")
     try:
         up = request(replicas, 0, "POST", "/v1/maps", json=terrain())
         mid = up.json()["map_id"]
@@ -149,6 +155,7 @@ def main(argv: list[str] | None = None) -> int:
             assert warm.status_code == 200, warm.text
         latencies: list[float] = []
         statuses: Counter[str] = Counter()
+        failures: Counter[str] = Counter()
         accepted: list[str] = []
         lock = threading.Lock()
         counter = iter(range(args.jobs))
@@ -178,6 +185,10 @@ def main(argv: list[str] | None = None) -> int:
                     if view.status_code == 200 and view.json()["status"] not in (
                             "queued", "running"):
                         status = view.json()["status"]
+                        error = view.json().get("error") or {}
+                        if status == "failed":
+                            with lock:
+                                failures[f"{error.get('code')}: {error.get('message')}"] += 1
                         break
                     time.sleep(0.05)
                 with lock:
@@ -201,6 +212,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"jobs/s {finished / wall:.2f}  wall {wall:.1f} s  "
               f"p50 {np.percentile(lat, 50):.0f} ms  p99 {np.percentile(lat, 99):.0f} ms")
         print("ended: " + ", ".join(f"{k} {v}" for k, v in sorted(statuses.items())))
+        for why, count in failures.most_common():
+            print(f"  failed {count}: {why}")
         lost = len(accepted) - finished
         print(f"accepted {len(accepted)}, lost {lost}")
         return 0 if lost == 0 else 1
