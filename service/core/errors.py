@@ -74,6 +74,10 @@ class ServiceError(Exception):
         self.detail = detail
         self.headers = dict(headers or {})
 
+    def __reduce__(self) -> tuple[Any, ...]:
+        # keep ``detail`` and ``headers`` when the error crosses a process boundary
+        return (self.__class__, (self.message, self.detail, self.headers))
+
 
 class InvalidInput(ServiceError):
     """The request does not match its schema; ``detail`` lists the failed fields."""

@@ -1,6 +1,10 @@
 """Uploading maps: parse, content id, limits, meshing, storing.
 
-Runs in a worker thread (parsing a large body and meshing are CPU-bound).
+Runs in a worker thread (parsing a large body and meshing are CPU-bound).  Validating a
+JSON body is one call into pydantic that holds the GIL throughout (a few seconds for a
+2000 x 2000 heightmap), so a body above :data:`OFFLOAD_BYTES` is validated and turned
+into arrays in a solver process (:meth:`WorkerPool.in_process`): the same code, the same
+errors, and the event loop keeps answering meanwhile.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ from planner.terrain import (
 )
 from schemas.maps import Bounds, MapCreate, MapCRS, MapMeta, Obstacle
 from service.compute.progress import NO_PROGRESS, Progress
+from service.compute.workers import WorkerPool
 from service.core.errors import TooBig, invalid_input
 from service.core.settings import Settings
 from service.store.maps import MapStore
@@ -38,8 +43,11 @@ from service.usecases.dem import (
 )
 from service.usecases.geo import GeoFrame, choose_frame, crs_name, parse_crs, reprojection
 
-__all__ = ["Upload", "build_terrain", "content_id", "create_map", "parse_map_create",
-           "store_map"]
+__all__ = ["OFFLOAD_BYTES", "Upload", "build_terrain", "content_id", "create_map",
+           "parse_map_create", "read_upload", "store_map"]
+
+OFFLOAD_BYTES = 1024 * 1024
+"""JSON uploads larger than this are validated in a solver process."""
 
 _ID_SCHEME = b"surfplan-map-v1"
 
@@ -255,12 +263,27 @@ def build_terrain(upload: Upload, max_vertices: int | None = None) -> TerrainMes
                              max_slope_deg=upload.max_slope_deg)
 
 
-def create_map(store: MapStore, settings: Settings, body: bytes,
-               progress: Progress = NO_PROGRESS) -> tuple[MapMeta, bool]:
-    """Parse, mesh and store a JSON upload; ``(metadata, created)``, idempotent by content."""
+def read_upload(body: bytes, settings: Settings) -> Upload:
+    """Validate a raw JSON upload, check its size, and give its arrays (raises
+    :class:`InvalidInput` or :class:`TooBig`)."""
     request = parse_map_create(body)
     _check_size(request, settings)
-    return store_map(store, settings, Upload.from_request(request), progress)
+    return Upload.from_request(request)
+
+
+def create_map(store: MapStore, settings: Settings, body: bytes,
+               progress: Progress = NO_PROGRESS, pool: WorkerPool | None = None
+               ) -> tuple[MapMeta, bool]:
+    """Parse, mesh and store a JSON upload; ``(metadata, created)``, idempotent by content.
+
+    With ``pool``, a body above :data:`OFFLOAD_BYTES` is read in one of its solver
+    processes (see the module docstring).
+    """
+    if pool is not None and len(body) > OFFLOAD_BYTES:
+        upload = pool.in_process(read_upload, body, settings)
+    else:
+        upload = read_upload(body, settings)
+    return store_map(store, settings, upload, progress)
 
 
 def store_map(store: MapStore, settings: Settings, upload: Upload,

@@ -49,7 +49,7 @@ async def create_map(request: Request, response: Response, store: StoreDep,
     """Store a terrain (exactly one of heightmap, points, mesh), mesh it, return its metadata."""
     body = await request.body()
     meta, created = await pool.run(settings.compute_timeout_s, maps.create_map, store, settings,
-                                   body)
+                                   body, pool=pool)
     solvers.prepare_soon(meta.map_id)  # the first route finds it ready, or nearly
     if not created:
         response.status_code = status.HTTP_200_OK
