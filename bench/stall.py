@@ -15,7 +15,7 @@ answer), sends in turn
 
 For each it prints the body size, the answer's status and time, and the worst and
 99th-percentile ``/healthz`` latency during the request.  The first map also starts
-the solver process the big uploads are read in; ``--warm`` sends one 200 x 200 map
+the solver process the big uploads are read in; ``--warm`` sends one 400 x 400 map
 first, so its start is not in the figures.
 """
 
@@ -80,7 +80,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", default="1000,2000", help="heightmap sizes (N of N x N)")
     parser.add_argument("--warm", action="store_true",
-                        help="send a 200 x 200 map first (starts the solver process)")
+                        help="send a 400 x 400 map first (starts the solver process)")
     parser.add_argument("--workers", type=int, default=2, help="server worker threads")
     args = parser.parse_args()
     rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
@@ -95,7 +95,7 @@ def main() -> int:
                   f"{'healthz worst ms':>18}{'p99 ms':>8}{'polls':>7}")
             cases: list[tuple[str, str, bytes]] = []
             if args.warm:
-                cases.append(("map 200x200", "/v1/maps", heightmap(200, 99)))
+                cases.append(("map 400x400", "/v1/maps", heightmap(400, 99)))
             for k, size in enumerate(int(s) for s in args.sizes.split(",")):
                 cases.append((f"map {size}x{size}", "/v1/maps", heightmap(size, k)))
             with httpx.Client(base_url=url, timeout=300) as c:

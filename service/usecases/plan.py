@@ -21,11 +21,11 @@ distances, so arrivals, waiting and ends always agree with them.
 from __future__ import annotations
 
 import itertools
-import math
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -54,19 +54,14 @@ from service.compute.solvers import SolverCache
 from service.compute.workers import WorkerPool
 from service.core.errors import Timeout, TooBig
 from service.core.settings import Settings
+from service.usecases.budget import EXACT_SHARE, LEG_RESERVE, LEG_SLACK, legs_needed_ms, needed_ms
 from service.usecases.geo import plan_answer, plan_in_frame, request_view
 from service.usecases.paths import point_error, profile_of, xy, xyz_list
 
-__all__ = ["EXACT_NEIGHBOURS", "check_plan_size", "compute_plan", "needed_ms"]
+__all__ = ["EXACT_NEIGHBOURS", "check_plan_size", "compute_plan"]
 
 _CLASSIFY_REASON: dict[str, UnassignedReason] = {"outside_map": "outside_map",
                                                  "in_obstacle": "in_obstacle"}
-# Shares of the time limit: the matrices' exact searches stop after _EXACT_SHARE of it,
-# the fleet solver leaves _LEG_RESERVE of it to the exact legs, which may run
-# _LEG_SLACK past the limit (the contract allows 10 %).
-_EXACT_SHARE = 0.3
-_LEG_RESERVE = 0.15
-_LEG_SLACK = 0.05
 EXACT_NEIGHBOURS = 8  # each point's nearest others searched exactly for the ranking
 # how long a plan waits for the cluster's workers to prepare its surfaces (beyond it
 # the plan goes on: its pair tasks queue behind the preparation and may answer nothing)
@@ -75,12 +70,6 @@ _PREPARE_WAIT_S = 60.0
 # token is set (SurfaceSolver.bounded_matrix's pair_search)
 _PairSearch = Callable[[NDArray[np.float64], NDArray[np.float64], cancel.CancelToken],
                        NDArray[np.float64]]
-
-
-def needed_ms(matrix_ms: float) -> int:
-    """The ``time_limit_ms`` a plan whose matrix takes ``matrix_ms`` needs: the matrix
-    fits in what the legs' reserve and a minimal solve (a fifth) leave of it."""
-    return int(math.ceil(matrix_ms / (1.0 - _LEG_RESERVE - 0.2) / 100.0) * 100)
 
 
 def check_plan_size(request: PlanRequest, settings: Settings) -> None:
@@ -170,10 +159,10 @@ def compute_plan(solvers: SolverCache, request: PlanRequest, *, started: float,
     r2t, t2t, t2e, exact = _matrices(surfaces, robot_profile, request, pts, deadline,
                                      searches)
     matrix_ms = (time.perf_counter() - t0) * 1000.0
-    remaining = deadline - time.monotonic() - _LEG_RESERVE * limit_s
+    remaining = deadline - time.monotonic() - LEG_RESERVE * limit_s
     if remaining <= 0:
         prepared_ms = (time.monotonic() - before) * 1000.0 - matrix_ms
-        needed = needed_ms(prepared_ms + matrix_ms)
+        needed = needed_ms(prepared_ms + matrix_ms, request.time_limit_ms)
         raise Timeout(f"the distance matrix alone took {matrix_ms:.0f} ms of the "
                       f"{request.time_limit_ms} ms time limit; about {needed} ms would do",
                       {"reason": "time_limit", "phase": "matrix", "matrix_ms": matrix_ms,
@@ -213,7 +202,7 @@ def compute_plan(solvers: SolverCache, request: PlanRequest, *, started: float,
     progress.phase("geometry")
     t2 = time.perf_counter()
     routes = _routes(surfaces, robot_profile, profiles, request, stops, pts, fleet, r2t, t2t,
-                     t2e, exact, deadline=max(deadline, time.monotonic()) + _LEG_SLACK * limit_s,
+                     t2e, exact, deadline=max(deadline, time.monotonic()) + LEG_SLACK * limit_s,
                      progress=progress)
     geometry_ms = (time.perf_counter() - t2) * 1000.0
     unassigned = _unassigned(request, stops, pts, fleet)
@@ -377,7 +366,7 @@ def _matrices(surfaces: list[SurfaceSolver], robot_profile: list[int], request: 
     used = [p for p in range(len(surfaces)) if p == 0 or p in robot_profile]
     now = time.monotonic()
     # every profile's exact searches share the exact part of the time limit
-    share = _EXACT_SHARE * max(deadline - now, 0.0) / max(len(used), 1)
+    share = EXACT_SHARE * max(deadline - now, 0.0) / max(len(used), 1)
     for p in used:
         solver = surfaces[p]
         mine = [i for i in range(n_r) if robot_profile[i] == p]
@@ -400,7 +389,8 @@ def _matrices(surfaces: list[SurfaceSolver], robot_profile: list[int], request: 
                                                 pair_search=searches[p])
                 full, known = bounded.upper, bounded.exact
         except SolveTimeout:
-            # it needed more than all of the limit: at least twice as much, as a floor
+            # the matrix searches do not say how far they got: it needed more than all
+            # of the limit, so twice as much is a floor, not an estimate
             needed = needed_ms(2.0 * request.time_limit_ms)
             raise Timeout(f"the distance matrix did not finish within the "
                           f"{request.time_limit_ms} ms time limit; retry with at least "
@@ -459,16 +449,21 @@ def _legs(routes: list[_Route], request: PlanRequest, deadline: float,
     if not hops or (request.method == "dijkstra" and not request.geometry):
         return
     token = cancel.current().child(deadline)
+    began = time.monotonic()
+    finished = [0]  # legs routed (with geometry), for the estimate of a timeout
     try:
         if request.geometry:
             routed = itertools.count(1)
 
             def route(hop: tuple[int, int]) -> SurfacePath:
                 q, k = hop
+                token.check()  # past the deadline the legs still queued stop at once
                 with cancel.scope(token):
                     path = routes[q].solver.route(routes[q].points[k], routes[q].points[k + 1],
                                                   method=request.method)
-                progress.advance(next(routed) / len(hops))
+                done = next(routed)
+                finished[0] = max(finished[0], done)
+                progress.advance(done / len(hops))
                 return path
 
             threads = max(1, min(routes[0].solver.threads, len(hops)))
@@ -491,12 +486,21 @@ def _legs(routes: list[_Route], request: PlanRequest, deadline: float,
             for (q, k), value in zip(todo, values.tolist(), strict=True):
                 routes[q].dists[k] = value
     except SolveTimeout:
-        # the whole limit went by before the legs were exact: at least twice, as a floor
-        needed = needed_ms(2.0 * request.time_limit_ms)
-        raise Timeout(f"making the legs exact took too long; retry with at least {needed} ms "
-                      "(or as a job)", {"reason": "time_limit", "phase": "geometry",
-                                        "needed_ms": needed, "estimate": "lower_bound"}
-                      ) from None
+        spent_ms = (time.monotonic() - began) * 1000.0
+        detail: dict[str, Any] = {"reason": "time_limit", "phase": "geometry",
+                                  "legs": len(hops), "legs_done": finished[0]}
+        if finished[0] > 0:
+            # the legs left at the rate the finished ones went
+            needed = legs_needed_ms(spent_ms * len(hops) / finished[0], request.time_limit_ms)
+        else:
+            # no leg (or batch of legs) finished to measure a rate by: twice the time
+            # they had is a floor, not an estimate
+            needed = legs_needed_ms(2.0 * spent_ms, request.time_limit_ms)
+            detail["estimate"] = "lower_bound"
+        detail["needed_ms"] = needed
+        raise Timeout(f"making the legs exact took too long ({finished[0]} of {len(hops)} "
+                      f"in {spent_ms:.0f} ms); retry with about {needed} ms (or as a job)",
+                      detail) from None
     finally:
         token.close()
 

@@ -15,13 +15,16 @@ from typing import Any
 
 import httpx
 import numpy as np
+import orjson
 import pytest
 from fastapi.testclient import TestClient
 from rel_helpers import terrain
 from server_process import Server
 
 from service.app import create_app
+from service.core.errors import InvalidInput, jsonable
 from service.core.settings import Settings
+from service.usecases.maps import OFFLOAD_BYTES, read_upload
 
 MiB = 1024 * 1024
 NESTED = "[" * 10_000 + "]" * 10_000
@@ -150,6 +153,27 @@ def test_a_plan_that_cannot_finish_in_its_limit_says_what_it_needs(client: TestC
     assert body["detail"]["needed_ms"] > 1000
 
 
+def test_a_plan_resent_with_the_limit_it_said_it_needs_finishes(client: TestClient,
+                                                                 map_id: str) -> None:
+    # a measured estimate (not a floor) is enough at once; a floor is followed at most
+    # twice before the plan answers
+    body = _plan(map_id, 20, 500, time_limit_ms=1000, geometry=False)
+    for _ in range(4):
+        r = client.post("/v1/plan", json=body)
+        if r.status_code == 200:
+            break
+        detail = _error(r, 503, "Timeout")["detail"]
+        assert detail["needed_ms"] > body["time_limit_ms"], detail
+        measured = detail.get("estimate") != "lower_bound"
+        body = {**body, "time_limit_ms": detail["needed_ms"]}
+        if measured:
+            r = client.post("/v1/plan", json=body)
+            assert r.status_code == 200, (detail, r.text)
+            break
+    assert r.status_code == 200, r.text
+    assert len(r.json()["routes"]) == 20
+
+
 def test_every_503_carries_retry_after(tmp_path: Path) -> None:
     # a saturated pool, a full job table, a time bound: each 503 says when to retry
     settings = Settings(data_dir=tmp_path / "data", workers=1, queue_size=0, max_jobs=1)
@@ -243,3 +267,36 @@ def test_a_body_above_the_plan_limit_is_refused_as_it_streams(served: Server) ->
     r = httpx.post(f"{served.url}/v1/maps", content=big_map.getvalue(), headers=JSON,
                    timeout=60)
     assert r.status_code == 422, r.text
+
+
+def test_a_big_valid_map_upload_does_not_stall_healthz(served: Server) -> None:
+    # 1000 x 1000 heights (7 MB of JSON): validated in a solver process, so the one
+    # long pydantic call does not hold this process's GIL (it held /healthz ~0.4 s)
+    x = np.arange(1000) * 0.5
+    z = (np.sin(x[None, :] / 7) * np.cos(x[:, None] / 9) * 5).round(4)
+    body = orjson.dumps({"name": "big", "heightmap": {"z": z, "spacing": 0.5}},
+                        option=orjson.OPT_SERIALIZE_NUMPY)
+    warm = orjson.dumps({"name": "warm", "heightmap": {"z": np.ascontiguousarray(z[:400, :400]),
+                                                       "spacing": 0.5}},
+                        option=orjson.OPT_SERIALIZE_NUMPY)
+    assert len(warm) > OFFLOAD_BYTES  # starts the solver process, outside the measure
+    assert httpx.post(f"{served.url}/v1/maps", content=warm, headers=JSON,
+                      timeout=300).status_code == 201
+
+    def send() -> httpx.Response:
+        return httpx.post(f"{served.url}/v1/maps", content=body, headers=JSON, timeout=300)
+
+    r, worst = _while_healthz(served, send)
+    assert r.status_code == 201, r.text
+    assert r.json()["vertices"] == 1_000_000
+    assert worst < 0.5, worst
+    # a bad body validated there answers as the same body validated here
+    content = orjson.dumps({"name": "bad", "heightmap": {
+        "z": [*z[:600].tolist(), [1.0, "x"]], "spacing": 0.5}})
+    assert len(content) > OFFLOAD_BYTES
+    bad = httpx.post(f"{served.url}/v1/maps", headers=JSON, timeout=300, content=content)
+    error = _error(bad, 422, "InvalidInput")
+    with pytest.raises(InvalidInput) as here:
+        read_upload(content, Settings())
+    assert error["message"] == here.value.message and "heightmap" in error["message"]
+    assert error["detail"] == jsonable(here.value.detail)
