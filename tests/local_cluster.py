@@ -14,13 +14,27 @@ __all__ = ["kill_worker", "local_cluster", "worker_pids"]
 
 
 @contextmanager
-def local_cluster(n_workers: int = 2, scheduler_port: int = 0) -> Iterator[Any]:
-    """``(cluster, client)`` of a fresh LocalCluster, closed on exit."""
+def local_cluster(n_workers: int = 2, scheduler_port: int = 0,
+                  bind_timeout_s: float = 60.0) -> Iterator[Any]:
+    """``(cluster, client)`` of a fresh LocalCluster, closed on exit.
+
+    A fixed ``scheduler_port`` (a scheduler started again where one just stopped) may
+    still be held for a moment by the closing scheduler: the start is retried until
+    the port is free, for up to ``bind_timeout_s``."""
     from distributed import Client, LocalCluster
 
-    cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                           host="127.0.0.1", scheduler_port=scheduler_port, dashboard_address=None,
-                           protocol="tcp://", silence_logs=40)
+    deadline = time.monotonic() + bind_timeout_s
+    while True:
+        try:
+            cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
+                                   host="127.0.0.1", scheduler_port=scheduler_port,
+                                   dashboard_address=None, protocol="tcp://", silence_logs=40)
+            break
+        except (OSError, RuntimeError) as exc:  # RuntimeError: "Cluster failed to start"
+            in_use = isinstance(exc, OSError) or isinstance(exc.__cause__, OSError)
+            if not scheduler_port or not in_use or time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)
     client = Client(cluster, set_as_default=False)
     try:
         client.wait_for_workers(n_workers, timeout=60)

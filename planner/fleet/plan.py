@@ -55,6 +55,7 @@ def plan_fleet(
     first_solution: str | None = None,
     metaheuristic: str | None = None,
     solution_limit: int | None = None,
+    max_iterations: int | None = None,
     workers: int = 1,
 ) -> FleetPlan:
     """Allocate targets to robots and order every route.
@@ -108,6 +109,12 @@ def plan_fleet(
         Stop each OR-Tools search after this many solutions (``1``: the first
         solution only).  The searches then end on their count, not on the short
         budget small problems otherwise get: ``time_limit_s`` stays the upper bound.
+    max_iterations : int, optional
+        Stop the PyVRP search after this many iterations (or sooner, when a small
+        problem has converged), in one process: like ``solution_limit`` for OR-Tools,
+        the search ends on its count, not on the short budget, and ``time_limit_s``
+        stays the upper bound.  A search so ended is reproducible.  The other engines
+        ignore it.
     workers : int
         Processes the default search may use, ``>= 1``.  With 2 or more, a
         problem of more than 12 targets also runs a search in a helper process
@@ -246,6 +253,11 @@ def plan_fleet(
                                        or solution_limit < 1):
         raise InvalidProblem(f"solution_limit must be a positive integer, got {solution_limit!r}",
                              {"field": "solution_limit"})
+    if max_iterations is not None and (not isinstance(max_iterations, int)
+                                       or isinstance(max_iterations, bool)
+                                       or max_iterations < 1):
+        raise InvalidProblem(f"max_iterations must be a positive integer, got "
+                             f"{max_iterations!r}", {"field": "max_iterations"})
     if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
         raise InvalidProblem(f"workers must be a positive integer, got {workers!r}",
                              {"field": "workers"})
@@ -272,7 +284,8 @@ def plan_fleet(
     elif method == "brute_force":
         routes = solve_brute_force(prob, objective)
     elif method == "pyvrp":
-        routes, used = _plan_pyvrp(prob, t0, float(time_limit_s), seed, workers)
+        routes, used = _plan_pyvrp(prob, t0, float(time_limit_s), seed, workers,
+                                   max_iterations)
     else:
         if first_solution is None and metaheuristic is None:
             searches = PORTFOLIO[objective]
@@ -321,24 +334,29 @@ def _constrained_budget(n_targets: int) -> float:
 
 
 def _plan_pyvrp(prob: FleetProblem, t0: float, time_limit_s: float, seed: int,
-                workers: int) -> tuple[list[list[int]], str]:
-    """PyVRP (in two rounds beside a helper process when there are workers for it),
-    kept only when it beats the greedy routes."""
-    budget = min(time_limit_s, search_budget(prob.n_targets) if prob.plain
-                 else _constrained_budget(prob.n_targets))
+                workers: int, max_iterations: int | None = None
+                ) -> tuple[list[list[int]], str]:
+    """PyVRP (in two rounds beside a helper process when there are workers for it and
+    no ``max_iterations``), kept only when it beats the greedy routes."""
+    if max_iterations is not None:  # ended by its count; the time limit only caps it
+        budget = time_limit_s
+    else:
+        budget = min(time_limit_s, search_budget(prob.n_targets) if prob.plain
+                     else _constrained_budget(prob.n_targets))
     deadline = t0 + budget - PYVRP_MARGIN_S
     greedy: list[list[int]] = []
 
     def run_greedy() -> None:
         greedy.extend(solve_greedy(prob, "total_distance"))
 
-    if workers > 1 and prob.n_targets > PORTFOLIO_MAX_TARGETS:
+    if workers > 1 and prob.n_targets > PORTFOLIO_MAX_TARGETS and max_iterations is None:
         first, second = pyvrp_rounds(prob, deadline=deadline, seed=seed,
                                       helpers=workers - 1, before=run_greedy)
         candidates = first + second
     else:
         run_greedy()
-        routes = solve_pyvrp_search(prob, deadline=deadline, seed=seed)
+        routes = solve_pyvrp_search(prob, deadline=deadline, seed=seed,
+                                    max_iterations=max_iterations)
         candidates = [] if routes is None else [repair(prob, routes)]
     best, used = greedy, "greedy"
     for routes in candidates:

@@ -112,33 +112,38 @@ class _Until:
 
 def solve_pyvrp(prob: FleetProblem, *, deadline: float, seed: int = 0,
                  no_improvement: int | None = None,
-                 initial: list[list[int]] | None = None) -> list[list[int]] | None:
+                 initial: list[list[int]] | None = None,
+                 max_iterations: int | None = None) -> list[list[int]] | None:
     """Routes from PyVRP for ``total_distance``; None when it finds no feasible plan.
 
     The search stops at ``deadline`` (``time.perf_counter()``, building the model
-    included) or after ``no_improvement`` iterations without a better solution, and
-    starts from ``initial`` routes when given.  Legs are rounded up and bounds down,
-    so a plan PyVRP accepts holds in floats (the caller still checks).
+    included), after ``no_improvement`` iterations without a better solution or after
+    ``max_iterations`` iterations, and starts from ``initial`` routes when given.  Legs
+    are rounded up and bounds down, so a plan PyVRP accepts holds in floats (the caller
+    still checks).
     """
     model = build_model(prob)
     if model is None:
         return None
     return search_model(model, deadline=deadline, seed=seed, no_improvement=no_improvement,
-                   initial=initial)
+                   initial=initial, max_iterations=max_iterations)
 
 
 def search_model(model: PyvrpModel, *, deadline: float, seed: int,
-                 no_improvement: int | None = None, initial: list[list[int]] | None = None
-                 ) -> list[list[int]] | None:
+                 no_improvement: int | None = None, initial: list[list[int]] | None = None,
+                 max_iterations: int | None = None) -> list[list[int]] | None:
     """One PyVRP search on a built model (see :func:`solve_pyvrp`)."""
     import pyvrp
-    from pyvrp.stop import MultipleCriteria, NoImprovement
+    from pyvrp.stop import MaxIterations, MultipleCriteria, NoImprovement
 
     if model.data is None:
         return [[] for _ in range(model.n_robots)]
-    stop: Any = _Until(deadline)
+    criteria: list[Any] = [_Until(deadline)]
     if no_improvement is not None:
-        stop = MultipleCriteria([stop, NoImprovement(no_improvement)])
+        criteria.append(NoImprovement(no_improvement))
+    if max_iterations is not None:
+        criteria.append(MaxIterations(max_iterations))
+    stop: Any = criteria[0] if len(criteria) == 1 else MultipleCriteria(criteria)
     start_solution = None
     if initial is not None:
         start_solution = _initial(pyvrp, model.data, initial, model.client_target,

@@ -203,11 +203,13 @@ def _cut_to(prob: FleetProblem, routes: list[list[int]], cap: float) -> list[lis
     return repair(prob, out)
 
 
-def solve_pyvrp_search(prob: FleetProblem, *, deadline: float, seed: int
-                        ) -> list[list[int]] | None:
-    """PyVRP until ``deadline`` (or convergence on a small problem)."""
+def solve_pyvrp_search(prob: FleetProblem, *, deadline: float, seed: int,
+                        max_iterations: int | None = None) -> list[list[int]] | None:
+    """PyVRP until ``deadline`` (or convergence on a small problem, or
+    ``max_iterations``)."""
     return solve_pyvrp(prob, deadline=deadline, seed=seed,
-                        no_improvement=_pyvrp_patience(prob.n_targets))
+                        no_improvement=_pyvrp_patience(prob.n_targets),
+                        max_iterations=max_iterations)
 
 
 def _pyvrp_patience(n_targets: int) -> int | None:

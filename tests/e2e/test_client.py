@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import json
+import os
 import re
 import signal
 import subprocess
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -62,31 +64,42 @@ def test_plan_and_matrix_commands_print_the_answers(server: Server, terrain: dic
 
 
 def test_ctrl_c_cancels_the_job(server: Server, terrain: dict, tmp_path: Path) -> None:
+    # a plan whose search runs for seconds of wall time on any load: a time window on
+    # every target makes the fleet search's budget 0.25 + 0.05 s a target (10.25 s here)
     rng = np.random.default_rng(4)
-    targets = [{"id": f"t{k}", "location": p}
-               for k, p in enumerate(rng.uniform(0.5, 7.5, (150, 2)).round(3).tolist())]
+    targets = [{"id": f"t{k}", "location": p, "time_windows": [[0.0, 1.0e6]]}
+               for k, p in enumerate(rng.uniform(0.5, 7.5, (200, 2)).round(3).tolist())]
     with server.client() as c:
         map_id = c.post("/v1/maps", json=terrain).json()["map_id"]
     plan = {"map_id": map_id, "robots": ROBOTS, "targets": targets, "method": "dijkstra",
-            "time_limit_ms": 30000, "geometry": False}
+            "time_limit_ms": 60000, "geometry": False}
     (tmp_path / "long.json").write_text(json.dumps(plan))
-    polls = server.metric("surfplan_http_requests_total", method="GET",
-                          route="/v1/jobs/{job_id}")
     proc = subprocess.Popen([console_script(), "plan", str(tmp_path / "long.json"),
                              "--url", server.url], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE)
+    assert proc.stderr is not None and proc.stdout is not None
+    shown = bytearray()
+
+    def read_stderr() -> None:
+        while chunk := os.read(proc.stderr.fileno(), 4096):
+            shown.extend(chunk)
+
+    reader = threading.Thread(target=read_stderr, daemon=True)
+    reader.start()
     try:
-        # Ctrl-C once the command follows the job: the service has answered its first
-        # poll of the job (the module's other tests poll no job meanwhile)
-        wait_for(lambda: proc.poll() is not None or server.metric(
-            "surfplan_http_requests_total", method="GET", route="/v1/jobs/{job_id}") > polls,
-            "the command's first poll of its job", timeout_s=120)
-        assert proc.poll() is None, proc.communicate()
+        # Ctrl-C once the command shows the job in its search: the command knows its job
+        # and the search has its whole budget ahead of it
+        wait_for(lambda: proc.poll() is not None or b"solving" in shown,
+                 "the command to show the job solving", timeout_s=180)
+        assert proc.poll() is None, shown.decode()
         proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=30)
+        proc.wait(timeout=60)
+        reader.join(timeout=30)
+        out = proc.stdout.read().decode()
     finally:
         if proc.poll() is None:
             proc.kill()
+    err = shown.decode()
     assert proc.returncode == 130, err
     assert out == ""
     job_id = re.search(r"job (j_[0-9a-f]{16}) cancelled", err)

@@ -17,12 +17,17 @@ from plan_checker import Case, check_fleet_plan
 
 from planner.errors import InvalidProblem
 from planner.fleet import REASONS, FleetPlan, Robot, Shipment, Target, plan_fleet, timeline
+from planner.fleet.pyvrp_model import supports as pyvrp_supports
+from planner.fleet.validation import validate_problem
 
 TIME_LIMIT_S = 0.5
 # OR-Tools against the brute force: searches that end on their solution count (the
 # time limit is only a backstop), so the answer does not depend on the machine's load
 EXACT_SEARCH: dict[str, object] = {"method": "ortools", "solution_limit": 50,
                                    "time_limit_s": 120.0}
+# PyVRP against the brute force: a search that ends on its iteration count (or sooner on
+# convergence), with the time limit only a backstop
+PYVRP_SEARCH: dict[str, object] = {"max_iterations": 5000, "time_limit_s": 120.0}
 FEATURES = ("time_windows", "shift", "capacity", "pickup_delivery", "shipments", "fixed",
             "profiles", "combined")
 SEEDS = (0, 1, 2, 3)
@@ -118,7 +123,11 @@ def solve(case: Case, **options: object) -> FleetPlan:
 def test_total_distance_matches_brute_force(feature: str, seed: int) -> None:
     case = make_case(seed, feature)
     exact = check_fleet_plan(solve(case, method="brute_force"), case)
-    found = check_fleet_plan(solve(case, time_limit_s=TIME_LIMIT_S), case)
+    # the default engine: PyVRP where it models the case (count-bounded), else OR-Tools
+    prob = validate_problem(case.rt, case.tt, case.te, case.robots, case.targets,
+                            case.shipments)
+    options = PYVRP_SEARCH if pyvrp_supports(prob, "total_distance") else EXACT_SEARCH
+    found = check_fleet_plan(solve(case, **options), case)
     assert found[0] == exact[0], "served targets per priority level"
     assert_allclose(found[1], exact[1], rtol=1e-6, atol=1e-9)
 

@@ -38,6 +38,13 @@ except ImportError:  # a declared test dependency: its absence fails the run
 
 RTOL = 1e-9
 
+# The first test of this module (whichever of them a worker runs first) compiles the
+# kernels it calls with the argument types used here: the session's warm-up
+# (planner.warmup) compiles only the calls the solver's queries make, not e.g.
+# ``improve_sides`` without ``max_tries``. That takes minutes on two busy cores, more
+# than the default per-test limit; a hang still fails, later.
+pytestmark = pytest.mark.timeout(900)
+
 
 @pytest.fixture(scope="module")
 def oracle() -> object:

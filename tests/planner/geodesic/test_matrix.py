@@ -68,8 +68,9 @@ def test_two_far_destinations_are_searched_by_a_star(
     reference = _pairwise(solver, points)
     kinds = _count_searches(monkeypatch)
     got = solver.matrix(points)
-    # one point's two pairs in one search, its targets in turn; the last pair alone
-    assert kinds == ["goals", "pair"]
+    # one point's two pairs in one search, its targets in turn; the last pair alone (the
+    # two searches may run side by side and start in either order)
+    assert sorted(kinds) == ["goals", "pair"]
     assert_allclose(got, reference, rtol=1e-9)
 
 

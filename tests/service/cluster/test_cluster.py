@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from distributed import Event
 from fastapi.testclient import TestClient
 from local_cluster import kill_worker, local_cluster, worker_pids
 from numpy.testing import assert_allclose, assert_array_equal
@@ -299,13 +300,19 @@ def test_a_plan_whose_exact_time_runs_out_cancels_its_cluster_tasks(
         answered = pairs_answered(client, store)
         assert answered > 0
         cancelled = remote.cancelled_tasks
-        # each worker's only thread sleeps well past the plan's exact share (0.45 s)
-        busy = [client.submit(time.sleep, 5, workers=[w], pure=False)
+        # each worker's only thread waits on an event the test sets once the plan has
+        # answered: the workers stay busy past the plan's exact share (0.45 s) however
+        # slowly the plan runs on a loaded machine
+        release = Event(f"release-{time.monotonic_ns()}", client=client)
+        busy = [client.submit(release.wait, 300, workers=[w], pure=False)
                 for w in client.nthreads()]
-        wait_for(lambda: sum(len(keys) for keys in client.processing().values())
-                 >= len(busy), "every worker to be busy", timeout_s=120, interval_s=0.02)
-        answer = c.post("/v1/plan", json=body)
-        client.cancel(busy)
+        try:
+            wait_for(lambda: sum(len(keys) for keys in client.processing().values())
+                     >= len(busy), "every worker to be busy", timeout_s=120, interval_s=0.02)
+            answer = c.post("/v1/plan", json=body)
+        finally:
+            release.set()
+            client.cancel(busy)
         assert answer.status_code == 200, answer.text
         assert remote.cancelled_tasks > cancelled
         assert pairs_answered(client, store) == answered
@@ -323,11 +330,8 @@ def test_a_plan_whose_exact_time_runs_out_cancels_its_cluster_tasks(
 
 def _settles(client: Any) -> None:
     """Nothing stays queued or running on the cluster (cancelled tasks leave soon)."""
-    for _ in range(200):
-        if not any(client.processing().values()):
-            break
-        time.sleep(0.05)
-    assert not any(client.processing().values())
+    wait_for(lambda: not any(client.processing().values()), "the cluster to settle",
+             timeout_s=120)
 
 
 def _terrain(data_dir: Path, map_id: str) -> Any:
@@ -391,11 +395,8 @@ def test_a_timed_out_matrix_cancels_its_tasks(dask: tuple[Any, Any],
         remote.matrix(mid, pts, deadline=time.monotonic() + 0.2)
     remote.close()
     # nothing of it stays queued or running on the cluster
-    for _ in range(200):
-        if not any(client.processing().values()):
-            break
-        time.sleep(0.05)
-    assert not any(client.processing().values())
+    wait_for(lambda: not any(client.processing().values()), "the cluster to settle",
+             timeout_s=120)
 
 
 def test_an_unreachable_scheduler_stops_the_start_up(tmp_path: Path) -> None:
