@@ -522,6 +522,14 @@ def test_solution_limit_is_reproducible() -> None:
     assert runs[0].unassigned == runs[1].unassigned
 
 
+def test_max_iterations_ends_pyvrp_reproducibly() -> None:
+    inst = make_instance(0, "plain")
+    runs = [_plan(inst, method="pyvrp", max_iterations=300, time_limit_s=30.0)
+            for _ in range(2)]
+    assert runs[0].routes == runs[1].routes
+    check_plan(runs[0], inst)
+
+
 def test_first_solution_only_is_a_valid_plan() -> None:
     inst = make_instance(1, "all")
     check_plan(_plan(inst, solution_limit=1, first_solution="AUTOMATIC",
@@ -564,6 +572,8 @@ BAD_INPUTS = [
     ({"time_limit_s": 0.0}, "time_limit_s"),
     ({"first_solution": "NOT_A_STRATEGY"}, "first_solution"),
     ({"solution_limit": 0}, "solution_limit"),
+    ({"max_iterations": 0}, "max_iterations"),
+    ({"max_iterations": True}, "max_iterations"),
     ({"workers": 0}, "workers"),
 ]
 

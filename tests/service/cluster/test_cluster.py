@@ -293,7 +293,7 @@ def test_a_plan_whose_exact_time_runs_out_cancels_its_cluster_tasks(
         targets = [{"id": f"t{k}", "location": p} for k, p in enumerate(points(30, 60, seed=13))]
         body = {"map_id": mid, "robots": [{"id": "r1", "start": [1, 1]},
                                          {"id": "r2", "start": [58, 58]}],
-                "targets": targets, "time_limit_ms": 1500, "geometry": False}
+                "targets": targets, "time_limit_ms": 10000, "geometry": False}
         first = c.post("/v1/plan", json=body)  # the workers prepare the map
         assert first.status_code == 200, first.text
         store = str(data.resolve())
@@ -301,8 +301,9 @@ def test_a_plan_whose_exact_time_runs_out_cancels_its_cluster_tasks(
         assert answered > 0
         cancelled = remote.cancelled_tasks
         # each worker's only thread waits on an event the test sets once the plan has
-        # answered: the workers stay busy past the plan's exact share (0.45 s) however
-        # slowly the plan runs on a loaded machine
+        # answered: the workers stay busy past the plan's exact share of its time limit
+        # however slowly the plan runs on a loaded machine (a time limit roomy enough
+        # for the legs and the fleet search under load)
         release = Event(f"release-{time.monotonic_ns()}", client=client)
         busy = [client.submit(release.wait, 300, workers=[w], pure=False)
                 for w in client.nthreads()]
