@@ -41,18 +41,18 @@ SnapRadius = Annotated[
 ]
 Climb = Annotated[
     float | None,
-    Field(description="Metres climbed, summed along the exact geometry (null without "
-          "geometry).", examples=[12.5]),
+    Field(description="Metres climbed, summed along the exact path (with or without "
+          "`geometry`).", examples=[12.5]),
 ]
 Descent = Annotated[
     float | None,
-    Field(description="Metres descended, summed along the exact geometry (null without "
-          "geometry).", examples=[8.0]),
+    Field(description="Metres descended, summed along the exact path (with or without "
+          "`geometry`).", examples=[8.0]),
 ]
 MaxSlope = Annotated[
     float | None,
-    Field(description="Steepest grade driven along the geometry, degrees from the "
-          "horizontal, uphill or downhill (null without geometry).", examples=[9.6]),
+    Field(description="Steepest grade driven along the exact path, degrees from the "
+          "horizontal, uphill or downhill (with or without `geometry`).", examples=[9.6]),
 ]
 
 

@@ -167,8 +167,7 @@ def compute_plan(solvers: SolverCache, request: PlanRequest, *, started: float,
     t0 = time.perf_counter()
     stops = _stops(request)
     pts = _snap(surfaces, robot_profile, request, stops)
-    r2t, t2t, t2e, exact = _matrices(surfaces, robot_profile, request, pts, deadline,
-                                     searches)
+    r2t, t2t, t2e = _matrices(surfaces, robot_profile, request, pts, deadline, searches)
     matrix_ms = (time.perf_counter() - t0) * 1000.0
     remaining = deadline - time.monotonic() - _LEG_RESERVE * limit_s
     if remaining <= 0:
@@ -213,7 +212,7 @@ def compute_plan(solvers: SolverCache, request: PlanRequest, *, started: float,
     progress.phase("geometry")
     t2 = time.perf_counter()
     routes = _routes(surfaces, robot_profile, profiles, request, stops, pts, fleet, r2t, t2t,
-                     t2e, exact, deadline=max(deadline, time.monotonic()) + _LEG_SLACK * limit_s,
+                     t2e, deadline=max(deadline, time.monotonic()) + _LEG_SLACK * limit_s,
                      progress=progress)
     geometry_ms = (time.perf_counter() - t2) * 1000.0
     unassigned = _unassigned(request, stops, pts, fleet)
@@ -359,21 +358,19 @@ def _pair_searches(solvers: SolverCache, request: PlanRequest,
 
 def _matrices(surfaces: list[SurfaceSolver], robot_profile: list[int], request: PlanRequest,
               pts: _Points, deadline: float, searches: list[_PairSearch | None]
-              ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None,
-                         list[_Exact]]:
+              ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None]:
     """Every distance the solver ranks on: per profile, upper bounds between its robots'
-    starts, the stops and its robots' ends (exact where ``exact`` says).  ``searches``:
-    per profile, where its exact searches run (None: this process).
+    starts, the stops and its robots' ends (the answered legs are routed exactly
+    afterwards).  ``searches``: per profile, where its exact searches run (None: this
+    process).
 
     Returns ``robot_to_target (R, S)``, ``target_to_target (P, S, S)`` (``inf`` into
-    and out of a stop the profile closes), ``target_to_end (S, R)`` or None, and per
-    profile which of those entries are exact.
+    and out of a stop the profile closes) and ``target_to_end (S, R)`` or None.
     """
     n_r, n_s = len(request.robots), len(pts.valid)
     r2t = np.full((n_r, n_s), np.inf)
     t2t = np.full((len(surfaces), n_s, n_s), np.inf)
     t2e = np.full((n_s, n_r), np.inf)
-    exact = [_Exact.none(n_r, n_s) for _ in surfaces]
     used = [p for p in range(len(surfaces)) if p == 0 or p in robot_profile]
     now = time.monotonic()
     # every profile's exact searches share the exact part of the time limit
@@ -392,13 +389,12 @@ def _matrices(surfaces: list[SurfaceSolver], robot_profile: list[int], request: 
         try:
             if request.method == "dijkstra":
                 full = solver.matrix(points, method="dijkstra", deadline=deadline)
-                known = np.ones(full.shape, dtype=bool)
             else:
                 start = time.monotonic()
                 bounded = solver.bounded_matrix(points, neighbours=EXACT_NEIGHBOURS,
                                                 deadline=deadline, exact_until=start + share,
                                                 pair_search=searches[p])
-                full, known = bounded.upper, bounded.exact
+                full = bounded.upper
         except SolveTimeout:
             # it needed more than all of the limit: at least twice as much, as a floor
             needed = needed_ms(2.0 * request.time_limit_ms)
@@ -412,26 +408,9 @@ def _matrices(surfaces: list[SurfaceSolver], robot_profile: list[int], request: 
         end_rows = k + m + np.arange(len(with_end))
         r2t[np.ix_(rows, on)] = full[:k, k:k + m]
         t2t[p][np.ix_(on, on)] = full[np.ix_(stop_rows, stop_rows)]
-        exact[p].r2t[np.ix_(rows, on)] = known[:k, k:k + m]
-        exact[p].t2t[np.ix_(on, on)] = known[np.ix_(stop_rows, stop_rows)]
         for j, i in enumerate(with_end):
             t2e[on, i] = full[stop_rows, end_rows[j]]
-            exact[p].t2e[on, i] = known[stop_rows, end_rows[j]]
-    return r2t, t2t, (t2e if any(e is not None for e in pts.ends) else None), exact
-
-
-@dataclass(frozen=True)
-class _Exact:
-    """Which entries of one profile's slices of the plan's matrices are exact."""
-
-    r2t: NDArray[np.bool_]  # (R, S)
-    t2t: NDArray[np.bool_]  # (S, S)
-    t2e: NDArray[np.bool_]  # (S, R)
-
-    @classmethod
-    def none(cls, n_r: int, n_s: int) -> _Exact:
-        return cls(np.zeros((n_r, n_s), dtype=bool), np.zeros((n_s, n_s), dtype=bool),
-                   np.zeros((n_s, n_r), dtype=bool))
+    return r2t, t2t, (t2e if any(e is not None for e in pts.ends) else None)
 
 
 @dataclass
@@ -442,54 +421,40 @@ class _Route:
     solver: SurfaceSolver
     points: list[NDArray[np.float64]]
     dists: list[float]
-    exact: list[bool]
     geometry: list[LineString | None]
     terrain: list[Elevation | None]  # climb, descent, steepest grade of each leg
 
 def _legs(routes: list[_Route], request: PlanRequest, deadline: float,
           progress: Progress) -> None:
-    """Make every answered leg ``points[k] -> points[k + 1]`` exact, in place.
+    """Make every answered leg ``points[k] -> points[k + 1]`` exact, in place, with the
+    terrain along it.
 
-    With geometry each leg is routed on its robot's surface (the search answers its
-    exact length too), the legs side by side on the solver's threads; without, the
-    legs whose matrix entry was only a bound are searched as exact pairs, one batch
-    per surface.
+    Each leg is routed on its robot's surface (the search answers its exact length and
+    path), the legs side by side on the solver's threads; the climb, descent and
+    steepest grade come from that path, and its geometry is kept when asked.
     """
     hops = [(q, k) for q, route in enumerate(routes) for k in range(len(route.points) - 1)]
-    if not hops or (request.method == "dijkstra" and not request.geometry):
+    if not hops:
         return
     token = cancel.current().child(deadline)
+    routed = itertools.count(1)
+
+    def route(hop: tuple[int, int]) -> SurfacePath:
+        q, k = hop
+        with cancel.scope(token):
+            path = routes[q].solver.route(routes[q].points[k], routes[q].points[k + 1],
+                                          method=request.method)
+        progress.advance(next(routed) / len(hops))
+        return path
+
     try:
-        if request.geometry:
-            routed = itertools.count(1)
-
-            def route(hop: tuple[int, int]) -> SurfacePath:
-                q, k = hop
-                with cancel.scope(token):
-                    path = routes[q].solver.route(routes[q].points[k], routes[q].points[k + 1],
-                                                  method=request.method)
-                progress.advance(next(routed) / len(hops))
-                return path
-
-            threads = max(1, min(routes[0].solver.threads, len(hops)))
-            with ThreadPoolExecutor(max_workers=threads) as run:
-                for (q, k), path in zip(hops, run.map(route, hops), strict=True):
-                    routes[q].dists[k] = float(path.distance)
+        threads = max(1, min(routes[0].solver.threads, len(hops)))
+        with ThreadPoolExecutor(max_workers=threads) as run:
+            for (q, k), path in zip(hops, run.map(route, hops), strict=True):
+                routes[q].dists[k] = float(path.distance)
+                routes[q].terrain[k] = path_elevation(path.points)
+                if request.geometry:
                     routes[q].geometry[k] = LineString(coordinates=xyz_list(path.points))
-                    routes[q].terrain[k] = path_elevation(path.points)
-            return
-        by_solver: dict[int, list[tuple[int, int]]] = {}
-        for q, k in hops:
-            if not routes[q].exact[k]:
-                by_solver.setdefault(id(routes[q].solver), []).append((q, k))
-        for todo in by_solver.values():
-            solver = routes[todo[0][0]].solver
-            a = np.array([routes[q].points[k] for q, k in todo])
-            b = np.array([routes[q].points[k + 1] for q, k in todo])
-            with cancel.scope(token):
-                values = solver.pair_distances(a, b, deadline=deadline)
-            for (q, k), value in zip(todo, values.tolist(), strict=True):
-                routes[q].dists[k] = value
     except SolveTimeout:
         # the whole limit went by before the legs were exact: at least twice, as a floor
         needed = needed_ms(2.0 * request.time_limit_ms)
@@ -505,7 +470,7 @@ def _routes(surfaces: list[SurfaceSolver], robot_profile: list[int],
             profiles: list[PlanProfile | None],
             request: PlanRequest, stops: list[_Stop], pts: _Points, fleet: FleetPlan,
             r2t: NDArray[np.float64], t2t: NDArray[np.float64],
-            t2e: NDArray[np.float64] | None, exact: list[_Exact], *, deadline: float,
+            t2e: NDArray[np.float64] | None, *, deadline: float,
             progress: Progress = NO_PROGRESS) -> list[RoutePlan]:
     legs_of: list[_Route] = []
     names_of: list[list[str]] = []
@@ -517,18 +482,15 @@ def _routes(surfaces: list[SurfaceSolver], robot_profile: list[int],
         on = pts.on_profile[p]
         points = [pts.starts[r], *[on[t] for t in order]]
         dists = [float(r2t[r, order[0]])] if order else []
-        known = [bool(exact[p].r2t[r, order[0]])] if order else []
         dists += [float(t2t[p, a, b]) for a, b in itertools.pairwise(order)]
-        known += [bool(exact[p].t2t[a, b]) for a, b in itertools.pairwise(order)]
         end = pts.ends[r]
         if order and end is not None and t2e is not None:
             names.append(f"{robot.id}:end")
             points.append(end)
             dists.append(float(t2e[order[-1], r]))
-            known.append(bool(exact[p].t2e[order[-1], r]))
         if not order:
             points = []
-        legs_of.append(_Route(r, surfaces[p], points, dists, known, [None] * len(dists),
+        legs_of.append(_Route(r, surfaces[p], points, dists, [None] * len(dists),
                               [None] * len(dists)))
         names_of.append(names)
     _legs(legs_of, request, deadline, progress)
@@ -545,26 +507,23 @@ def _routes(surfaces: list[SurfaceSolver], robot_profile: list[int],
                                                    windows, shift[0], shift[1])
         loads = [list(s.load) for s in plan.stops]
         final = loads[-1] if loads else []
+        terrain = [e for e in built.terrain if e is not None]  # every leg's, once routed
+        assert len(terrain) == len(built.dists)
         legs = [Leg(from_=names[k], to=names[k + 1], distance=d, geometry=g,
                     arrival=float(arrival[k]) if k < len(order) else finish,
                     waiting=float(waiting[k]) if k < len(order) else 0.0,
                     load=loads[k] if k < len(order) else final,
-                    climb=None if e is None else e.climb,
-                    descent=None if e is None else e.descent,
-                    max_slope_deg=None if e is None else e.max_slope_deg)
-                for k, (d, g, e) in enumerate(zip(built.dists, built.geometry, built.terrain,
+                    climb=e.climb, descent=e.descent, max_slope_deg=e.max_slope_deg)
+                for k, (d, g, e) in enumerate(zip(built.dists, built.geometry, terrain,
                                                   strict=True))]
         distance = float(sum(leg.distance for leg in legs))
         spec = profiles[p]
-        measured = [e for e in built.terrain if e is not None]
-        whole = len(measured) == len(built.terrain)
         out.append(RoutePlan(robot=robot.id, targets=list(plan.targets), distance=distance,
                              duration=float(finish - start), legs=legs, start_time=start,
                              end_time=finish, profile=None if spec is None else spec.id,
-                             climb=float(sum(e.climb for e in measured)) if whole else None,
-                             descent=float(sum(e.descent for e in measured)) if whole else None,
-                             max_slope_deg=max((e.max_slope_deg for e in measured), default=0.0)
-                             if whole else None))
+                             climb=float(sum(e.climb for e in terrain)),
+                             descent=float(sum(e.descent for e in terrain)),
+                             max_slope_deg=max((e.max_slope_deg for e in terrain), default=0.0)))
     return out
 
 

@@ -210,3 +210,32 @@ def test_legs_and_routes_carry_the_terrain_along_them(client: TestClient,
     assert one["climb"] == pytest.approx(dz[dz > 0].sum(), abs=1e-12)
     assert one["descent"] == pytest.approx(-dz[dz < 0].sum(), abs=1e-12)
     assert one["max_slope_deg"] > 0
+
+
+def test_legs_carry_the_terrain_without_geometry_too(client: TestClient, map_id: str) -> None:
+    request = {"map_id": map_id, "time_limit_ms": 5000,
+               "robots": [{"id": "r1", "start": [1, 1], "return_to_start": True},
+                          {"id": "idle", "start": [2, 2], "max_targets": 0}],
+               "targets": [{"id": f"t{k}", "location": p}
+                           for k, p in enumerate([[4, 15], [16, 17], [15, 3]])]}
+    drawn = client.post("/v1/plan", json=request).json()
+    bare = client.post("/v1/plan", json={**request, "geometry": False}).json()
+    assert [r["targets"] for r in bare["routes"]] == [r["targets"] for r in drawn["routes"]]
+    for with_geometry, without in zip(drawn["routes"], bare["routes"], strict=True):
+        assert len(without["legs"]) == len(with_geometry["legs"])
+        for full, leg in zip(with_geometry["legs"], without["legs"], strict=True):
+            assert leg["geometry"] is None
+            # the same exact path, measured the same way: the terrain the geometry shows
+            pts = np.array(full["geometry"]["coordinates"])
+            dz = np.diff(pts[:, 2])
+            assert leg["climb"] == pytest.approx(dz[dz > 0].sum(), abs=1e-9)
+            assert leg["descent"] == pytest.approx(-dz[dz < 0].sum(), abs=1e-9)
+            assert leg["max_slope_deg"] == pytest.approx(full["max_slope_deg"], abs=1e-9)
+            assert leg["distance"] == pytest.approx(full["distance"], rel=1e-12)
+        for name in ("climb", "descent", "max_slope_deg"):
+            assert without[name] == pytest.approx(with_geometry[name], abs=1e-9)
+    busy, idle = bare["routes"]
+    assert busy["legs"] and busy["climb"] > 0 and busy["max_slope_deg"] > 0
+    assert busy["climb"] == pytest.approx(sum(leg["climb"] for leg in busy["legs"]))
+    assert (idle["legs"], idle["climb"], idle["descent"], idle["max_slope_deg"]) == \
+        ([], 0.0, 0.0, 0.0)
