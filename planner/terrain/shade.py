@@ -2,17 +2,21 @@
 
 The raster covers the map's xy extent, north up: pixel ``(row, col)`` has its centre at
 ``x = x_min + (col + 0.5) * dx`` and ``y = y_max - (row + 0.5) * dy``.  The light is
-worked out once per vertex, vectorised (its area-weighted normal lit from the
-north-west, azimuth 315 deg, altitude 45 deg, the cartographers' convention), and so is
-each face's colour class, by why it is closed (an obstacle, a slope above the limit,
-missing data).  The mesh is then sampled once at the picture's resolution: a compiled
-scan over the faces writes, for each pixel centre, its face's class and the vertices'
-light blended by its barycentric coordinates there, as one palette index (each face
-visits only the pixels of its own box, so the work is the pixels plus the faces).
-A palette picture is also what a PNG encoder writes fastest.
+worked out once per vertex (its area-weighted normal lit from the north-west, azimuth
+315 deg, altitude 45 deg, the cartographers' convention) by a compiled pass over the
+faces and one over the vertices, which also find the picture's box (:func:`shading`:
+what every width of one map shares, so a caller may keep it).  Each face's colour
+class is why it is closed (an obstacle, a slope above the limit, missing data).  The
+mesh is then sampled once at the picture's resolution: a compiled scan over the faces
+writes, for each pixel centre, its face's class and the vertices' light blended by its
+barycentric coordinates there, as one palette index (each face visits only the pixels
+of its own box, so the work is the pixels plus the faces).  A palette picture is also
+what a PNG encoder writes fastest.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
@@ -22,7 +26,8 @@ from planner.errors import InvalidInput
 from planner.terrain.causes import NODATA, OBSTACLE, OPEN, PROFILE, SLOPE
 from planner.terrain.mesh import TerrainMesh
 
-__all__ = ["LEVELS", "MAX_SIDE", "hillshade", "hillshade_indexed", "raster_shape"]
+__all__ = ["LEVELS", "MAX_SIDE", "Shading", "hillshade", "hillshade_indexed", "raster_shape",
+           "shading"]
 
 MAX_SIDE = 4096
 """Largest width or height of a picture, in pixels."""
@@ -37,6 +42,7 @@ _TINTS = {OPEN: (_LAND, 0.0, True),
           NODATA: (np.array([120.0, 120.0, 128.0]), 0.7, True)}  # no data
 LEVELS = 51
 """Shade levels of each cause's colours in the palette (5 causes x 51 + transparent)."""
+_LEVELS = LEVELS  # the same, as a compiled kernel reads it
 _DARKEST = 0.35  # the light of a face turned away from the sun (shadows stay readable)
 
 
@@ -90,10 +96,60 @@ def hillshade(terrain: TerrainMesh, width: int = 800, *, azimuth_deg: float = 31
     return palette[index]
 
 
-def hillshade_indexed(terrain: TerrainMesh, width: int = 800, *, azimuth_deg: float = 315.0,
-                      altitude_deg: float = 45.0
+@dataclass(frozen=True, eq=False)
+class Shading:
+    """A terrain made ready to draw at any width: its arrays, each vertex's light as a
+    shade level and the xy box of the vertices its faces use.
+
+    Attributes
+    ----------
+    vertices : (N, 3) float64
+    faces : (M, 3) int64
+    cause : (M,) int8
+        Why each face is closed (0: passable).
+    level : (N,) float32
+        The light at each vertex, ``0 .. LEVELS - 1``.
+    lo, hi : (2,) float64
+        The xy box.
+    """
+
+    vertices: NDArray[np.float64]
+    faces: NDArray[np.int64]
+    cause: NDArray[np.int8]
+    level: NDArray[np.float32]
+    lo: NDArray[np.float64]
+    hi: NDArray[np.float64]
+
+    @property
+    def nbytes(self) -> int:
+        """Memory of the arrays (shared with the terrain they came from)."""
+        return int(self.vertices.nbytes + self.faces.nbytes + self.cause.nbytes +
+                   self.level.nbytes)
+
+
+def shading(terrain: TerrainMesh, *, azimuth_deg: float = 315.0,
+            altitude_deg: float = 45.0) -> Shading:
+    """What every picture of ``terrain`` lit from ``azimuth_deg``, ``altitude_deg``
+    shares: the light of each vertex (its area-weighted normal's) and the xy box, in
+    one compiled pass over the faces and one over the vertices."""
+    az, alt = np.radians(azimuth_deg), np.radians(altitude_deg)
+    light = np.array([np.sin(az) * np.cos(alt), np.cos(az) * np.cos(alt), np.sin(alt)])
+    vertices = np.ascontiguousarray(terrain.vertices, dtype=np.float64)
+    faces = np.ascontiguousarray(terrain.faces, dtype=np.int64)
+    if len(faces) == 0:
+        raise InvalidInput("a terrain without faces has no picture", {"field": "map_id"})
+    level, box = _vertex_levels(vertices, faces, light, float(LEVELS - 1))
+    cause = np.ascontiguousarray(terrain.cause, dtype=np.int8)
+    return Shading(vertices, faces, cause, level, box[0], box[1])
+
+
+def hillshade_indexed(terrain: TerrainMesh | Shading, width: int = 800, *,
+                      azimuth_deg: float = 315.0, altitude_deg: float = 45.0
                       ) -> tuple[NDArray[np.uint8], NDArray[np.uint8]]:
     """:func:`hillshade` as palette indices: what a PNG encoder writes fastest.
+
+    ``terrain`` may be its :func:`shading` already (then the light it was made with
+    is the picture's, and ``azimuth_deg``, ``altitude_deg`` are not used).
 
     Returns
     -------
@@ -102,18 +158,13 @@ def hillshade_indexed(terrain: TerrainMesh, width: int = 800, *, azimuth_deg: fl
     palette : (256, 4) uint8
         The RGBA colour of each index.
     """
-    lo, hi = terrain.bounds()
+    shade = terrain if isinstance(terrain, Shading) else shading(
+        terrain, azimuth_deg=azimuth_deg, altitude_deg=altitude_deg)
+    lo, hi = shade.lo, shade.hi
     rows, cols = _shape(lo, hi, width)
     dx = float(hi[0] - lo[0]) / cols
     dy = float(hi[1] - lo[1]) / rows
-    az, alt = np.radians(azimuth_deg), np.radians(altitude_deg)
-    light = np.array([np.sin(az) * np.cos(alt), np.cos(az) * np.cos(alt), np.sin(alt)])
-    # the light at each vertex as a shade level, blended across each face
-    lit = np.clip(_vertex_normals(terrain.vertices, terrain.faces) @ light, 0.0, 1.0)
-    level = (lit * (LEVELS - 1)).astype(np.float32)
-    base = (1 + LEVELS * terrain.cause.astype(np.int64)).astype(np.float32)
-    index = _rasterise(np.ascontiguousarray(terrain.vertices[:, :2]),
-                       np.ascontiguousarray(terrain.faces), level, base, rows, cols,
+    index = _rasterise(shade.vertices, shade.faces, shade.level, shade.cause, rows, cols,
                        float(lo[0]), float(hi[1]), dx, dy)
     return index, _palette()
 
@@ -132,25 +183,32 @@ def _palette() -> NDArray[np.uint8]:
 
 
 @njit(cache=True, nogil=True)
-def _rasterise(xy: NDArray[np.float64], faces: NDArray[np.int64], level: NDArray[np.float32],
-               base: NDArray[np.float32], rows: int, cols: int, x0: float, y1: float,
+def _rasterise(verts: NDArray[np.float64], faces: NDArray[np.int64], level: NDArray[np.float32],
+               cause: NDArray[np.int8], rows: int, cols: int, x0: float, y1: float,
                dx: float, dy: float) -> NDArray[np.uint8]:
     """The palette index under each pixel centre, ``(rows, cols)`` uint8: 0 off the
-    mesh, else its face's ``base`` plus the vertices' ``level`` blended by the pixel
-    centre's barycentric coordinates (rounded).  A pixel centre on an edge takes the
-    last face that holds it."""
+    mesh, else its face's ``1 + LEVELS * cause`` plus the vertices' ``level`` blended
+    by the pixel centre's barycentric coordinates (rounded).  A pixel centre on an
+    edge takes the last face that holds it."""
     out = np.zeros((rows, cols), dtype=np.uint8)
     for f in range(faces.shape[0]):
         ia, ib, ic = faces[f, 0], faces[f, 1], faces[f, 2]
-        ax, ay, bx, by, cx, cy = xy[ia, 0], xy[ia, 1], xy[ib, 0], xy[ib, 1], xy[ic, 0], xy[ic, 1]
+        ax, ay = verts[ia, 0], verts[ia, 1]
+        bx, by = verts[ib, 0], verts[ib, 1]
+        cx, cy = verts[ic, 0], verts[ic, 1]
+        c0 = max(int(np.ceil((min(ax, bx, cx) - x0) / dx - 0.5)), 0)
+        c1 = min(int(np.floor((max(ax, bx, cx) - x0) / dx - 0.5)), cols - 1)
+        if c1 < c0:
+            continue  # no pixel centre in its box (a small face at a coarse width)
+        r0 = max(int(np.ceil((y1 - max(ay, by, cy)) / dy - 0.5)), 0)
+        r1 = min(int(np.floor((y1 - min(ay, by, cy)) / dy - 0.5)), rows - 1)
+        if r1 < r0:
+            continue
         det = (bx - ax) * (cy - ay) - (cx - ax) * (by - ay)
         if det == 0.0:
             continue
-        la, lb, lc, b = level[ia], level[ib], level[ic], base[f] + 0.5
-        c0 = max(int(np.ceil((min(ax, bx, cx) - x0) / dx - 0.5)), 0)
-        c1 = min(int(np.floor((max(ax, bx, cx) - x0) / dx - 0.5)), cols - 1)
-        r0 = max(int(np.ceil((y1 - max(ay, by, cy)) / dy - 0.5)), 0)
-        r1 = min(int(np.floor((y1 - min(ay, by, cy)) / dy - 0.5)), rows - 1)
+        la, lb, lc = level[ia], level[ib], level[ic]
+        b = np.float32(1 + _LEVELS * cause[f]) + 0.5
         for row in range(r0, r1 + 1):
             py = y1 - (row + 0.5) * dy
             for col in range(c0, c1 + 1):
@@ -165,31 +223,52 @@ def _rasterise(xy: NDArray[np.float64], faces: NDArray[np.int64], level: NDArray
     return out
 
 
-def _vertex_normals(vertices: NDArray[np.float64], faces: NDArray[np.int64]
-                    ) -> NDArray[np.float64]:
-    """``(N, 3)`` area-weighted unit normals, z up."""
-    normals = _normal_sums(np.ascontiguousarray(vertices), np.ascontiguousarray(faces))
-    normals[:, 2] = np.where(np.abs(normals).sum(axis=1) > 0, normals[:, 2], 1.0)
-    return normals / np.linalg.norm(normals, axis=1, keepdims=True)
-
-
 @njit(cache=True, nogil=True)
-def _normal_sums(vertices: NDArray[np.float64], faces: NDArray[np.int64]
-                 ) -> NDArray[np.float64]:
-    """Sum over each vertex's faces of their upward cross products (twice their area
-    times their unit normal), ``(N, 3)``: one pass over the faces."""
-    out = np.zeros((vertices.shape[0], 3))
+def _vertex_levels(vertices: NDArray[np.float64], faces: NDArray[np.int64],
+                   light: NDArray[np.float64], top: float
+                   ) -> tuple[NDArray[np.float32], NDArray[np.float64]]:
+    """Each vertex's light as a shade level ``0 .. top`` and the xy box of the vertices
+    the faces use, ``(2, 2)`` (min row, max row).
+
+    The light is the unit vector ``light`` against the vertex's area-weighted normal,
+    z up (the sum over its faces of their upward cross products: twice their area
+    times their unit normal), clipped at 0; a vertex of no face (or of faces of no
+    area) counts as flat.  One pass over the faces, one over the vertices.
+    """
+    n = vertices.shape[0]
+    acc = np.zeros((n, 3))
+    used = np.zeros(n, dtype=np.bool_)
     for f in range(faces.shape[0]):
         a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
-        e1 = vertices[b] - vertices[a]
-        e2 = vertices[c] - vertices[a]
-        nx = e1[1] * e2[2] - e1[2] * e2[1]
-        ny = e1[2] * e2[0] - e1[0] * e2[2]
-        nz = e1[0] * e2[1] - e1[1] * e2[0]
+        e1x = vertices[b, 0] - vertices[a, 0]
+        e1y = vertices[b, 1] - vertices[a, 1]
+        e1z = vertices[b, 2] - vertices[a, 2]
+        e2x = vertices[c, 0] - vertices[a, 0]
+        e2y = vertices[c, 1] - vertices[a, 1]
+        e2z = vertices[c, 2] - vertices[a, 2]
+        nx = e1y * e2z - e1z * e2y
+        ny = e1z * e2x - e1x * e2z
+        nz = e1x * e2y - e1y * e2x
         if nz < 0:  # faces may wind either way; the surface faces up
             nx, ny, nz = -nx, -ny, -nz
         for v in (a, b, c):
-            out[v, 0] += nx
-            out[v, 1] += ny
-            out[v, 2] += nz
-    return out
+            acc[v, 0] += nx
+            acc[v, 1] += ny
+            acc[v, 2] += nz
+            used[v] = True
+    level = np.empty(n, dtype=np.float32)
+    box = np.empty((2, 2))
+    box[0, :] = np.inf
+    box[1, :] = -np.inf
+    for v in range(n):
+        nx, ny, nz = acc[v, 0], acc[v, 1], acc[v, 2]
+        if abs(nx) + abs(ny) + abs(nz) == 0.0:
+            nz = 1.0
+        norm = np.sqrt(nx * nx + ny * ny + nz * nz)
+        lit = nx / norm * light[0] + ny / norm * light[1] + nz / norm * light[2]
+        level[v] = np.float32(min(max(lit, 0.0), 1.0) * top)
+        if used[v]:
+            for k in range(2):
+                box[0, k] = min(box[0, k], vertices[v, k])
+                box[1, k] = max(box[1, k], vertices[v, k])
+    return level, box

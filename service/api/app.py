@@ -121,7 +121,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                          generate_unique_id_function=operation_id)
     api.state.services = Services(settings=settings, store=store, solvers=solvers, pool=pool,
                                   jobs=jobs, kernels=kernels, metrics=metrics,
-                                  hillshades=HillshadeCache(store), cluster=cluster)
+                                  hillshades=HillshadeCache(store, solvers=solvers),
+                                  cluster=cluster)
 
     # the API key is enforced by GuardMiddleware before the body is read, and declared
     # in the document as a security scheme (the docs page's Authorize button)

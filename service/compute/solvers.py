@@ -175,6 +175,13 @@ class SolverCache:
                 self._building.pop(key, None)
         return solver
 
+    def loaded_terrain(self, map_id: str) -> TerrainMesh | None:
+        """The terrain of ``map_id``'s solver (the map as stored) when the cache holds it,
+        else None: nothing is loaded or prepared, nor counted.  Read only."""
+        with self._lock:
+            solver = self._solvers.get((map_id, None))
+        return None if solver is None else solver.terrain
+
     def prepare_soon(self, map_id: str) -> None:
         """Prepare ``map_id``'s solver in the background (after an upload), so the first
         request on it finds it ready or being prepared."""

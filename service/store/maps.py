@@ -21,8 +21,9 @@ Writes are atomic: the file is written under a temporary name in the same direct
 fsynced, renamed over the final name and the directory fsynced, so a crash leaves
 either the old state or the new one (plus an unlisted temporary file, removed at the
 next start).  Reads verify the header checksum, the file size and the payload checksum
-and load arrays with ``allow_pickle=False``.  An entry that fails a check is logged,
-moved to ``quarantine/`` and reported absent; the other maps are unaffected.
+and take the arrays in place from the payload read (never unpickled).  An entry that
+fails a check is logged, moved to ``quarantine/`` and reported absent; the other maps
+are unaffected.
 
 Several processes (service replicas, cluster workers, on one host or on several
 sharing the directory) may use one store: every read looks at the file itself (the
@@ -41,11 +42,13 @@ import hashlib
 import io
 import json
 import logging
+import math
 import os
 import re
 import secrets
 import threading
 import time
+import zipfile
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass
@@ -213,7 +216,9 @@ class MapStore:
                 if _stat_key(os.fstat(f.fileno())) != entry.stat_key:
                     entry = self._verify_open_file(map_id, f)
                 f.seek(entry.payload_offset)
-                payload = f.read(entry.payload_bytes)
+                payload = bytearray(entry.payload_bytes)  # writable: the arrays are views
+                if f.readinto(payload) != entry.payload_bytes:
+                    raise CorruptEntry("payload truncated")
         except FileNotFoundError:
             self._forget(map_id)
             raise MapNotFound(f"map {map_id} not found", {"map_id": map_id}) from None
@@ -224,9 +229,8 @@ class MapStore:
             self._quarantine(map_id, "payload checksum mismatch", inode)
             raise _corrupt_error(map_id)
         try:
-            with np.load(io.BytesIO(payload), allow_pickle=False) as archive:
-                arrays = {key: archive[key] for key in archive.files}
-        except (ValueError, OSError, KeyError) as exc:
+            arrays = _archive_arrays(payload)
+        except (ValueError, OSError, KeyError, zipfile.BadZipFile) as exc:
             self._quarantine(map_id, f"payload is not a valid array archive: {exc}", inode)
             raise _corrupt_error(map_id) from None
         return entry.meta, arrays
@@ -436,6 +440,47 @@ class _IdLock:
         self.thread = threading.RLock()
         self.depth = 0
         self.fd: int | None = None
+
+
+def _archive_arrays(payload: bytearray) -> dict[str, np.ndarray]:
+    """The arrays of an ``np.savez`` archive held in ``payload``, never unpickled.
+
+    An uncompressed member (what :meth:`MapStore.put` writes) is read in place: a view
+    of ``payload`` (copied only where its data does not start at a multiple of its
+    item size), with no second pass over it (the payload's checksum covers it); any
+    other member goes through :func:`numpy.load`.
+    """
+    out: dict[str, np.ndarray] = {}
+    view = memoryview(payload)
+    with zipfile.ZipFile(io.BytesIO(payload)) as archive:
+        for info in archive.infolist():
+            name = info.filename.removesuffix(".npy")
+            if info.compress_type != zipfile.ZIP_STORED:
+                with archive.open(info) as member:
+                    out[name] = np.lib.format.read_array(member, allow_pickle=False)
+                continue
+            local = bytes(view[info.header_offset:info.header_offset + 30])
+            if len(local) < 30 or local[:4] != b"PK\x03\x04":
+                raise ValueError(f"member {info.filename}: no local header")
+            start = info.header_offset + 30 + int.from_bytes(local[26:28], "little") + \
+                int.from_bytes(local[28:30], "little")
+            head = io.BytesIO(view[start:start + min(info.file_size, 1 << 16)])
+            version = np.lib.format.read_magic(head)
+            if version == (1, 0):
+                shape, fortran, dtype = np.lib.format.read_array_header_1_0(head)
+            else:
+                shape, fortran, dtype = np.lib.format.read_array_header_2_0(head)
+            if dtype.hasobject:
+                raise ValueError(f"member {info.filename} holds objects")
+            offset = start + head.tell()
+            count = math.prod(shape)
+            if offset + count * dtype.itemsize > start + info.file_size:
+                raise ValueError(f"member {info.filename} is shorter than its header says")
+            array = np.frombuffer(payload, dtype=dtype, count=count, offset=offset)
+            if offset % max(dtype.alignment, 1):
+                array = array.copy()
+            out[name] = array.reshape(shape, order="F" if fortran else "C")
+    return out
 
 
 def _corrupt_error(map_id: str) -> MapNotFound:

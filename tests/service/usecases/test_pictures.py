@@ -9,6 +9,7 @@ import numpy as np
 from fastapi.testclient import TestClient
 from PIL import Image
 
+from planner.terrain import TerrainMesh, hillshade
 from service.usecases.pictures import STATIC_FILES
 
 
@@ -27,6 +28,23 @@ def test_hillshade_draws_the_map_and_its_rock(client: TestClient, map_id: str) -
     ground = rgba[10:40, 10:40, :3].astype(int)
     assert (rock[..., 0] - rock[..., 1] > 50).all()  # dark red
     assert (np.abs(ground[..., 0] - ground[..., 1]) < 30).all()  # sand, not red
+
+
+def test_the_png_is_the_direct_rendering_at_every_width(client: TestClient,
+                                                        map_id: str) -> None:
+    services = client.app.state.services  # type: ignore[attr-defined]
+    _, arrays = services.store.load_arrays(map_id)
+    terrain = TerrainMesh.from_arrays(arrays)
+    # from the store, then from the kept shading, then from the solver's own terrain
+    for width in (190, 57, 4096):
+        rgba = picture(client.get(f"/v1/maps/{map_id}/hillshade.png", params={"width": width}))
+        assert np.array_equal(rgba, hillshade(terrain, width)), width
+    assert client.post(f"/v1/maps/{map_id}/route", json={"from": [1, 1], "to": [3, 3]}
+                       ).status_code == 200
+    assert services.solvers.loaded_terrain(map_id) is not None
+    services.hillshades.evict(map_id)
+    rgba = picture(client.get(f"/v1/maps/{map_id}/hillshade.png", params={"width": 301}))
+    assert np.array_equal(rgba, hillshade(terrain, 301))
 
 
 def test_steep_faces_are_tinted(client: TestClient, body) -> None:
