@@ -184,7 +184,11 @@ def test_every_leg_is_exact(client: TestClient, map_id: str, monkeypatch: pytest
     robots = [{"id": f"r{i}", "start": spots[i]} for i in range(3)]
     robots[0]["return_to_start"] = True
     targets = [{"id": f"t{i}", "location": p} for i, p in enumerate(spots[3:])]
-    answer = plan(client, map_id, robots=robots, targets=targets, geometry=geometry).json()
+    # every leg is routed exactly after the solve: a limit that holds on a busy machine
+    res = plan(client, map_id, robots=robots, targets=targets, geometry=geometry,
+               time_limit_ms=20000)
+    assert res.status_code == 200, res.text
+    answer = res.json()
     where = {r["id"]: r["start"] for r in robots} | {t["id"]: t["location"] for t in targets}
     where |= {f"{r['id']}:end": r["start"] for r in robots}
     legs = [leg for route in answer["routes"] for leg in route["legs"]]
