@@ -87,6 +87,14 @@ def _matrix_job(c: Any, n: int = 60, seed: int = 5) -> tuple[str, dict[str, Any]
     return map_id, request, made.json()["job_id"]
 
 
+def _in_flight(c: Any) -> float:
+    """The server's computations running or waiting (its ``/metrics`` gauge)."""
+    for line in c.get("/metrics").text.splitlines():
+        if line.startswith("surfplan_worker_in_flight "):
+            return float(line.split()[1])
+    raise AssertionError("no surfplan_worker_in_flight in /metrics")
+
+
 def _wait(c: Any, job_id: str, until: Any, timeout_s: float = 180.0) -> dict[str, Any]:
     deadline = time.monotonic() + timeout_s
     view: dict[str, Any] = {}
@@ -181,9 +189,13 @@ def test_sigterm_lets_the_running_job_and_requests_finish(tmp_path: Path,
                 answers["sync"] = c2.post(f"/v1/maps/{map_id}/matrix",
                                           json={"sources": request["sources"][:12]})
 
+        before = _in_flight(c)
         sync = threading.Thread(target=synchronous)
         sync.start()
-        time.sleep(0.2)  # the synchronous request is in flight (it takes about a second)
+        deadline = time.monotonic() + 60
+        while _in_flight(c) <= before:  # until the synchronous request is computing
+            assert time.monotonic() < deadline and sync.is_alive(), "request never admitted"
+            time.sleep(0.02)
         assert srv.proc is not None
         srv.proc.send_signal(signal.SIGTERM)
         sync.join(timeout=60)
