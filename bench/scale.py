@@ -18,8 +18,12 @@ in one run:
   solves for scale);
 - ``big-map``: a 1025 x 1025 grid (1,050,625 vertices): upload, first route, a route
   after a restart, and the server's resident memory;
-- ``max-map``: the same for a 2000 x 2000 grid (4,000,000 vertices, the default limit of
-  ``SURFPLAN_MAX_MAP_VERTICES``), with the default solver cache.
+- ``max-map``: a 2000 x 2000 grid (4,000,000 vertices, the default limit of
+  ``SURFPLAN_MAX_MAP_VERTICES``, 1 km wide), with the default solver cache, all in one
+  server: upload, the first route (about 1 km), four later routes over about 1 km, a
+  2 x 8 plan with ``time_limit_ms`` 10000, a 10 x 100 plan with 30000, and the
+  server's peak resident memory over the whole run (``VmHWM``, and its child
+  processes' peaks).
 
 Points are seeded at random on the passable surface.  The machine is shared: compare
 figures within one run.
@@ -28,6 +32,7 @@ figures within one run.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import resource
 import subprocess
@@ -332,6 +337,133 @@ def run_big_map(seed: int, n: int = 1025) -> None:
           f"({resident * 2**20 / (n * n):.0f} bytes per vertex); {' '.join(per_vertex)}")
 
 
+def status_kb(pid: int, field: str) -> int:
+    """A ``/proc/<pid>/status`` figure in kB (0 when the process is gone)."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith(field + ":"):
+                    return int(line.split()[1])
+    except OSError:
+        pass
+    return 0
+
+
+class PeakMemory:
+    """The peak resident memory of a process (the kernel's ``VmHWM``) and the largest
+    sum of its children's peaks, polled from a thread (children come and go)."""
+
+    def __init__(self, pid: int, interval_s: float = 0.2) -> None:
+        import threading
+
+        self.pid = pid
+        self.children_kb = 0
+        self._stop = threading.Event()
+        self._interval = interval_s
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _children(self) -> list[int]:
+        out: list[int] = []
+        with contextlib.suppress(OSError):
+            for task in os.listdir(f"/proc/{self.pid}/task"):
+                with open(f"/proc/{self.pid}/task/{task}/children") as f:
+                    out += [int(c) for c in f.read().split()]
+        return out
+
+    def _run(self) -> None:
+        while not self._stop.wait(self._interval):
+            kids = sum(status_kb(c, "VmHWM") for c in self._children())
+            self.children_kb = max(self.children_kb, kids)
+
+    def server_mb(self) -> float:
+        return status_kb(self.pid, "VmHWM") / 1024.0
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
+def far_pair(rng: np.random.Generator, size: float, length: float
+             ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Two points inside 5 %..95 % of a square map of side ``size``, ``length`` apart in xy."""
+    lo, hi = 0.05 * size, 0.95 * size
+    while True:
+        a = rng.uniform(lo, hi, 2)
+        angle = rng.uniform(0.0, 2.0 * np.pi)
+        b = a + length * np.array([np.cos(angle), np.sin(angle)])
+        if np.all((b >= lo) & (b <= hi)):
+            return np.round(a, 3), np.round(b, 3)
+
+
+def run_max_map(seed: int, n: int = 2000, width: float = 1000.0) -> None:
+    """Everything a user does on the largest map the limits accept, in one server: the
+    hills of :func:`hills` scaled to ``width`` metres (a grid with no closed ground, so
+    every point of it is passable)."""
+    spacing = width / n
+    z = np.round(hills(n, seed) * spacing, 3)
+    size = spacing * (n - 1)
+    rng = np.random.default_rng(seed)
+    rows: list[tuple[str, int, float, str]] = []
+    with tempfile.TemporaryDirectory() as tmp_name:
+        srv = server(Path(tmp_name))
+        try:
+            assert srv.proc is not None
+            idle = rss_mb(srv.proc.pid)
+            peak = PeakMemory(srv.proc.pid)
+            with httpx.Client(base_url=srv.url, timeout=600.0) as client:
+                map_id, up = upload(client, f"hills-{n}", z, spacing)
+                rows.append(("upload (JSON heightmap)", 201, up, "15"))
+                routes: list[float] = []
+                for k in range(5):
+                    a, b = far_pair(rng, size, 0.95 * width)
+                    began = time.perf_counter()
+                    r = client.post(f"/v1/maps/{map_id}/route",
+                                    json={"from": a.tolist(), "to": b.tolist()})
+                    wall = time.perf_counter() - began
+                    routes.append(wall)
+                    if k == 0:
+                        rows.append(("first route, about 1 km", r.status_code, wall, "10"))
+                    else:
+                        rows.append((f"route {k + 1}, about 1 km", r.status_code, wall, "-"))
+                after_routes = rss_mb(srv.proc.pid) - idle
+                for robots, targets, limit_ms, bound in ((2, 8, 10000, "11"),
+                                                         (10, 100, 30000, "33")):
+                    lo, hi = 0.05 * size, 0.95 * size
+                    points = np.round(rng.uniform(lo, hi, (robots + targets, 2)), 3)
+                    body = plan_body(map_id, points, robots, "total_distance", limit_ms)
+                    began = time.perf_counter()
+                    r = client.post("/v1/plan", json=body)
+                    wall = time.perf_counter() - began
+                    note = ""
+                    if r.status_code == 200:
+                        t = r.json()["summary"]["timings_ms"]
+                        note = (f" (matrix {t['matrix'] / 1000:.1f} s, solve "
+                                f"{t['solve'] / 1000:.1f} s, geometry "
+                                f"{t['geometry'] / 1000:.1f} s)")
+                    else:
+                        note = f" ({r.json().get('error', {}).get('detail', {})})"
+                    rows.append((f"plan {robots} x {targets}, {limit_ms} ms{note}",
+                                 r.status_code, wall, bound))
+                meta = client.get("/metrics").text
+            peak.stop()
+            server_peak = peak.server_mb()
+        finally:
+            srv.stop()
+    cache = [line for line in meta.splitlines() if line.startswith("surfplan_solver_cache_bytes")]
+    later = sorted(routes[1:])
+    print(f"\n## {n} x {n} grid ({n * n:,} vertices, {width:.0f} m wide), one server")
+    print("| step | status | seconds | bound s |")
+    print("| --- | --- | --- | --- |")
+    for name, status, wall, bound in rows:
+        print(f"| {name} | {status} | {wall:.1f} | {bound} |")
+    print(f"| later routes, median | | {float(np.median(later)):.1f} | 2 |")
+    print(f"\nserver peak resident memory over the run (VmHWM): {server_peak / 1024:.2f} GiB "
+          f"(bound 6 GiB); its child processes' peaks together: {peak.children_kb / 2**20:.2f} "
+          f"GiB; after the routes +{after_routes:.0f} MB over idle "
+          f"({after_routes * 2**20 / (n * n):.0f} bytes per vertex); {' '.join(cache)}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--only", choices=PARTS, action="append",
@@ -358,7 +490,7 @@ def main() -> None:
     if "big-map" in parts:
         run_big_map(args.seed)
     if "max-map" in parts:
-        run_big_map(args.seed, 2000)
+        run_max_map(args.seed)
     usage = resource.getrusage(resource.RUSAGE_CHILDREN)
     print(f"\n(servers' CPU time: {usage.ru_utime + usage.ru_stime:.0f} s)")
 

@@ -8,7 +8,7 @@ prepared again by loading instead of rebuilding.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
@@ -22,9 +22,9 @@ from planner.geodesic.steiner import SearchGraph, edge_graph
 from planner.terrain import FaceLocator, MeshTopology, TerrainMesh, build_topology
 
 __all__ = ["PREPARED_FORMAT", "TOPOLOGY_ARRAYS", "Prepared", "build_prepared",
-           "prepared_arrays", "restore_prepared"]
+           "distinct_nbytes", "prepared_arrays", "restore_prepared"]
 
-PREPARED_FORMAT = 1  # bump when prepared_arrays changes what it holds
+PREPARED_FORMAT = 2  # bump when prepared_arrays changes what it holds
 TOPOLOGY_ARRAYS = ("edges", "face_edges", "edge_faces", "corner_angles", "vertex_angle",
                    "rim_vertex", "vertex_faces_ptr", "vertex_faces")
 
@@ -70,6 +70,16 @@ def build_prepared(terrain: TerrainMesh, pfaces: NDArray[np.int64]) -> Prepared:
     return Prepared(locator, topology, graph, piece)
 
 
+def distinct_nbytes(arrays: Sequence[NDArray[Any]]) -> int:
+    """Bytes held by ``arrays``, an array shared by two of them (the same memory: the
+    terrain's faces as the topology's, the topology's as the edge graph's) counted once."""
+    seen: dict[tuple[int, int], int] = {}
+    for a in arrays:
+        a = np.asarray(a)
+        seen[(a.__array_interface__["data"][0], a.nbytes)] = a.nbytes
+    return int(sum(seen.values()))
+
+
 def prepared_arrays(prepared: Prepared) -> dict[str, NDArray[Any]]:
     """The preparation as plain arrays (:func:`restore_prepared` takes them)."""
     t, graph = prepared.topology, prepared.vertex_graph
@@ -101,7 +111,7 @@ def restore_prepared(terrain: TerrainMesh, pfaces: NDArray[np.int64],
         graph = SearchGraph(
             n_nodes=len(verts), positions=verts, indptr=prepared["edges_indptr"],
             indices=prepared["edges_indices"], weights=prepared["edges_weights"],
-            face_nodes=topology.faces.astype(np.int64))
+            face_nodes=np.asarray(topology.faces, dtype=np.int64))
         piece = np.asarray(prepared["piece"])
     except KeyError as exc:
         raise ValueError(f"prepared arrays lack {exc}") from None

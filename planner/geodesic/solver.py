@@ -49,8 +49,10 @@ from planner.geodesic.ends import BoundedMatrix, End, Leg, Snapped, SurfacePath,
 from planner.geodesic.exact import SearchStore, run_exact_search
 from planner.geodesic.legs import split_legs
 from planner.geodesic.preparation import (
+    TOPOLOGY_ARRAYS,
     Prepared,
     build_prepared,
+    distinct_nbytes,
     prepared_arrays,
     restore_prepared,
 )
@@ -127,7 +129,9 @@ class SurfaceSolver:
         self._pass_faces = np.flatnonzero(terrain.passable).astype(np.int64)
         self._to_pass = np.full(terrain.n_faces, -1, dtype=np.int64)
         self._to_pass[self._pass_faces] = np.arange(len(self._pass_faces))
-        pfaces = terrain.faces[self._pass_faces]
+        # every face passable (a plain grid): the terrain's own face array, not a copy
+        pfaces = terrain.faces if len(self._pass_faces) == terrain.n_faces \
+            else terrain.faces[self._pass_faces]
         if len(pfaces) == 0:
             pfaces = np.zeros((0, 3), dtype=np.int64)
         parts = build_prepared(terrain, pfaces) if prepared is None \
@@ -176,12 +180,13 @@ class SurfaceSolver:
     @property
     def nbytes(self) -> int:
         """Memory held by the precomputation, in bytes (the Steiner graph once built)."""
-        t = self.terrain
+        t, g = self.terrain, self.vertex_graph
+        held = [t.vertices, t.faces, t.passable, self.topology.faces,
+                *self._locator.arrays().values(),
+                *(getattr(self.topology, name) for name in TOPOLOGY_ARRAYS), g.indptr,
+                g.indices, g.weights, g.face_nodes, self._pass_faces, self._to_pass, self._piece]
         steiner = 0 if self._steiner_graph is None else self._steiner_graph.nbytes
-        return int(t.vertices.nbytes + t.faces.nbytes + t.passable.nbytes +
-                   self._locator.nbytes + self.topology.nbytes + steiner +
-                   self.vertex_graph.nbytes + self._pass_faces.nbytes + self._to_pass.nbytes +
-                   self._piece.nbytes)
+        return distinct_nbytes(held) + steiner
 
     @property
     def bytes_per_vertex(self) -> float:

@@ -207,4 +207,4 @@ def edge_graph(topo: MeshTopology) -> SearchGraph:
     w = np.linalg.norm(verts[edges[:, 0]] - verts[edges[:, 1]], axis=1)
     indptr, indices, data = _csr(len(verts), edges[:, 0], edges[:, 1], w)
     return SearchGraph(n_nodes=len(verts), positions=verts, indptr=indptr, indices=indices,
-                       weights=data, face_nodes=topo.faces.astype(np.int64))
+                       weights=data, face_nodes=np.asarray(topo.faces, dtype=np.int64))

@@ -17,6 +17,8 @@ from numpy.typing import NDArray
 __all__ = ["FaceLocator", "Located"]
 
 _OUTSIDE = -1
+_FACES_PER_CELL = 8.0  # faces per cell of the bucket grid, about
+_CHUNK = 32768  # points located at once (bounded temporaries: ~30 candidates a point)
 
 
 @dataclass(frozen=True)
@@ -59,30 +61,26 @@ class FaceLocator:
         tri = (xy[faces[:, 0]], xy[faces[:, 1]], xy[faces[:, 2]])  # 3 x (M, 2)
         lo = np.minimum(np.minimum(tri[0], tri[1]), tri[2])
         hi = np.maximum(np.maximum(tri[0], tri[1]), tri[2])
+        del tri
         self._lo = lo.min(axis=0)
         span = np.maximum(hi.max(axis=0) - self._lo, 1e-300)
         self._eps = tol * float(span.max())
-        cells_per_axis = np.clip(np.sqrt(len(faces) / 2.0) * span / span.max(), 1, 4096)
+        # about _FACES_PER_CELL faces a cell: on a grid a cell is 2 x 2 grid cells, and a
+        # face (its box widened by the rim tolerance) lies in 2-3 cells, not in the 9 of
+        # cells as small as the grid's
+        cells_per_axis = np.clip(np.sqrt(len(faces) / _FACES_PER_CELL) * span / span.max(),
+                                 1, 4096)
         self._shape = np.maximum(cells_per_axis.astype(np.int64), 1)
         self._cell = span / self._shape
         i0 = self._cell_index(lo - self._eps)
         i1 = self._cell_index(hi + self._eps)
-        self._cell_ptr, self._cell_faces = _buckets(i0, i1, int(self._shape[0]),
-                                                    int(self._shape.prod()))
-        # per-face affine maps xy -> barycentric (u, v)
-        a = tri[0]
-        e1 = tri[1] - a
-        e2 = tri[2] - a
-        det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
-        self._a = a
-        self._e1 = e1
-        self._e2 = e2
-        self._det = np.where(np.abs(det) > 0, det, np.nan)
-        self._bary_tol = self._eps * np.sqrt(np.abs(self._det)) / np.maximum(
-            np.abs(self._det), 1e-300) * 4.0
+        del lo, hi
+        ptr, cell_faces = _buckets(i0, i1, int(self._shape[0]), int(self._shape.prod()))
+        self._cell_ptr = ptr
+        # face indices as int32 below 2**31 faces: half the memory of the largest array
+        self._cell_faces = cell_faces.astype(np.int32) if len(faces) < 2**31 else cell_faces
 
-    _STATE = ("_lo", "_eps", "_shape", "_cell", "_cell_faces", "_cell_ptr", "_a", "_e1", "_e2",
-              "_det", "_bary_tol")
+    _STATE = ("_lo", "_eps", "_shape", "_cell", "_cell_faces", "_cell_ptr")
 
     def arrays(self) -> dict[str, NDArray[Any]]:
         """The prepared state, to store and give back to :meth:`from_arrays`."""
@@ -102,16 +100,15 @@ class FaceLocator:
             setattr(self, name, arrays[name])
         self._eps = float(self._eps)
         m = len(faces)
-        if (self._a.shape != (m, 2) or self._det.shape != (m,) or
-                self._cell_ptr.shape != (int(np.prod(self._shape)) + 1,) or
+        if (self._cell_ptr.shape != (int(np.prod(self._shape)) + 1,) or
+                self._cell_faces.dtype.kind != "i" or
                 (len(self._cell_faces) and int(self._cell_faces.max()) >= m)):
             raise ValueError("the prepared locator does not fit the mesh")
         return self
 
     @property
     def nbytes(self) -> int:
-        return int(self._cell_faces.nbytes + self._cell_ptr.nbytes + self._a.nbytes +
-                   self._e1.nbytes + self._e2.nbytes + self._det.nbytes + self._bary_tol.nbytes)
+        return int(self._cell_faces.nbytes + self._cell_ptr.nbytes)
 
     def _cell_index(self, xy: NDArray[np.float64]) -> NDArray[np.int64]:
         idx = np.floor((xy - self._lo) / self._cell).astype(np.int64)
@@ -128,6 +125,16 @@ class FaceLocator:
         -------
         Located
         """
+        if len(xy) <= _CHUNK:
+            return self._locate(xy)
+        parts = [self._locate(xy[c:c + _CHUNK]) for c in range(0, len(xy), _CHUNK)]
+        return Located(face=np.concatenate([p.face for p in parts]),
+                       passable=np.concatenate([p.passable for p in parts]),
+                       bary=np.concatenate([p.bary for p in parts]),
+                       xyz=np.concatenate([p.xyz for p in parts]))
+
+    def _locate(self, xy: NDArray[np.float64]) -> Located:
+        """:meth:`locate` of at most ``_CHUNK`` points."""
         k = len(xy)
         face = np.full(k, _OUTSIDE, dtype=np.int64)
         bary = np.full((k, 3), np.nan)
@@ -141,14 +148,21 @@ class FaceLocator:
         counts = np.where(inside_box, self._cell_ptr[cell + 1] - start, 0)
         qi = np.repeat(np.arange(k), counts)
         local = np.arange(len(qi)) - np.repeat(np.cumsum(counts) - counts, counts)
-        cand = self._cell_faces[np.repeat(start, counts) + local]
-        d = xy[qi] - self._a[cand]
-        det = self._det[cand]
-        u = (d[:, 0] * self._e2[cand, 1] - d[:, 1] * self._e2[cand, 0]) / det
-        v = (self._e1[cand, 0] * d[:, 1] - self._e1[cand, 1] * d[:, 0]) / det
+        cand = self._cell_faces[np.repeat(start, counts) + local].astype(np.int64)
+        # each candidate's affine map xy -> barycentric (u, v), from its corners (a few
+        # dozen candidates a point: cheaper to compute than to keep for every face)
+        corner = self.vertices[self.faces[cand], :2]  # (C, 3, 2)
+        a = corner[:, 0]
+        e1 = corner[:, 1] - a
+        e2 = corner[:, 2] - a
+        det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+        det = np.where(np.abs(det) > 0, det, np.nan)
+        d = xy[qi] - a
+        u = (d[:, 0] * e2[:, 1] - d[:, 1] * e2[:, 0]) / det
+        v = (e1[:, 0] * d[:, 1] - e1[:, 1] * d[:, 0]) / det
         w = 1.0 - u - v
         slack = np.minimum(np.minimum(u, v), w)
-        tol = self._bary_tol[cand]
+        tol = self._eps * np.sqrt(np.abs(det)) / np.maximum(np.abs(det), 1e-300) * 4.0
         hit = slack >= -tol
         qi, cand, u, v, w, slack = qi[hit], cand[hit], u[hit], v[hit], w[hit], slack[hit]
         # best candidate per point: passable first, then the most interior
