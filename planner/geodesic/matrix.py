@@ -30,17 +30,20 @@ from planner.geodesic.bounds import (
     one_to_many_rows,
 )
 from planner.geodesic.density import WindowDensity
+from planner.geodesic.drape import draped_bounds
 from planner.geodesic.ends import End, Leg, Snapped
 from planner.geodesic.exact import SearchStore, run_exact_search
 from planner.geodesic.seeded import SeededRefiner
 from planner.geodesic.steiner import SearchGraph
 from planner.terrain import MeshTopology
 
-__all__ = ["MatrixContext", "Ticker", "bounded", "edge_bounds", "exact_matrix", "exact_pairs",
-           "fast_pairs", "fill_unjoined", "goal_order", "run_tasks"]
+__all__ = ["MatrixContext", "Ticker", "bounded", "drape_missing", "edge_bounds", "edge_cap",
+           "edge_reach", "exact_matrix", "exact_pairs", "fast_pairs", "fill_unjoined",
+           "goal_order", "run_tasks"]
 
 _EDGE_REACH = 1.3  # an edge search's bound, in chords to its point's farthest neighbour
 _EDGE_BATCH = 16  # points per csgraph call of the edge searches
+_EDGE_VERTICES = 500_000  # vertices an edge search covers at most (see edge_cap)
 _PARTIAL_GOALS = 4  # targets per goal row when a deadline may cut the matrix short
 # targets per goal row otherwise: each next target keys the whole queue again
 _ROW_GOALS = 32
@@ -369,8 +372,7 @@ def edge_bounds(solver: MatrixContext, pts: Snapped, chord: NDArray[np.float64],
     A set ``token`` ends the work early: the rows not searched stay ``np.inf``.
     """
     n = len(pts.face)
-    near = np.sort(chord, axis=1)[:, min(reach, n - 1)]
-    limit = near * _EDGE_REACH + 2.0 * solver.edge_length
+    limit = np.minimum(edge_reach(solver, chord, reach), edge_cap(solver))
     out = np.full((n, n), np.inf)
     for c in range(0, n, _EDGE_BATCH):
         if token.cancelled:
@@ -380,6 +382,43 @@ def edge_bounds(solver: MatrixContext, pts: Snapped, chord: NDArray[np.float64],
                                        limit=limit[rows])
         out[rows] = solver.vertex_graph.gather(dist, pts.face, pts.xyz)[0]
     return np.minimum(out, out.T)
+
+
+def edge_reach(solver: MatrixContext, chord: NDArray[np.float64], reach: int
+               ) -> NDArray[np.float64]:
+    """How far each point's edge search would go to reach its ``reach``-th nearest."""
+    near = np.sort(chord, axis=1)[:, min(reach, len(chord) - 1)]
+    return near * _EDGE_REACH + 2.0 * solver.edge_length
+
+
+def edge_cap(solver: MatrixContext) -> float:
+    """The farthest an edge search goes: a disc of about ``_EDGE_VERTICES`` vertices.
+
+    A few points spread over a big map would each search most of it (on 4M vertices a
+    few seconds each, holding the interpreter's lock); beyond the cap the draped paths
+    (:mod:`planner.geodesic.drape`) and chains of known pairs give the bounds.
+    """
+    xy = solver.topology.vertices[:, :2]
+    if len(xy) <= _EDGE_VERTICES:
+        return np.inf
+    box = np.ptp(xy, axis=0)
+    density = len(xy) / max(float(box[0] * box[1]), 1e-300)
+    return float(np.sqrt(_EDGE_VERTICES / (np.pi * density)))
+
+
+def drape_missing(solver: MatrixContext, pts: Snapped, upper: NDArray[np.float64],
+                  which: NDArray[np.bool_]) -> NDArray[np.float64]:
+    """``upper`` with the draped-path bound of each pair ``i < j`` that ``which`` marks
+    and ``upper`` has no finite bound for (in one passable piece)."""
+    missing = np.triu(which & ~np.isfinite(upper) & solver.same_piece(pts), 1)
+    pairs = np.argwhere(missing)
+    if len(pairs) == 0:
+        return upper
+    values = draped_bounds(solver.topology, pts.xyz, pts.face, pairs)
+    upper = upper.copy()
+    i, j = pairs[:, 0], pairs[:, 1]
+    upper[i, j] = upper[j, i] = np.minimum(upper[i, j], values)
+    return upper
 
 
 def fill_unjoined(solver: MatrixContext, pts: Snapped, upper: NDArray[np.float64],
@@ -436,7 +475,14 @@ def bounded(solver: MatrixContext, pts: Snapped, *, neighbours: int, exact_until
             i, j = pairs[done, 0], pairs[done, 1]
             upper[i, j] = upper[j, i] = values[done]
             exact[i, j] = exact[j, i] = True
-            upper = close_upper_bounds(upper)
+            # the pairs the edge searches would have reached but for their cap: draped
+            reach = edge_reach(solver, chord, neighbours)
+            beyond = chord <= np.maximum(reach[:, None], reach[None, :])
+            beyond &= chord > edge_cap(solver)
+            upper = close_upper_bounds(drape_missing(solver, pts, upper, beyond))
+            # what no chain joins: draped, then searched along edges
+            upper = close_upper_bounds(drape_missing(solver, pts, upper,
+                                                     np.ones((n, n), dtype=bool)))
             upper = fill_unjoined(solver, pts, upper, token)
     finally:
         token.close()

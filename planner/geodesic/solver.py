@@ -40,9 +40,7 @@ from planner.errors import (
     Unreachable,
 )
 from planner.geodesic import matrix
-from planner.geodesic.bounds import (
-    ellipse_area,
-)
+from planner.geodesic.bounds import ellipse_area
 from planner.geodesic.channel import channel_from_nodes
 from planner.geodesic.density import WindowDensity
 from planner.geodesic.ends import BoundedMatrix, End, Leg, Snapped, SurfacePath, surface_end
@@ -181,10 +179,10 @@ class SurfaceSolver:
     def nbytes(self) -> int:
         """Memory held by the precomputation, in bytes (the Steiner graph once built)."""
         t, g = self.terrain, self.vertex_graph
-        held = [t.vertices, t.faces, t.passable, self.topology.faces,
+        held = [t.vertices, t.faces, t.passable, self.topology.faces, g.indptr, g.indices,
+                g.weights, g.face_nodes, self._pass_faces, self._to_pass, self._piece,
                 *self._locator.arrays().values(),
-                *(getattr(self.topology, name) for name in TOPOLOGY_ARRAYS), g.indptr,
-                g.indices, g.weights, g.face_nodes, self._pass_faces, self._to_pass, self._piece]
+                *(getattr(self.topology, name) for name in TOPOLOGY_ARRAYS)]
         steiner = 0 if self._steiner_graph is None else self._steiner_graph.nbytes
         return distinct_nbytes(held) + steiner
 
