@@ -40,7 +40,7 @@ from service.core.metrics import Metrics
 from service.store.maps import MapStore
 from service.store.prepared import PreparedStore
 
-__all__ = ["Offloader", "PairSearch", "SolverCache"]
+__all__ = ["EarlyPreparation", "Offloader", "PairSearch", "SolverCache"]
 
 log = logging.getLogger("surfplan.solvers")
 
@@ -81,6 +81,28 @@ class Offloader(Protocol):
     def pairs(self, map_id: str, profile: Profile | None = None) -> PairSearch:
         """The pair search on ``profile``'s surface of ``map_id``."""
         ...
+
+
+class EarlyPreparation:
+    """What :meth:`SolverCache.prepare_early` waits to hear: whether the map was stored."""
+
+    _WAIT_S = 3600.0  # a write that never reports back: the preparation is dropped
+
+    def __init__(self) -> None:
+        self._done = threading.Event()
+        self._stored = False
+
+    def stored(self) -> None:
+        """The map is stored: the solver joins the cache."""
+        self._stored = True
+        self._done.set()
+
+    def abandon(self) -> None:
+        """The map was not stored: the solver is dropped."""
+        self._done.set()
+
+    def wait(self) -> bool:
+        return self._done.wait(self._WAIT_S) and self._stored
 
 
 class SolverCache:
@@ -166,14 +188,18 @@ class SolverCache:
                 solver = self._prepare_profile(map_id, key[1])
             else:
                 solver = self._prepare(map_id)
-            with self._lock:
-                self._solvers[key] = solver
-                while len(self._solvers) > self._size or (
-                        len(self._solvers) > 1 and self._max_bytes is not None and
-                        self._bytes_locked() > self._max_bytes):
-                    self._solvers.popitem(last=False)
-                self._building.pop(key, None)
+            self._insert(key, solver)
         return solver
+
+    def _insert(self, key: _Key, solver: SurfaceSolver) -> None:
+        """Put a prepared solver in the LRU (its builder holds the key's build lock)."""
+        with self._lock:
+            self._solvers[key] = solver
+            while len(self._solvers) > self._size or (
+                    len(self._solvers) > 1 and self._max_bytes is not None and
+                    self._bytes_locked() > self._max_bytes):
+                self._solvers.popitem(last=False)
+            self._building.pop(key, None)
 
     def prepare_soon(self, map_id: str) -> None:
         """Prepare ``map_id``'s solver in the background (after an upload), so the first
@@ -185,6 +211,45 @@ class SolverCache:
                 log.debug("background preparation of %s failed", map_id, exc_info=True)
 
         threading.Thread(target=run, name=f"prepare-{map_id}", daemon=True).start()
+
+    def prepare_early(self, map_id: str, terrain: TerrainMesh) -> EarlyPreparation:
+        """Start preparing ``map_id``'s solver from its ``terrain`` in memory while the map
+        is still being written (an upload); it joins the cache once the caller says the
+        map is stored, and is dropped if the write fails.
+
+        A request on the map meanwhile waits for this preparation instead of starting
+        its own (it holds the map's build lock from before this returns).  Saves the
+        upload's first route the reload of the map and the wait for the write.
+        """
+        key: _Key = (map_id, None)
+        with self._lock:
+            build_lock = self._building.setdefault(key, threading.Lock())
+        early = EarlyPreparation()
+        holding = threading.Event()
+
+        def run() -> None:
+            with build_lock:
+                holding.set()
+                if self._lookup(key) is not None:
+                    return
+                started = time.perf_counter()
+                try:
+                    solver = SurfaceSolver(terrain, threads=self._threads)
+                except Exception:  # a request will prepare it (and say what is wrong)
+                    log.debug("early preparation of %s failed", map_id, exc_info=True)
+                    return
+                if not early.wait() or not self._store.exists(map_id):
+                    with self._lock:  # the write failed: nothing to cache
+                        self._building.pop(key, None)
+                    return
+                self._metrics.cache_misses.inc()  # a preparation, as a miss's
+                self._metrics.solver_build.observe(time.perf_counter() - started)
+                self._insert(key, solver)
+                self._start_keeper(map_id, solver)
+
+        threading.Thread(target=run, name=f"prepare-early-{map_id}", daemon=True).start()
+        holding.wait()
+        return early
 
     def prefetch(self, count: int, after: Callable[[], object] | None = None) -> None:
         """Load the prepared solvers of the ``count`` most recently used maps in the
@@ -254,14 +319,17 @@ class SolverCache:
             except (PlannerError, KeyError, ValueError) as exc:
                 raise ServiceError(f"stored map {map_id} could not be prepared: {exc}",
                                    {"map_id": map_id}) from exc
-            # written beside the map in the background: the request does not wait for it
-            keeper = threading.Thread(target=self._keep, args=(map_id, solver), daemon=True,
-                                      name=f"keep-{map_id}")
-            with self._lock:  # started before close() can see it (it joins what it sees)
-                keeper.start()
-                self._keepers = [t for t in self._keepers if t.is_alive()] + [keeper]
+            self._start_keeper(map_id, solver)
         self._metrics.solver_build.observe(time.perf_counter() - started)
         return solver
+
+    def _start_keeper(self, map_id: str, solver: SurfaceSolver) -> None:
+        """Write the prepared arrays beside the map in the background (no request waits)."""
+        keeper = threading.Thread(target=self._keep, args=(map_id, solver), daemon=True,
+                                  name=f"keep-{map_id}")
+        with self._lock:  # started before close() can see it (it joins what it sees)
+            keeper.start()
+            self._keepers = [t for t in self._keepers if t.is_alive()] + [keeper]
 
     def _keep(self, map_id: str, solver: SurfaceSolver) -> None:
         """Write ``map_id``'s prepared arrays (its own thread), letting the requests

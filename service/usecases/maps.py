@@ -25,6 +25,7 @@ from planner.terrain import (
 )
 from schemas.maps import Bounds, MapCreate, MapCRS, MapMeta, Obstacle
 from service.compute.progress import NO_PROGRESS, Progress
+from service.compute.solvers import SolverCache
 from service.core.errors import TooBig, invalid_input
 from service.core.settings import Settings
 from service.store.maps import MapStore
@@ -256,16 +257,22 @@ def build_terrain(upload: Upload, max_vertices: int | None = None) -> TerrainMes
 
 
 def create_map(store: MapStore, settings: Settings, body: bytes,
-               progress: Progress = NO_PROGRESS) -> tuple[MapMeta, bool]:
+               progress: Progress = NO_PROGRESS, solvers: SolverCache | None = None
+               ) -> tuple[MapMeta, bool]:
     """Parse, mesh and store a JSON upload; ``(metadata, created)``, idempotent by content."""
     request = parse_map_create(body)
     _check_size(request, settings)
-    return store_map(store, settings, Upload.from_request(request), progress)
+    return store_map(store, settings, Upload.from_request(request), progress, solvers)
 
 
 def store_map(store: MapStore, settings: Settings, upload: Upload,
-              progress: Progress = NO_PROGRESS) -> tuple[MapMeta, bool]:
-    """Mesh and store an upload unless its content is stored; ``(metadata, created)``."""
+              progress: Progress = NO_PROGRESS, solvers: SolverCache | None = None
+              ) -> tuple[MapMeta, bool]:
+    """Mesh and store an upload unless its content is stored; ``(metadata, created)``.
+
+    With ``solvers``, a new map's solver is prepared from the mesh while the map is
+    written (:meth:`SolverCache.prepare_early`), so its first route does not wait for
+    the write and a reload."""
     progress.phase("meshing")
     if upload.source == "heightmap" and (upload.max_error is not None or
                                          upload.resolution is not None):
@@ -301,7 +308,15 @@ def store_map(store: MapStore, settings: Settings, upload: Upload,
                                                        frame=upload.geo.frame),
             max_error=upload.max_error, resolution=upload.resolution,
         )
-        store.put(meta, terrain.to_arrays())
+        early = solvers.prepare_early(map_id, terrain) if solvers is not None else None
+        try:
+            store.put(meta, terrain.to_arrays())
+        except BaseException:
+            if early is not None:
+                early.abandon()
+            raise
+        if early is not None:
+            early.stored()
     return meta, True
 
 

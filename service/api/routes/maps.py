@@ -48,8 +48,9 @@ async def create_map(request: Request, response: Response, store: StoreDep,
                      settings: SettingsDep, pool: PoolDep, solvers: SolversDep) -> MapMeta:
     """Store a terrain (exactly one of heightmap, points, mesh), mesh it, return its metadata."""
     body = await request.body()
+    # a new map's solver is prepared while it is written; a stored one's, after
     meta, created = await pool.run(settings.compute_timeout_s, maps.create_map, store, settings,
-                                   body)
+                                   body, solvers=solvers)
     solvers.prepare_soon(meta.map_id)  # the first route finds it ready, or nearly
     if not created:
         response.status_code = status.HTTP_200_OK

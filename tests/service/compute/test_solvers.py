@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
-from planner.terrain import Profile, face_slopes_deg
+from planner.terrain import Profile, TerrainMesh, face_slopes_deg
 from service.compute.solvers import SolverCache
 from service.core.errors import MapNotFound
 
@@ -97,3 +97,31 @@ def test_profile_solver_answers_on_its_surface(client: TestClient, map_id: str) 
     assert hauler.route(a, b).distance > own.route(a, b).distance
     dist = hauler.matrix(np.array([a, b]))
     assert dist[0, 1] == pytest.approx(hauler.route(a, b).distance, rel=1e-6)
+
+
+def test_an_upload_prepares_its_solver_from_the_mesh_while_it_is_written(client: TestClient,
+                                                                          body) -> None:
+    solvers = cache(client)
+    mid = client.post("/v1/maps", json=body("early", obstacles=False)).json()["map_id"]
+    solver = solvers.get(mid)  # waits for the early preparation, never builds a second
+    assert misses(client) == 1.0
+    # the same solver a reload from the store prepares
+    _, arrays = solvers.store.load_arrays(mid)
+    reloaded = TerrainMesh.from_arrays(arrays)
+    np.testing.assert_array_equal(solver.terrain.vertices, reloaded.vertices)
+    np.testing.assert_array_equal(solver.terrain.faces, reloaded.faces)
+    # its prepared arrays are kept beside the map, as a miss's are
+    solvers.close()
+    assert solvers.prepared_files.load(mid) is not None
+
+
+def test_an_early_preparation_is_dropped_when_the_write_fails(client: TestClient) -> None:
+    from planner.terrain import terrain_from_heightmap
+
+    solvers = cache(client)
+    terrain = terrain_from_heightmap(np.zeros((4, 4)), 1.0)
+    early = solvers.prepare_early("m_000000000000", terrain)
+    early.abandon()
+    with pytest.raises(MapNotFound):
+        solvers.get("m_000000000000")
+    assert len(solvers) == 0
