@@ -43,7 +43,7 @@ __all__ = ["MatrixContext", "Ticker", "bounded", "drape_missing", "edge_bounds",
 
 _EDGE_REACH = 1.3  # an edge search's bound, in chords to its point's farthest neighbour
 _EDGE_BATCH = 16  # points per csgraph call of the edge searches
-_EDGE_VERTICES = 500_000  # vertices an edge search covers at most (see edge_cap)
+_EDGE_VERTICES = 500_000  # maps above this many vertices get no edge searches (edge_cap)
 _PARTIAL_GOALS = 4  # targets per goal row when a deadline may cut the matrix short
 # targets per goal row otherwise: each next target keys the whole queue again
 _ROW_GOALS = 32
@@ -374,6 +374,8 @@ def edge_bounds(solver: MatrixContext, pts: Snapped, chord: NDArray[np.float64],
     n = len(pts.face)
     limit = np.minimum(edge_reach(solver, chord, reach), edge_cap(solver))
     out = np.full((n, n), np.inf)
+    if not np.any(limit > 0.0):
+        return out
     for c in range(0, n, _EDGE_BATCH):
         if token.cancelled:
             break
@@ -392,18 +394,15 @@ def edge_reach(solver: MatrixContext, chord: NDArray[np.float64], reach: int
 
 
 def edge_cap(solver: MatrixContext) -> float:
-    """The farthest an edge search goes: a disc of about ``_EDGE_VERTICES`` vertices.
+    """The farthest an edge search goes: unbounded on a map of at most ``_EDGE_VERTICES``
+    vertices, none above.
 
-    A few points spread over a big map would each search most of it (on 4M vertices a
-    few seconds each, holding the interpreter's lock); beyond the cap the draped paths
-    (:mod:`planner.geodesic.drape`) and chains of known pairs give the bounds.
+    On a big map the searches cost a disc of the map each (at 4M vertices, 110 points
+    reaching their 8th nearest: about 30 M vertices settled, holding the interpreter's
+    lock), where the draped paths (:mod:`planner.geodesic.drape`) bound the same pairs
+    in microseconds, and tighter (0.06-0.25 % over exact on the benchmark's hills).
     """
-    xy = solver.topology.vertices[:, :2]
-    if len(xy) <= _EDGE_VERTICES:
-        return np.inf
-    box = np.ptp(xy, axis=0)
-    density = len(xy) / max(float(box[0] * box[1]), 1e-300)
-    return float(np.sqrt(_EDGE_VERTICES / (np.pi * density)))
+    return np.inf if len(solver.topology.vertices) <= _EDGE_VERTICES else 0.0
 
 
 def drape_missing(solver: MatrixContext, pts: Snapped, upper: NDArray[np.float64],
@@ -478,7 +477,7 @@ def bounded(solver: MatrixContext, pts: Snapped, *, neighbours: int, exact_until
             # the pairs the edge searches would have reached but for their cap: draped
             reach = edge_reach(solver, chord, neighbours)
             beyond = chord <= np.maximum(reach[:, None], reach[None, :])
-            beyond &= chord > edge_cap(solver)
+            beyond &= chord >= edge_cap(solver)
             upper = close_upper_bounds(drape_missing(solver, pts, upper, beyond))
             # what no chain joins: draped, then searched along edges
             upper = close_upper_bounds(drape_missing(solver, pts, upper,

@@ -66,6 +66,26 @@ def test_a_draped_path_on_a_plane_is_the_straight_line_and_certified_tight() -> 
     assert np.all(bound >= exact)  # rounded up, never below
 
 
+def test_a_segment_through_vertices_and_along_edges_goes_through_them() -> None:
+    rng = np.random.default_rng(8)
+    z = np.round(rng.normal(0.0, 0.4, (15, 15)), 2)
+    solver = SurfaceSolver(terrain_from_heightmap(z, 1.0))
+    # integer coordinates on a grid of spacing 1: along a row, a column, a diagonal
+    # (through every vertex on it) and a knight's move (through some)
+    pts = np.array([[2.0, 3.0], [12.0, 3.0], [2.0, 13.0], [12.0, 13.0], [4.0, 4.0], [8.0, 6.0],
+                    [0.0, 0.0], [14.0, 14.0]])
+    snapped = solver._snap(pts, "points")
+    pairs = np.array([(0, 1), (0, 2), (0, 3), (4, 5), (6, 7), (1, 2)])
+    bound = draped_bounds(solver.topology, snapped.xyz, snapped.face, pairs)
+    exact = solver.pair_distances(pts[pairs[:, 0]], pts[pairs[:, 1]])
+    assert np.all(np.isfinite(bound))
+    assert np.all(bound >= exact * (1.0 - 1e-12))
+    # along a grid line the draped path is the line of heights: their 3-D polyline
+    row = np.column_stack([np.arange(2.0, 13.0), np.full(11, 3.0), z[3, 2:13]])
+    np.testing.assert_allclose(bound[0], np.linalg.norm(np.diff(row, axis=0), axis=1).sum(),
+                               rtol=1e-9)
+
+
 def test_a_walk_that_meets_closed_ground_gives_no_bound() -> None:
     z = np.zeros((12, 12))
     solver = SurfaceSolver(terrain_from_heightmap(
@@ -77,14 +97,14 @@ def test_a_walk_that_meets_closed_ground_gives_no_bound() -> None:
     assert np.isfinite(bound[1])
 
 
-def test_capped_edge_searches_keep_every_bound_certified_and_finite() -> None:
+def test_a_big_maps_plan_bounds_without_edge_searches_are_certified_and_finite() -> None:
     rng = np.random.default_rng(11)
     z = np.round(np.cumsum(rng.normal(0.0, 0.05, (160, 160)), axis=1), 3)
     solver = SurfaceSolver(terrain_from_heightmap(z, 0.25))
     old = matrix._EDGE_VERTICES
-    matrix._EDGE_VERTICES = 2_000  # the cap of a big map, on a small one
+    matrix._EDGE_VERTICES = 2_000  # a big map's rule, on a small one
     try:
-        assert np.isfinite(matrix.edge_cap(solver))
+        assert matrix.edge_cap(solver) == 0.0
         pts = rng.uniform(1.0, 38.0, (7, 2))
         bounded = solver.bounded_matrix(pts, neighbours=6)
     finally:
