@@ -450,7 +450,8 @@ def run_max_map(seed: int, n: int = 2000, width: float = 1000.0) -> None:
             server_peak = peak.server_mb()
         finally:
             srv.stop()
-    cache = [line for line in meta.splitlines() if line.startswith("surfplan_solver_cache_bytes")]
+    cache = [line for line in meta.splitlines() if line.startswith(
+        ("surfplan_solver_cache_bytes", "surfplan_solver_build_seconds_sum"))]
     later = sorted(routes[1:])
     print(f"\n## {n} x {n} grid ({n * n:,} vertices, {width:.0f} m wide), one server")
     print("| step | status | seconds | bound s |")
