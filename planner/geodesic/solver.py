@@ -71,6 +71,7 @@ __all__ = ["METHODS", "BoundedMatrix", "SurfacePath", "SurfaceSolver", "distance
 
 METHODS = ("extended", "dijkstra")
 _CHORD_SAMPLES = 15  # points along a pair's chord that choose the end to search from
+_UNCAPPED = 2**31 - 2  # the window cap of one pair's search: none (the kernel's int32 ids)
 
 
 
@@ -97,8 +98,9 @@ class SurfaceSolver:
     threads : int, optional
         Threads a matrix spreads its pairs over (default: the usable cores, at most 4).
     max_windows : int
-        Windows one exact search may hold (about 90 bytes each); a pair that needs
-        more is answered from the seeds instead, so memory stays bounded on huge maps.
+        Windows one goal row of a matrix may hold (about 90 bytes each); a row that
+        needs more is answered pair by pair.  A pair's search has no cap: every answer
+        is exact (a 1 km route on a 4M-vertex grid holds about 30 million windows).
 
     The seed parameters serve ``effort="fast"`` matrices; routes and exact
     matrices use the exact window search of :mod:`planner.geodesic.exact`.
@@ -499,13 +501,15 @@ class SurfaceSolver:
             return np.inf, None
         first, second = ends if ends is not None else (surface_end(t, fa, a), surface_end(t, fb, b))
         src_vertex, tv = first.vertex, second.vertex
+        # no window cap: an answer is exact, never the seeded one (the cap bounds the goal
+        # rows of a matrix, whose pairs then come here one by one)
         res = run_exact_search(t, first, a, second.face, second.bary, second.vertices,
-                               goals=b[None, :], max_windows=self.max_windows, stop=token.flag,
+                               goals=b[None, :], max_windows=_UNCAPPED, stop=token.flag,
                                store=store)
         t_dist, v_dist, t_win, t_src, v_win, v_src, w_edge, w_parent = res
         if np.isnan(t_dist[0]):
-            token.check()
-            return self.seeded.pair(fa, a, fb, b)
+            token.check()  # stopped: raises
+            raise RuntimeError("an uncapped exact search gave up")
         self.density.learn("pair", len(w_edge),
                             float(ellipse_area(np.array(np.linalg.norm(b - a)))))
         at_vertex = tv >= 0 and v_dist[tv] <= t_dist[0]

@@ -579,20 +579,20 @@ def test_dijkstra_equals_networkx(rough: tuple[TerrainMesh, SurfaceSolver]) -> N
         assert all(graph.has_edge(u, v) for u, v in itertools.pairwise(ids_on_path) if u != v)
 
 
-def test_window_cap_falls_back_to_seeded_paths(rough_queries: dict[str, Any]) -> None:
-    """A search past ``max_windows`` gives way to the seeded refinement: memory stays
-    bounded, answers stay true surface paths (never shorter than exact), usually exact."""
+def test_a_search_past_the_window_cap_stays_exact(rough_queries: dict[str, Any]) -> None:
+    """A goal row past ``max_windows`` is answered pair by pair, and a pair's search has
+    no cap: every answer is exact, and the Steiner seeding graph is never built."""
     terrain, xy = rough_queries["terrain"], rough_queries["xy"]
     exact = rough_queries["extended"]
     capped = SurfaceSolver(terrain, max_windows=8)
     m = capped.matrix(xy)
     off = ~np.eye(len(xy), dtype=bool)
-    assert (m[off] >= exact[off] * (1 - 1e-9)).all()
-    assert np.mean(np.isclose(m[off], exact[off], rtol=1e-6)) >= 0.9
+    assert_allclose(m[off], exact[off], rtol=1e-12)
     path = capped.route(xy[0], xy[1])
-    assert path.distance >= exact[0, 1] * (1 - 1e-9)
+    assert_allclose(path.distance, exact[0, 1], rtol=1e-12)
     assert_allclose(polyline_length(path.points), path.distance, rtol=RTOL)
     assert_on_surface(terrain, path.points)
+    assert capped.seeded.built is None
 
 
 def test_seeding_graph_is_built_on_first_fast_matrix(rough_queries: dict[str, Any]) -> None:
