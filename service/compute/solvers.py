@@ -204,6 +204,10 @@ class SolverCache:
     def prepare_soon(self, map_id: str) -> None:
         """Prepare ``map_id``'s solver in the background (after an upload), so the first
         request on it finds it ready or being prepared."""
+        with self._lock:  # prepared while the upload wrote it (prepare_early): nothing to do
+            if (map_id, None) in self._solvers or (map_id, None) in self._building:
+                return
+
         def run() -> None:
             try:
                 self.get(map_id)
