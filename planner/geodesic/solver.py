@@ -98,9 +98,8 @@ class SurfaceSolver:
     threads : int, optional
         Threads a matrix spreads its pairs over (default: the usable cores, at most 4).
     max_windows : int
-        Windows one goal row of a matrix may hold (about 90 bytes each); a row that
-        needs more is answered pair by pair.  A pair's search has no cap: every answer
-        is exact (a 1 km route on a 4M-vertex grid holds about 30 million windows).
+        Windows one goal row of a matrix may hold (about 90 bytes each); past it, pair by
+        pair.  A pair's search has no cap: every answer is exact.
 
     The seed parameters serve ``effort="fast"`` matrices; routes and exact
     matrices use the exact window search of :mod:`planner.geodesic.exact`.
@@ -501,8 +500,7 @@ class SurfaceSolver:
             return np.inf, None
         first, second = ends if ends is not None else (surface_end(t, fa, a), surface_end(t, fb, b))
         src_vertex, tv = first.vertex, second.vertex
-        # no window cap: an answer is exact, never the seeded one (the cap bounds the goal
-        # rows of a matrix, whose pairs then come here one by one)
+        # no window cap: an answer is exact, never the seeded one (see max_windows)
         res = run_exact_search(t, first, a, second.face, second.bary, second.vertices,
                                goals=b[None, :], max_windows=_UNCAPPED, stop=token.flag,
                                store=store)
