@@ -58,11 +58,7 @@ from planner.geodesic.refine import refine, route_length
 from planner.geodesic.seeded import SeededRefiner
 from planner.geodesic.steiner import SearchGraph
 from planner.parallel import usable_cpus
-from planner.terrain import (
-    MeshTopology,
-    TerrainMesh,
-    check_query_points,
-)
+from planner.terrain import MeshTopology, TerrainMesh, check_query_points
 from planner.terrain.locate import Located
 from planner.terrain.snap import LazySnapper, Placed, classify_points, place_points
 
