@@ -40,17 +40,17 @@ from planner.errors import (
     Unreachable,
 )
 from planner.geodesic import matrix
-from planner.geodesic.bounds import (
-    ellipse_area,
-)
+from planner.geodesic.bounds import ellipse_area
 from planner.geodesic.channel import channel_from_nodes
 from planner.geodesic.density import WindowDensity
 from planner.geodesic.ends import BoundedMatrix, End, Leg, Snapped, SurfacePath, surface_end
 from planner.geodesic.exact import SearchStore, run_exact_search
 from planner.geodesic.legs import split_legs
 from planner.geodesic.preparation import (
+    TOPOLOGY_ARRAYS,
     Prepared,
     build_prepared,
+    distinct_nbytes,
     prepared_arrays,
     restore_prepared,
 )
@@ -58,11 +58,7 @@ from planner.geodesic.refine import refine, route_length
 from planner.geodesic.seeded import SeededRefiner
 from planner.geodesic.steiner import SearchGraph
 from planner.parallel import usable_cpus
-from planner.terrain import (
-    MeshTopology,
-    TerrainMesh,
-    check_query_points,
-)
+from planner.terrain import MeshTopology, TerrainMesh, check_query_points
 from planner.terrain.locate import Located
 from planner.terrain.snap import LazySnapper, Placed, classify_points, place_points
 
@@ -71,6 +67,7 @@ __all__ = ["METHODS", "BoundedMatrix", "SurfacePath", "SurfaceSolver", "distance
 
 METHODS = ("extended", "dijkstra")
 _CHORD_SAMPLES = 15  # points along a pair's chord that choose the end to search from
+_UNCAPPED = 2**31 - 2  # the window cap of one pair's search: none (the kernel's int32 ids)
 
 
 
@@ -97,8 +94,8 @@ class SurfaceSolver:
     threads : int, optional
         Threads a matrix spreads its pairs over (default: the usable cores, at most 4).
     max_windows : int
-        Windows one exact search may hold (about 90 bytes each); a pair that needs
-        more is answered from the seeds instead, so memory stays bounded on huge maps.
+        Windows one goal row of a matrix may hold (about 90 bytes each); past it, pair by
+        pair.  A pair's search has no cap: every answer is exact.
 
     The seed parameters serve ``effort="fast"`` matrices; routes and exact
     matrices use the exact window search of :mod:`planner.geodesic.exact`.
@@ -127,7 +124,9 @@ class SurfaceSolver:
         self._pass_faces = np.flatnonzero(terrain.passable).astype(np.int64)
         self._to_pass = np.full(terrain.n_faces, -1, dtype=np.int64)
         self._to_pass[self._pass_faces] = np.arange(len(self._pass_faces))
-        pfaces = terrain.faces[self._pass_faces]
+        # every face passable (a plain grid): the terrain's own face array, not a copy
+        pfaces = terrain.faces if len(self._pass_faces) == terrain.n_faces \
+            else terrain.faces[self._pass_faces]
         if len(pfaces) == 0:
             pfaces = np.zeros((0, 3), dtype=np.int64)
         parts = build_prepared(terrain, pfaces) if prepared is None \
@@ -176,12 +175,13 @@ class SurfaceSolver:
     @property
     def nbytes(self) -> int:
         """Memory held by the precomputation, in bytes (the Steiner graph once built)."""
-        t = self.terrain
+        t, g = self.terrain, self.vertex_graph
+        held = [t.vertices, t.faces, t.passable, self.topology.faces, g.indptr, g.indices,
+                g.weights, g.face_nodes, self._pass_faces, self._to_pass, self._piece,
+                *self._locator.arrays().values(),
+                *(getattr(self.topology, name) for name in TOPOLOGY_ARRAYS)]
         steiner = 0 if self._steiner_graph is None else self._steiner_graph.nbytes
-        return int(t.vertices.nbytes + t.faces.nbytes + t.passable.nbytes +
-                   self._locator.nbytes + self.topology.nbytes + steiner +
-                   self.vertex_graph.nbytes + self._pass_faces.nbytes + self._to_pass.nbytes +
-                   self._piece.nbytes)
+        return distinct_nbytes(held) + steiner
 
     @property
     def bytes_per_vertex(self) -> float:
@@ -496,13 +496,14 @@ class SurfaceSolver:
             return np.inf, None
         first, second = ends if ends is not None else (surface_end(t, fa, a), surface_end(t, fb, b))
         src_vertex, tv = first.vertex, second.vertex
+        # no window cap: an answer is exact, never the seeded one (see max_windows)
         res = run_exact_search(t, first, a, second.face, second.bary, second.vertices,
-                               goals=b[None, :], max_windows=self.max_windows, stop=token.flag,
+                               goals=b[None, :], max_windows=_UNCAPPED, stop=token.flag,
                                store=store)
         t_dist, v_dist, t_win, t_src, v_win, v_src, w_edge, w_parent = res
         if np.isnan(t_dist[0]):
-            token.check()
-            return self.seeded.pair(fa, a, fb, b)
+            token.check()  # stopped: raises
+            raise RuntimeError("an uncapped exact search gave up")
         self.density.learn("pair", len(w_edge),
                             float(ellipse_area(np.array(np.linalg.norm(b - a)))))
         at_vertex = tv >= 0 and v_dist[tv] <= t_dist[0]

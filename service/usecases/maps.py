@@ -29,6 +29,7 @@ from planner.terrain import (
 )
 from schemas.maps import Bounds, MapCreate, MapCRS, MapMeta, Obstacle
 from service.compute.progress import NO_PROGRESS, Progress
+from service.compute.solvers import SolverCache
 from service.compute.workers import WorkerPool
 from service.core.errors import TooBig, invalid_input
 from service.core.settings import Settings
@@ -272,23 +273,29 @@ def read_upload(body: bytes, settings: Settings) -> Upload:
 
 
 def create_map(store: MapStore, settings: Settings, body: bytes,
-               progress: Progress = NO_PROGRESS, pool: WorkerPool | None = None
-               ) -> tuple[MapMeta, bool]:
+               progress: Progress = NO_PROGRESS, pool: WorkerPool | None = None,
+               solvers: SolverCache | None = None) -> tuple[MapMeta, bool]:
     """Parse, mesh and store a JSON upload; ``(metadata, created)``, idempotent by content.
 
     With ``pool``, a body above :data:`OFFLOAD_BYTES` is read in one of its solver
-    processes (see the module docstring).
+    processes (see the module docstring); with ``solvers``, the new map's solver is
+    prepared from its mesh while the map is written.
     """
     if pool is not None and len(body) > OFFLOAD_BYTES:
         upload = pool.in_process(read_upload, body, settings)
     else:
         upload = read_upload(body, settings)
-    return store_map(store, settings, upload, progress)
+    return store_map(store, settings, upload, progress, solvers)
 
 
 def store_map(store: MapStore, settings: Settings, upload: Upload,
-              progress: Progress = NO_PROGRESS) -> tuple[MapMeta, bool]:
-    """Mesh and store an upload unless its content is stored; ``(metadata, created)``."""
+              progress: Progress = NO_PROGRESS, solvers: SolverCache | None = None
+              ) -> tuple[MapMeta, bool]:
+    """Mesh and store an upload unless its content is stored; ``(metadata, created)``.
+
+    With ``solvers``, a new map's solver is prepared from the mesh while the map is
+    written (:meth:`SolverCache.prepare_early`), so its first route does not wait for
+    the write and a reload."""
     progress.phase("meshing")
     if upload.source == "heightmap" and (upload.max_error is not None or
                                          upload.resolution is not None):
@@ -324,7 +331,15 @@ def store_map(store: MapStore, settings: Settings, upload: Upload,
                                                        frame=upload.geo.frame),
             max_error=upload.max_error, resolution=upload.resolution,
         )
-        store.put(meta, terrain.to_arrays())
+        early = solvers.prepare_early(map_id, terrain) if solvers is not None else None
+        try:
+            store.put(meta, terrain.to_arrays())
+        except BaseException:
+            if early is not None:
+                early.abandon()
+            raise
+        if early is not None:
+            early.stored()
     return meta, True
 
 
