@@ -34,6 +34,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
+from planner.geodesic.alt import goal_bounds
 from planner.geodesic.ends import End
 from planner.geodesic.heap import heap_pop, heap_push
 from planner.geodesic.pivots import (
@@ -90,7 +91,7 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                  src_point: NDArray[np.float64], src_vertex: int, t_face: NDArray[np.int64],
                  t_bary: NDArray[np.float64], t_vertex: NDArray[np.int64],
                  limit: float, goals: NDArray[np.float64], max_windows: int,
-                 stop: NDArray[np.int8], store: Store
+                 stop: NDArray[np.int8], store: Store, lm: NDArray[np.float64]
                  ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64],
                             NDArray[np.int64], NDArray[np.int64], NDArray[np.int64],
                             NDArray[np.int32], NDArray[np.int32], Store]:
@@ -117,6 +118,9 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
         ``max_windows`` and the caller asks the token why
     store : the window and queue arrays to start from (:class:`SearchStore`); the
         search grows them as it needs and returns them, for the next search
+    lm : (N, K) exact distances from K landmark vertices (inf where one does not
+        reach), or (N, 0): with goals, the key's bound of the rest is the greater of
+        the straight 3-D distance and the landmarks' bound (:mod:`planner.geodesic.alt`)
 
     Returns
     -------
@@ -162,6 +166,15 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
     n_goals = goals.shape[0]
     at_goal = 0
     goal = goals[0] if n_goals > 0 else np.full(3, np.nan)
+    # each goal's bounds of its landmark distances; glm: the current goal's
+    n_lm = lm.shape[1]
+    if n_lm > 0 and lm.shape[0] != n_v:
+        raise ValueError("landmarks: one row for each vertex")
+    goal_lm = np.empty((max(n_goals, 1), n_lm, 2))
+    goal_lm[0, :, 0], goal_lm[0, :, 1] = -np.inf, np.inf  # no bound
+    for j in range(n_goals if n_lm > 0 else 0):
+        goal_bounds(verts, faces, lm, t_face[j], t_bary[j], t_vertex[j], goals[j], goal_lm[j])
+    glm = goal_lm[0]
     n_win = 0
     n_heap = 0
     pos = np.empty((3, 2))
@@ -217,8 +230,9 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                     if at_goal == n_goals:
                         break
                     goal = goals[at_goal]
+                    glm = goal_lm[at_goal]
                     n_heap = heap_push(hkeys, hitems, n_heap, key, item)
-                    rekey(verts, win, wint, v_dist, hkeys, hitems, n_heap, goal)
+                    rekey(verts, win, wint, v_dist, hkeys, hitems, n_heap, goal, lm, glm)
                     continue
             elif n_t > 0:
                 # stop once no remaining entry can improve any target
@@ -245,7 +259,7 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                         verts, faces, face_edges, edge_faces, corner_angles, vertex_angle, v,
                         sigma, v_in[v, 0], v_in[v, 1], v_ang[v], t_ptr, t_idx, t_sorted, t_bary,
                         t_dist, t_win, t_src, v_dist, v_win, v_src, v_in, v_ang, rim, pos,
-                        win, wint, cold, n_win, hkeys, hitems, n_heap, goal)
+                        win, wint, cold, n_win, hkeys, hitems, n_heap, goal, lm, glm)
                     continue
             else:
                 ps = -2  # a window: propagate it below
@@ -283,9 +297,9 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                         k3 = at if at >= 0 else (k + 1) % 3
                         ang = angle2(pos[k3, 0] - pos[k, 0], pos[k3, 1] - pos[k, 1],
                                       -pos[k, 0], -pos[k, 1])
-                        n_heap = reach_vertex(verts, goal, rim, vertex_angle, v_dist, v_win,
-                                               v_src, v_in, v_ang, hkeys, hitems, n_heap, v, d,
-                                               -1, ps, f, faces[f, k3], ang)
+                        n_heap = reach_vertex(verts, goal, lm, glm, rim, vertex_angle, v_dist,
+                                               v_win, v_src, v_in, v_ang, hkeys, hitems, n_heap,
+                                               v, d, -1, ps, f, faces[f, k3], ang)
                 lo_t, hi_t = targets_in(t_ptr, t_sorted, f)
                 for q in range(lo_t, hi_t):
                     j = t_idx[q]
@@ -310,7 +324,8 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                     g = across(edge_faces, e, f)
                     if g < 0:
                         continue
-                    key = window_key(verts, ia, ib, sigma, xx, xy, yx, yy, 0.0, 1.0, goal)
+                    key = window_key(verts, ia, ib, sigma, xx, xy, yx, yy, 0.0, 1.0, goal,
+                                     lm, glm)
                     n_win, n_heap = add_window(win, wint, cold, hkeys, hitems, n_win, n_heap,
                                                 ia, ib, e, g, -1, ps, xx, xy, yx, yy, 0.0, 1.0,
                                                 key)
@@ -373,9 +388,9 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
         if cr >= 0.0 and cl >= 0.0:
             d = sigma + np.sqrt(cx * cx + cy * cy)
             if d < v_dist[c]:
-                n_heap = reach_vertex(verts, goal, rim, vertex_angle, v_dist, v_win, v_src,
-                                       v_in, v_ang, hkeys, hitems, n_heap, c, d, w, w_src, g, a,
-                                       angle2(ax - cx, ay - cy, -cx, -cy))
+                n_heap = reach_vertex(verts, goal, lm, glm, rim, vertex_angle, v_dist, v_win,
+                                       v_src, v_in, v_ang, hkeys, hitems, n_heap, c, d, w, w_src,
+                                       g, a, angle2(ax - cx, ay - cy, -cx, -cy))
             # one angle, one split (Chen and Han): a window reaching c later than
             # the best path keeps only the child away from that path's arrival
             drop = -1
@@ -412,7 +427,8 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
             if dominated(v_dist[ca], v_dist[cb], sigma, c_ax, c_ay, c_bx, c_by, clx, cly,
                           crx, cry):
                 continue
-            key = window_key(verts, ca, cb, sigma, c_ax, c_ay, c_bx, c_by, ctl, ctr, goal)
+            key = window_key(verts, ca, cb, sigma, c_ax, c_ay, c_bx, c_by, ctl, ctr, goal, lm,
+                             glm)
             if key > limit:
                 continue
             n_win, n_heap = add_window(win, wint, cold, hkeys, hitems, n_win, n_heap, ca, cb,
@@ -422,6 +438,7 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
 
 
 NO_GOALS = np.empty((0, 3))  # goals of a search in distance order (Dijkstra's)
+_NO_LANDMARKS = np.empty((0, 0))  # sliced to (N, 0) by the kernel: no landmark bounds
 
 
 class SearchResult(NamedTuple):
@@ -457,7 +474,8 @@ def run_exact_search(topology: MeshTopology, source: End, point: NDArray[np.floa
                      t_face: NDArray[np.int64], t_bary: NDArray[np.float64],
                      t_vertex: NDArray[np.int64], *, goals: NDArray[np.float64],
                      max_windows: int, stop: NDArray[np.int8],
-                     store: SearchStore | None = None, limit: float = np.inf) -> SearchResult:
+                     store: SearchStore | None = None, limit: float = np.inf,
+                     landmarks: NDArray[np.float64] | None = None) -> SearchResult:
     """One exact search on ``topology`` from ``point`` (entering as ``source``).
 
     Parameters
@@ -480,6 +498,9 @@ def run_exact_search(topology: MeshTopology, source: End, point: NDArray[np.floa
         The calling thread's arrays, reused and kept grown; a fresh set without.
     limit : float
         Drop every window and vertex whose lower bound is beyond this.
+    landmarks : (N, K) ndarray of float, optional
+        Exact distances from K landmark vertices (:mod:`planner.geodesic.landmarks`):
+        with goals, a bound of the rest tighter than the chord where the surface strays.
 
     Returns
     -------
@@ -490,7 +511,8 @@ def run_exact_search(topology: MeshTopology, source: End, point: NDArray[np.floa
                        t.vertex_faces, t.vertex_angle, t.corner_angles, t.rim_vertex,
                        source.faces, point, source.vertex, t_face, t_bary, t_vertex, limit,
                        goals, max_windows, stop,
-                       SearchStore.fresh() if store is None else store.arrays)
+                       SearchStore.fresh() if store is None else store.arrays,
+                       _NO_LANDMARKS if landmarks is None else landmarks)
     if store is not None:
         store.keep(res[8])
     return SearchResult(*res[:8])

@@ -79,6 +79,11 @@ class MatrixContext(Protocol):
     vertex_graph: SearchGraph
     edge_length: float
 
+    @property
+    def landmark_distances(self) -> NDArray[np.float64] | None:
+        """(N, K) exact distances from the landmarks the searches bound with, or None."""
+        ...
+
     def ends(self, pts: Snapped) -> list[End]:
         """How each point enters an exact search."""
         ...
@@ -195,7 +200,8 @@ def _search(solver: MatrixContext, pts: Snapped, ends: list[End], u: int,
     t_bary = np.concatenate([ends[j].bary for j in targets])
     t_vertex = np.concatenate([ends[j].vertices for j in targets])
     res = run_exact_search(t, first, pts.xyz[u], t_face, t_bary, t_vertex, goals=goals,
-                           max_windows=solver.max_windows, stop=token.flag, store=store)
+                           max_windows=solver.max_windows, stop=token.flag, store=store,
+                           landmarks=solver.landmark_distances)
     t_dist = res.t_dist
     on_vertex = t_vertex >= 0
     t_dist[on_vertex] = np.minimum(t_dist[on_vertex], res.v_dist[t_vertex[on_vertex]])

@@ -110,7 +110,8 @@ def sq3(verts: NDArray[np.float64], i: int, j: int) -> float:
 
 
 @njit(cache=True, fastmath={"contract"}, nogil=True)
-def reach_vertex(verts: _F2, goal: _F1, rim: NDArray[np.bool_], vertex_angle: _F1,
+def reach_vertex(verts: _F2, goal: _F1, lm: _F2, glm: _F2, rim: NDArray[np.bool_],
+                  vertex_angle: _F1,
                   v_dist: _F1, v_win: _I1, v_src: _I1, v_in: _I2, v_ang: _F1, hkeys: _F1,
                   hitems: _I1, n_heap: int,
                   v: int, d: float, win: int, src: int, face: int, ref: int,
@@ -127,7 +128,8 @@ def reach_vertex(verts: _F2, goal: _F1, rim: NDArray[np.bool_], vertex_angle: _F
     v_in[v, 0], v_in[v, 1] = face, ref
     v_ang[v] = ang
     if is_pivot(rim, vertex_angle, v):
-        n_heap = heap_push(hkeys, hitems, n_heap, d + to_goal(verts, v, goal), -v - 1)
+        n_heap = heap_push(hkeys, hitems, n_heap, d + to_goal(verts, v, goal, lm, glm),
+                             -v - 1)
     return n_heap
 
 
@@ -196,8 +198,8 @@ def emit_shadow(verts: _F2, faces: _I2, face_edges: _I2, edge_faces: _I2,
                  alpha: float, t_ptr: _I1, t_idx: _I1, t_sorted: _I1, t_bary: _F2,
                  t_dist: _F1, t_win: _I1, t_src: _I1, v_dist: _F1, v_win: _I1, v_src: _I1,
                  v_in: _I2, v_ang: _F1, rim: NDArray[np.bool_], pos: _F2, win: _F2,
-                 wint: _I32, cold: _I32, n_win: int, hkeys: _F1, hitems: _I1, n_heap: int, goal: _F1
-                 ) -> tuple[int, int]:
+                 wint: _I32, cold: _I32, n_win: int, hkeys: _F1, hitems: _I1, n_heap: int,
+                 goal: _F1, lm: _F2, glm: _F2) -> tuple[int, int]:
     """Windows from saddle ``v`` into its shadow only.
 
     A shortest path through a saddle leaves it at least π away from its
@@ -244,8 +246,8 @@ def emit_shadow(verts: _F2, faces: _I2, face_edges: _I2, edge_faces: _I2,
                 if lo <= ang <= hi:
                     d = sigma + np.sqrt(px * px + py * py)
                     if d < v_dist[vv]:
-                        n_heap = reach_vertex(verts, goal, rim, vertex_angle, v_dist, v_win,
-                                               v_src, v_in, v_ang, hkeys, hitems, n_heap, vv,
+                        n_heap = reach_vertex(verts, goal, lm, glm, rim, vertex_angle, v_dist,
+                                               v_win, v_src, v_in, v_ang, hkeys, hitems, n_heap, vv,
                                                d, -1, v, nxt, v, 0.0)
             lo_t, hi_t = targets_in(t_ptr, t_sorted, nxt)
             for q in range(lo_t, hi_t):
@@ -273,7 +275,8 @@ def emit_shadow(verts: _F2, faces: _I2, face_edges: _I2, edge_faces: _I2,
                 lx, ly = point_along(ax_, ay_, bx_, by_, tl)
                 rx, ry = point_along(ax_, ay_, bx_, by_, tr)
                 if cross2(rx, ry, lx, ly) > 0.0:
-                    key = window_key(verts, ia, ib, sigma, ax_, ay_, bx_, by_, tl, tr, goal)
+                    key = window_key(verts, ia, ib, sigma, ax_, ay_, bx_, by_, tl, tr, goal,
+                                     lm, glm)
                     n_win, n_heap = add_window(win, wint, cold, hkeys, hitems, n_win, n_heap,
                                                 ia, ib, e2, into, -1, v, ax_, ay_, bx_, by_,
                                                 tl, tr, key)

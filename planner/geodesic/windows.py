@@ -14,12 +14,13 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
+from planner.geodesic.alt import interval_bound, vertex_bound
 from planner.geodesic.heap import heap_push, sift_down
 from planner.geodesic.planar import point_along, seg_dist
 
 __all__ = ["COLD_EDGE", "COLD_PARENT", "DOMINANCE_TOL", "STORE_START", "WINDOW_COLUMNS",
            "WIN_A", "WIN_B", "WIN_FACE", "WIN_SRC", "SearchStore", "Store", "add_window",
-           "dominated", "grow_store", "rekey", "to_goal", "window_key"]
+           "dominated", "grow_store", "rekey", "to_goal", "window_key", "window_rows"]
 
 _F1 = NDArray[np.float64]
 _F2 = NDArray[np.float64]
@@ -61,6 +62,15 @@ class SearchStore:
 
 
 @njit(cache=True, fastmath={"contract"}, nogil=True)
+def window_rows(n: int) -> NDArray[np.float64]:
+    """Room for ``n`` window rows, each on one 64-byte cache line (an allocation is only
+    16-byte aligned, so otherwise every row a propagation reads spans two lines)."""
+    buf = np.empty(n * WINDOW_COLUMNS + WINDOW_COLUMNS)
+    skip = ((-buf.ctypes.data) % 64) // 8
+    return buf[skip:skip + n * WINDOW_COLUMNS].reshape((n, WINDOW_COLUMNS))
+
+
+@njit(cache=True, fastmath={"contract"}, nogil=True)
 def grow_store(win: NDArray[np.float64], cold: NDArray[np.int32], n: int, cap: int
                 ) -> tuple[NDArray[np.float64], NDArray[np.int32]]:
     """The window arrays with room for ``cap`` windows, the first ``n`` kept."""
@@ -72,19 +82,25 @@ def grow_store(win: NDArray[np.float64], cold: NDArray[np.int32], n: int, cap: i
 
 
 @njit(cache=True, fastmath={"contract"}, nogil=True)
-def to_goal(verts: NDArray[np.float64], v: int, goal: NDArray[np.float64]) -> float:
-    """Straight 3-D distance from vertex ``v`` to the goal: a lower bound of the rest."""
+def to_goal(verts: NDArray[np.float64], v: int, goal: NDArray[np.float64],
+            lm: NDArray[np.float64], glm: NDArray[np.float64]) -> float:
+    """A lower bound of the rest from vertex ``v``: the straight 3-D distance to the goal,
+    or the landmarks' bound where it is greater (:mod:`planner.geodesic.alt`)."""
     if np.isnan(goal[0]):
         return 0.0
     dx = verts[v, 0] - goal[0]
     dy = verts[v, 1] - goal[1]
     dz = verts[v, 2] - goal[2]
-    return np.sqrt(dx * dx + dy * dy + dz * dz)
+    chord = np.sqrt(dx * dx + dy * dy + dz * dz)
+    if lm.shape[1] == 0:
+        return chord
+    return max(chord, vertex_bound(lm, glm, v))
 
 
 @njit(cache=True, fastmath={"contract"}, nogil=True, inline="always")
 def window_key(verts: NDArray[np.float64], a: int, b: int, sigma: float, ax: float, ay: float,
-                bx: float, by: float, tl: float, tr: float, goal: NDArray[np.float64]) -> float:
+                bx: float, by: float, tl: float, tr: float, goal: NDArray[np.float64],
+                lm: NDArray[np.float64], glm: NDArray[np.float64]) -> float:
     """Lower bound of any path through the window.
 
     Without a goal: the distance to the window's nearest point.  With one: the
@@ -95,7 +111,9 @@ def window_key(verts: NDArray[np.float64], a: int, b: int, sigma: float, ax: flo
     the side away from O, makes both terms plane distances: the least sum is where
     the straight line from O to the turned goal crosses the edge, moved to the
     nearer end of the interval when it crosses outside (the sum is convex along
-    the edge).
+    the edge).  With landmarks (``lm``, ``glm``: :mod:`planner.geodesic.alt`), the
+    greater of that and the distance to the interval's nearest point plus the
+    landmarks' least bound over the interval.
     """
     if np.isnan(goal[0]):
         lx, ly = point_along(ax, ay, bx, by, tl)
@@ -122,7 +140,13 @@ def window_key(verts: NDArray[np.float64], a: int, b: int, sigma: float, ax: flo
     t = min(max(t, tl), tr)
     px, py = ax + t * ux, ay + t * uy
     qx, qy, qz = t * ex - gx, t * ey - gy, t * ez - gz
-    return sigma + np.sqrt(px * px + py * py) + np.sqrt(qx * qx + qy * qy + qz * qz)
+    key = sigma + np.sqrt(px * px + py * py) + np.sqrt(qx * qx + qy * qy + qz * qz)
+    if lm.shape[1] == 0:
+        return key
+    lx, ly = point_along(ax, ay, bx, by, tl)
+    rx, ry = point_along(ax, ay, bx, by, tr)
+    rest = interval_bound(lm, glm, a, b, np.sqrt(ab2), tl, tr)
+    return max(key, sigma + seg_dist(lx, ly, rx, ry) + rest)
 
 
 @njit(cache=True, fastmath={"contract"}, nogil=True)
@@ -164,7 +188,7 @@ def add_window(win: _F2, wint: _I32, cold: _I32, hkeys: _F1, hitems: _I1, n_win:
 
 @njit(cache=True, fastmath={"contract"}, nogil=True)
 def rekey(verts: _F2, win: _F2, wint: _I32, v_dist: _F1, hkeys: _F1, hitems: _I1, n: int,
-           goal: _F1) -> None:
+           goal: _F1, lm: _F2, glm: _F2) -> None:
     """Key every queued entry towards a new ``goal`` and restore the heap order.
 
     The entries keep their distances (a window's is its pseudo-source's, final),
@@ -174,11 +198,12 @@ def rekey(verts: _F2, win: _F2, wint: _I32, v_dist: _F1, hkeys: _F1, hitems: _I1
     for i in range(n):
         item = hitems[i]
         if item < 0:
-            hkeys[i] = v_dist[-item - 1] + to_goal(verts, -item - 1, goal)
+            hkeys[i] = v_dist[-item - 1] + to_goal(verts, -item - 1, goal, lm, glm)
         else:
             src = wint[item, WIN_SRC]
             hkeys[i] = window_key(verts, wint[item, WIN_A], wint[item, WIN_B],
                                    0.0 if src < 0 else v_dist[src], win[item, 0], win[item, 1],
-                                   win[item, 2], win[item, 3], win[item, 4], win[item, 5], goal)
+                                   win[item, 2], win[item, 3], win[item, 4], win[item, 5], goal,
+                                   lm, glm)
     for top in range((n - 2) // 4, -1, -1):  # sift each parent down, the last one first
         sift_down(hkeys, hitems, n, top, hkeys[top], hitems[top])
