@@ -94,7 +94,7 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                  stop: NDArray[np.int8], store: Store, lm: NDArray[np.float64]
                  ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64],
                             NDArray[np.int64], NDArray[np.int64], NDArray[np.int64],
-                            NDArray[np.int32], NDArray[np.int32], Store]:
+                            NDArray[np.int32], NDArray[np.int32], Store, NDArray[np.int64]]:
     """Exact distances from one surface point to target points (and vertices).
 
     Parameters
@@ -133,6 +133,9 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
     win_edge, win_parent : (W,) int32, edge crossed by each window, and the window it
         came from (-1 at a pseudo-source): views of the store, valid until its next search
     store : the arrays, grown
+    counts : (4,) int64: entries taken from the queue, those that were vertices, windows
+        the filter dropped when taken, entries keyed again towards a next goal
+        (:data:`planner.geodesic.windows.SEARCH_COUNTS`)
     """
     n_v = verts.shape[0]
     n_t = t_face.shape[0]
@@ -177,6 +180,7 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
     glm = goal_lm[0]
     n_win = 0
     n_heap = 0
+    counts = np.zeros(4, dtype=np.int64)
     pos = np.empty((3, 2))
     child = np.empty((2, 6))  # A, B, the interval's fractions
     child_ab = np.empty((2, 3), dtype=np.int64)
@@ -217,6 +221,7 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
             if n_heap == 0:
                 break
             key, item, n_heap = heap_pop(hkeys, hitems, n_heap)
+            counts[0] += 1
             if key > limit:
                 break
             if n_goals > 0:
@@ -232,6 +237,7 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                     goal = goals[at_goal]
                     glm = goal_lm[at_goal]
                     n_heap = heap_push(hkeys, hitems, n_heap, key, item)
+                    counts[3] += n_heap
                     rekey(verts, win, wint, v_dist, hkeys, hitems, n_heap, goal, lm, glm)
                     continue
             elif n_t > 0:
@@ -247,6 +253,7 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                 if done:
                     break
             if item < 0:
+                counts[1] += 1
                 v = -item - 1
                 if emitted[v]:
                     continue  # stale: a pivot is emitted once, at its final distance
@@ -340,6 +347,7 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
         rx, ry = point_along(ax, ay, bx, by, win[w, 5])
         # filter again: the end vertices may have come nearer since it was queued
         if dominated(v_dist[a], v_dist[b], sigma, ax, ay, bx, by, lx, ly, rx, ry):
+            counts[2] += 1
             continue
         f0, f1, f2 = faces[g, 0], faces[g, 1], faces[g, 2]
         c = f0 + f1 + f2 - a - b
@@ -434,7 +442,7 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
             n_win, n_heap = add_window(win, wint, cold, hkeys, hitems, n_win, n_heap, ca, cb,
                                         e, g2, w, w_src, c_ax, c_ay, c_bx, c_by, ctl, ctr, key)
     return (t_dist, v_dist, t_win, t_src, v_win, v_src, cold[:n_win, COLD_EDGE],
-            cold[:n_win, COLD_PARENT], (win, cold, hkeys, hitems))
+            cold[:n_win, COLD_PARENT], (win, cold, hkeys, hitems), counts)
 
 
 NO_GOALS = np.empty((0, 3))  # goals of a search in distance order (Dijkstra's)
@@ -514,5 +522,5 @@ def run_exact_search(topology: MeshTopology, source: End, point: NDArray[np.floa
                        SearchStore.fresh() if store is None else store.arrays,
                        _NO_LANDMARKS if landmarks is None else landmarks)
     if store is not None:
-        store.keep(res[8])
+        store.keep(res[8], res[9], len(res[6]))
     return SearchResult(*res[:8])

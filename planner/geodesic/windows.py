@@ -18,9 +18,9 @@ from planner.geodesic.alt import interval_bound, vertex_bound
 from planner.geodesic.heap import heap_push, sift_down
 from planner.geodesic.planar import point_along, seg_dist
 
-__all__ = ["COLD_EDGE", "COLD_PARENT", "DOMINANCE_TOL", "STORE_START", "WINDOW_COLUMNS",
-           "WIN_A", "WIN_B", "WIN_FACE", "WIN_SRC", "SearchStore", "Store", "add_window",
-           "dominated", "grow_store", "rekey", "to_goal", "window_key", "window_rows"]
+__all__ = ["COLD_EDGE", "COLD_PARENT", "DOMINANCE_TOL", "SEARCH_COUNTS", "STORE_START",
+           "WINDOW_COLUMNS", "WIN_A", "WIN_B", "WIN_FACE", "WIN_SRC", "SearchStore", "Store",
+           "add_window", "dominated", "grow_store", "rekey", "to_goal", "window_key"]
 
 _F1 = NDArray[np.float64]
 _F2 = NDArray[np.float64]
@@ -37,6 +37,9 @@ WIN_SRC = 15  # its pseudo-source vertex (-1: the source point)
 COLD_EDGE = 0  # the edge the window crosses
 COLD_PARENT = 1  # the window it came from (-1 at a pseudo-source)
 
+# what a search counts (exact_search's counts): entries taken from the queue, those that
+# were vertices, windows the filter dropped when taken, entries keyed again
+SEARCH_COUNTS = ("taken", "vertices taken", "dropped when taken", "keyed again")
 STORE_START = 4096  # windows a fresh store has room for
 DOMINANCE_TOL = 1e-12  # relative margin by which a vertex must beat a window to drop it
 
@@ -50,24 +53,21 @@ class SearchStore:
 
     def __init__(self) -> None:
         self.arrays = self.fresh()
+        # what its searches did, summed (SEARCH_COUNTS, then the windows they made)
+        self.counts = np.zeros(len(SEARCH_COUNTS) + 1, dtype=np.int64)
 
     @staticmethod
     def fresh() -> Store:
         return (np.empty((STORE_START, WINDOW_COLUMNS)), np.empty((STORE_START, 2), dtype=np.int32),
                 np.empty(STORE_START), np.empty(STORE_START, dtype=np.int64))
 
-    def keep(self, grown: Store) -> None:
-        """Take a search's grown arrays for the next one."""
+    def keep(self, grown: Store, counts: NDArray[np.int64] | None = None,
+             windows: int = 0) -> None:
+        """Take a search's grown arrays for the next one, and add up its counts."""
         self.arrays = grown
-
-
-@njit(cache=True, fastmath={"contract"}, nogil=True)
-def window_rows(n: int) -> NDArray[np.float64]:
-    """Room for ``n`` window rows, each on one 64-byte cache line (an allocation is only
-    16-byte aligned, so otherwise every row a propagation reads spans two lines)."""
-    buf = np.empty(n * WINDOW_COLUMNS + WINDOW_COLUMNS)
-    skip = ((-buf.ctypes.data) % 64) // 8
-    return buf[skip:skip + n * WINDOW_COLUMNS].reshape((n, WINDOW_COLUMNS))
+        if counts is not None:
+            self.counts[:-1] += counts
+        self.counts[-1] += windows
 
 
 @njit(cache=True, fastmath={"contract"}, nogil=True)

@@ -133,3 +133,21 @@ def test_a_store_reused_from_search_to_search_changes_no_answer(
         for got, want in zip(shared, alone, strict=True):
             assert_allclose(got, want, rtol=0, atol=0)
     assert store.arrays[0].shape[0] > 8  # it grew, and was kept
+
+
+def test_a_store_adds_up_what_its_searches_did(rough: tuple[TerrainMesh, SurfaceSolver]) -> None:
+    _, solver = rough
+    xy = np.array([[0.5, 0.5], [7.5, 7.5], [1.0, 6.5], [6.8, 1.2]])
+    faces, xyz, bary, none = _targets(solver, xy)
+    store = SearchStore()
+    made = 0
+    for goals in (xyz[1:], NO_GOAL):  # A* towards each in turn, then distance order
+        res = _search_all(solver, int(faces[0]), xyz[0], faces[1:], bary[1:], none[1:], goals,
+                          store=store)
+        made += len(res.win_edge)
+    taken, vertices, dropped, rekeyed, windows = store.counts.tolist()
+    assert windows == made
+    # every window made was taken or is still queued; vertices and drops are among those
+    # taken; the A* search keyed its queue again for each next goal, the other never
+    assert 0 < vertices < taken and 0 <= dropped < taken - vertices and rekeyed > 0
+    assert taken - vertices <= windows
