@@ -47,7 +47,7 @@ from planner.geodesic.channel import channel_from_nodes
 from planner.geodesic.density import WindowDensity
 from planner.geodesic.ends import BoundedMatrix, End, Leg, Snapped, SurfacePath, surface_end
 from planner.geodesic.exact import SearchStore, run_exact_search
-from planner.geodesic.landmarks import Landmarks
+from planner.geodesic.landmarks import Landmarks, landmark_arrays, restore_landmarks
 from planner.geodesic.legs import split_legs
 from planner.geodesic.preparation import (
     Prepared,
@@ -137,8 +137,10 @@ class SurfaceSolver:
         self.vertex_graph: SearchGraph = parts.vertex_graph
         self._locator = parts.locator
         self._piece = parts.piece
-        # exact distances from a few vertices, for the searches' bounds (use_landmarks)
-        self.landmarks: Landmarks | None = None
+        # exact distances from a few vertices, for the searches' bounds (use_landmarks);
+        # kept among the prepared arrays when there are some
+        self.landmarks: Landmarks | None = None if prepared is None else \
+            restore_landmarks(prepared, len(verts))
         polys = [shapely.Polygon(r) for r in terrain.obstacles]
         self._blocked = shapely.union_all(polys) if polys else None
         if self._blocked is not None:
@@ -163,10 +165,13 @@ class SurfaceSolver:
 
         A caller that keeps them beside the map (the service's store does) prepares the
         map again by loading instead of rebuilding; the Steiner graph, built on first
-        use, is not among them.
+        use, is not among them; the landmarks (:meth:`use_landmarks`) are, when set.
         """
-        return prepared_arrays(Prepared(self._locator, self.topology, self.vertex_graph,
-                                        self._piece))
+        out = prepared_arrays(Prepared(self._locator, self.topology, self.vertex_graph,
+                                       self._piece))
+        if self.landmarks is not None:
+            out |= landmark_arrays(self.landmarks)
+        return out
 
     @property
     def landmark_distances(self) -> NDArray[np.float64] | None:

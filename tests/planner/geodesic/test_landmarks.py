@@ -219,3 +219,4 @@ def test_landmark_arrays_round_trip_and_refuse_damage(
             bad["landmarks_format"][0] = 99
         with pytest.raises(ValueError):
             restore_landmarks(bad, terrain.n_vertices)
+
