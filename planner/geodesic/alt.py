@@ -23,17 +23,39 @@ landmark distances of every vertex (inf where a landmark does not reach), ``glm`
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-__all__ = ["ALT_TOL", "goal_bounds", "interval_bound", "vertex_bound"]
+__all__ = ["ALT_TOL", "Landmarks", "goal_bounds", "interval_bound", "vertex_bound"]
 
 _F1 = NDArray[np.float64]
 _F2 = NDArray[np.float64]
 _I2 = NDArray[np.int64]
 
 ALT_TOL = 1e-12  # relative slack taken off a landmark bound for the rounding of its sums
+
+
+@dataclass(frozen=True)
+class Landmarks:
+    """Exact surface distances from a few landmark vertices.
+
+    Attributes
+    ----------
+    vertices : (K,) ndarray of int
+        The landmark vertices.
+    distances : (N, K) ndarray of float
+        Exact distance of every vertex from each landmark (inf where one does not reach).
+    """
+
+    vertices: NDArray[np.int64]
+    distances: NDArray[np.float64]
+
+    @property
+    def count(self) -> int:
+        return len(self.vertices)
 
 
 @njit(cache=True, fastmath={"contract"}, nogil=True)

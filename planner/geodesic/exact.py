@@ -34,7 +34,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from planner.geodesic.alt import goal_bounds
+from planner.geodesic.alt import Landmarks, goal_bounds
 from planner.geodesic.ends import End
 from planner.geodesic.heap import heap_pop, heap_push
 from planner.geodesic.pivots import (
@@ -483,7 +483,7 @@ def run_exact_search(topology: MeshTopology, source: End, point: NDArray[np.floa
                      t_vertex: NDArray[np.int64], *, goals: NDArray[np.float64],
                      max_windows: int, stop: NDArray[np.int8],
                      store: SearchStore | None = None, limit: float = np.inf,
-                     landmarks: NDArray[np.float64] | None = None) -> SearchResult:
+                     landmarks: Landmarks | None = None) -> SearchResult:
     """One exact search on ``topology`` from ``point`` (entering as ``source``).
 
     Parameters
@@ -506,9 +506,9 @@ def run_exact_search(topology: MeshTopology, source: End, point: NDArray[np.floa
         The calling thread's arrays, reused and kept grown; a fresh set without.
     limit : float
         Drop every window and vertex whose lower bound is beyond this.
-    landmarks : (N, K) ndarray of float, optional
-        Exact distances from K landmark vertices (:mod:`planner.geodesic.landmarks`):
-        with goals, a bound of the rest tighter than the chord where the surface strays.
+    landmarks : Landmarks, optional
+        Exact distances from a few vertices (:mod:`planner.geodesic.landmarks`): with
+        goals, a bound of the rest tighter than the chord where the surface strays.
 
     Returns
     -------
@@ -520,7 +520,7 @@ def run_exact_search(topology: MeshTopology, source: End, point: NDArray[np.floa
                        source.faces, point, source.vertex, t_face, t_bary, t_vertex, limit,
                        goals, max_windows, stop,
                        SearchStore.fresh() if store is None else store.arrays,
-                       _NO_LANDMARKS if landmarks is None else landmarks)
+                       _NO_LANDMARKS if landmarks is None else landmarks.distances)
     if store is not None:
         store.keep(res[8], res[9], len(res[6]))
     return SearchResult(*res[:8])

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -23,36 +22,17 @@ from numpy.typing import NDArray
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
+from planner.geodesic.alt import Landmarks
 from planner.geodesic.ends import End
 from planner.geodesic.exact import NO_GOALS, SearchStore, run_exact_search
 from planner.geodesic.steiner import SearchGraph
 from planner.terrain import MeshTopology
 
 __all__ = ["LANDMARK_FORMAT", "Landmarks", "build_landmarks", "choose_landmarks",
-           "landmark_arrays", "restore_landmarks"]
+           "landmark_arrays", "restore_landmarks", "with_landmarks"]
 
 LANDMARK_FORMAT = 1  # bump when landmark_arrays changes what it holds
 _NO_TARGET = np.zeros(0, dtype=np.int64)
-
-
-@dataclass(frozen=True)
-class Landmarks:
-    """Exact surface distances from a few landmark vertices.
-
-    Attributes
-    ----------
-    vertices : (K,) ndarray of int
-        The landmark vertices.
-    distances : (N, K) ndarray of float
-        Exact distance of every vertex from each landmark (inf where one does not reach).
-    """
-
-    vertices: NDArray[np.int64]
-    distances: NDArray[np.float64]
-
-    @property
-    def count(self) -> int:
-        return len(self.vertices)
 
 
 def choose_landmarks(graph: SearchGraph, piece: NDArray[np.int64], count: int
@@ -110,6 +90,12 @@ def build_landmarks(topology: MeshTopology, graph: SearchGraph, piece: NDArray[n
     if len(done) < len(rows):
         return None
     return Landmarks(vertices, np.ascontiguousarray(np.stack(done, axis=1)))
+
+
+def with_landmarks(arrays: dict[str, NDArray[Any]], landmarks: Landmarks | None
+                   ) -> dict[str, NDArray[Any]]:
+    """``arrays`` (a solver's prepared arrays) with ``landmarks`` among them, if any."""
+    return arrays if landmarks is None else arrays | landmark_arrays(landmarks)
 
 
 def landmark_arrays(landmarks: Landmarks) -> dict[str, NDArray[Any]]:

@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 from planner import cancel
 from planner.cancel import CancelToken
 from planner.errors import Cancelled, SolveTimeout
+from planner.geodesic.alt import Landmarks
 from planner.geodesic.bounds import (
     close_upper_bounds,
     ellipse_area,
@@ -69,6 +70,8 @@ class MatrixContext(Protocol):
         The graph of the mesh's vertices and edges.
     edge_length : float
         Mean edge length.
+    landmarks : Landmarks or None
+        Exact distances from a few vertices that bound the searches, if any.
     """
 
     topology: MeshTopology
@@ -78,11 +81,7 @@ class MatrixContext(Protocol):
     seeded: SeededRefiner
     vertex_graph: SearchGraph
     edge_length: float
-
-    @property
-    def landmark_distances(self) -> NDArray[np.float64] | None:
-        """(N, K) exact distances from the landmarks the searches bound with, or None."""
-        ...
+    landmarks: Landmarks | None
 
     def ends(self, pts: Snapped) -> list[End]:
         """How each point enters an exact search."""
@@ -201,7 +200,7 @@ def _search(solver: MatrixContext, pts: Snapped, ends: list[End], u: int,
     t_vertex = np.concatenate([ends[j].vertices for j in targets])
     res = run_exact_search(t, first, pts.xyz[u], t_face, t_bary, t_vertex, goals=goals,
                            max_windows=solver.max_windows, stop=token.flag, store=store,
-                           landmarks=solver.landmark_distances)
+                           landmarks=solver.landmarks)
     t_dist = res.t_dist
     on_vertex = t_vertex >= 0
     t_dist[on_vertex] = np.minimum(t_dist[on_vertex], res.v_dist[t_vertex[on_vertex]])

@@ -47,7 +47,7 @@ from planner.geodesic.channel import channel_from_nodes
 from planner.geodesic.density import WindowDensity
 from planner.geodesic.ends import BoundedMatrix, End, Leg, Snapped, SurfacePath, surface_end
 from planner.geodesic.exact import SearchStore, run_exact_search
-from planner.geodesic.landmarks import Landmarks, landmark_arrays, restore_landmarks
+from planner.geodesic.landmarks import Landmarks, restore_landmarks, with_landmarks
 from planner.geodesic.legs import split_legs
 from planner.geodesic.preparation import (
     Prepared,
@@ -137,10 +137,8 @@ class SurfaceSolver:
         self.vertex_graph: SearchGraph = parts.vertex_graph
         self._locator = parts.locator
         self._piece = parts.piece
-        # exact distances from a few vertices, for the searches' bounds (use_landmarks);
-        # kept among the prepared arrays when there are some
-        self.landmarks: Landmarks | None = None if prepared is None else \
-            restore_landmarks(prepared, len(verts))
+        # exact distances from a few vertices that bound the searches (landmarks.py)
+        self.landmarks: Landmarks | None = restore_landmarks(prepared or {}, len(verts))
         polys = [shapely.Polygon(r) for r in terrain.obstacles]
         self._blocked = shapely.union_all(polys) if polys else None
         if self._blocked is not None:
@@ -165,25 +163,10 @@ class SurfaceSolver:
 
         A caller that keeps them beside the map (the service's store does) prepares the
         map again by loading instead of rebuilding; the Steiner graph, built on first
-        use, is not among them; the landmarks (:meth:`use_landmarks`) are, when set.
+        use, is not among them; the :attr:`landmarks` are, when set.
         """
-        out = prepared_arrays(Prepared(self._locator, self.topology, self.vertex_graph,
-                                       self._piece))
-        if self.landmarks is not None:
-            out |= landmark_arrays(self.landmarks)
-        return out
-
-    @property
-    def landmark_distances(self) -> NDArray[np.float64] | None:
-        """(N, K) exact distances from the landmarks the searches bound with, or None."""
-        return None if self.landmarks is None else self.landmarks.distances
-
-    def use_landmarks(self, landmarks: Landmarks | None) -> None:
-        """Bound the searches with these landmarks (:mod:`planner.geodesic.landmarks`);
-        None: with the straight 3-D distance only."""
-        if landmarks is not None and landmarks.distances.shape[0] != len(self.terrain.vertices):
-            raise ValueError("landmarks of another terrain")
-        self.landmarks = landmarks
+        return with_landmarks(prepared_arrays(Prepared(
+            self._locator, self.topology, self.vertex_graph, self._piece)), self.landmarks)
 
     @property
     def _steiner_graph(self) -> SearchGraph | None:
@@ -518,7 +501,7 @@ class SurfaceSolver:
         src_vertex, tv = first.vertex, second.vertex
         res = run_exact_search(t, first, a, second.face, second.bary, second.vertices,
                                goals=b[None, :], max_windows=self.max_windows, stop=token.flag,
-                               store=store, landmarks=self.landmark_distances)
+                               store=store, landmarks=self.landmarks)
         t_dist, v_dist, t_win, t_src, v_win, v_src, w_edge, w_parent = res
         if np.isnan(t_dist[0]):
             token.check()

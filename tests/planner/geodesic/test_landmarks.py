@@ -70,7 +70,7 @@ def _search(solver: SurfaceSolver, a: np.ndarray, targets: np.ndarray,
         np.concatenate([e.face for e in ends[1:]]), np.concatenate([e.bary for e in ends[1:]]),
         np.concatenate([e.vertices for e in ends[1:]]), goals=snapped.xyz[1:],
         max_windows=10**9, stop=np.zeros(1, dtype=np.int8),
-        landmarks=None if lm is None else lm.distances)
+        landmarks=lm)
 
 
 def _final(res: SearchResult, t_vertex: np.ndarray) -> np.ndarray:

@@ -30,7 +30,7 @@ def test_landmarks_are_kept_with_the_prepared_arrays_and_checked_on_the_way_back
                          max_windows=10**8)
     assert lm is not None
     assert "landmarks_distances" not in solver.prepared_arrays()
-    solver.use_landmarks(lm)
+    solver.landmarks = lm
     maps = MapStore(tmp_path / "data")
     maps.open()
     map_id = "m_0123456789ab"
