@@ -34,6 +34,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
+from planner.geodesic.alt import Landmarks, goal_bounds
 from planner.geodesic.ends import End
 from planner.geodesic.heap import heap_pop, heap_push
 from planner.geodesic.pivots import (
@@ -90,10 +91,10 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                  src_point: NDArray[np.float64], src_vertex: int, t_face: NDArray[np.int64],
                  t_bary: NDArray[np.float64], t_vertex: NDArray[np.int64],
                  limit: float, goals: NDArray[np.float64], max_windows: int,
-                 stop: NDArray[np.int8], store: Store
+                 stop: NDArray[np.int8], store: Store, lm: NDArray[np.float64]
                  ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64],
                             NDArray[np.int64], NDArray[np.int64], NDArray[np.int64],
-                            NDArray[np.int32], NDArray[np.int32], Store]:
+                            NDArray[np.int32], NDArray[np.int32], Store, NDArray[np.int64]]:
     """Exact distances from one surface point to target points (and vertices).
 
     Parameters
@@ -117,6 +118,9 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
         ``max_windows`` and the caller asks the token why
     store : the window and queue arrays to start from (:class:`SearchStore`); the
         search grows them as it needs and returns them, for the next search
+    lm : (N, K) exact distances from K landmark vertices (inf where one does not
+        reach), or (N, 0): with goals, the key's bound of the rest is the greater of
+        the straight 3-D distance and the landmarks' bound (:mod:`planner.geodesic.alt`)
 
     Returns
     -------
@@ -129,6 +133,9 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
     win_edge, win_parent : (W,) int32, edge crossed by each window, and the window it
         came from (-1 at a pseudo-source): views of the store, valid until its next search
     store : the arrays, grown
+    counts : (4,) int64: entries taken from the queue, those that were vertices, windows
+        the filter dropped when taken, entries keyed again towards a next goal
+        (:data:`planner.geodesic.windows.SEARCH_COUNTS`)
     """
     n_v = verts.shape[0]
     n_t = t_face.shape[0]
@@ -162,8 +169,18 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
     n_goals = goals.shape[0]
     at_goal = 0
     goal = goals[0] if n_goals > 0 else np.full(3, np.nan)
+    # each goal's bounds of its landmark distances; glm: the current goal's
+    n_lm = lm.shape[1]
+    if n_lm > 0 and lm.shape[0] != n_v:
+        raise ValueError("landmarks: one row for each vertex")
+    goal_lm = np.empty((max(n_goals, 1), n_lm, 2))
+    goal_lm[0, :, 0], goal_lm[0, :, 1] = -np.inf, np.inf  # no bound
+    for j in range(n_goals if n_lm > 0 else 0):
+        goal_bounds(verts, faces, lm, t_face[j], t_bary[j], t_vertex[j], goals[j], goal_lm[j])
+    glm = goal_lm[0]
     n_win = 0
     n_heap = 0
+    counts = np.zeros(4, dtype=np.int64)
     pos = np.empty((3, 2))
     child = np.empty((2, 6))  # A, B, the interval's fractions
     child_ab = np.empty((2, 3), dtype=np.int64)
@@ -204,6 +221,7 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
             if n_heap == 0:
                 break
             key, item, n_heap = heap_pop(hkeys, hitems, n_heap)
+            counts[0] += 1
             if key > limit:
                 break
             if n_goals > 0:
@@ -217,8 +235,10 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                     if at_goal == n_goals:
                         break
                     goal = goals[at_goal]
+                    glm = goal_lm[at_goal]
                     n_heap = heap_push(hkeys, hitems, n_heap, key, item)
-                    rekey(verts, win, wint, v_dist, hkeys, hitems, n_heap, goal)
+                    counts[3] += n_heap
+                    rekey(verts, win, wint, v_dist, hkeys, hitems, n_heap, goal, lm, glm)
                     continue
             elif n_t > 0:
                 # stop once no remaining entry can improve any target
@@ -233,6 +253,7 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                 if done:
                     break
             if item < 0:
+                counts[1] += 1
                 v = -item - 1
                 if emitted[v]:
                     continue  # stale: a pivot is emitted once, at its final distance
@@ -245,7 +266,7 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                         verts, faces, face_edges, edge_faces, corner_angles, vertex_angle, v,
                         sigma, v_in[v, 0], v_in[v, 1], v_ang[v], t_ptr, t_idx, t_sorted, t_bary,
                         t_dist, t_win, t_src, v_dist, v_win, v_src, v_in, v_ang, rim, pos,
-                        win, wint, cold, n_win, hkeys, hitems, n_heap, goal)
+                        win, wint, cold, n_win, hkeys, hitems, n_heap, goal, lm, glm)
                     continue
             else:
                 ps = -2  # a window: propagate it below
@@ -283,9 +304,9 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                         k3 = at if at >= 0 else (k + 1) % 3
                         ang = angle2(pos[k3, 0] - pos[k, 0], pos[k3, 1] - pos[k, 1],
                                       -pos[k, 0], -pos[k, 1])
-                        n_heap = reach_vertex(verts, goal, rim, vertex_angle, v_dist, v_win,
-                                               v_src, v_in, v_ang, hkeys, hitems, n_heap, v, d,
-                                               -1, ps, f, faces[f, k3], ang)
+                        n_heap = reach_vertex(verts, goal, lm, glm, rim, vertex_angle, v_dist,
+                                               v_win, v_src, v_in, v_ang, hkeys, hitems, n_heap,
+                                               v, d, -1, ps, f, faces[f, k3], ang)
                 lo_t, hi_t = targets_in(t_ptr, t_sorted, f)
                 for q in range(lo_t, hi_t):
                     j = t_idx[q]
@@ -310,7 +331,8 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                     g = across(edge_faces, e, f)
                     if g < 0:
                         continue
-                    key = window_key(verts, ia, ib, sigma, xx, xy, yx, yy, 0.0, 1.0, goal)
+                    key = window_key(verts, ia, ib, sigma, xx, xy, yx, yy, 0.0, 1.0, goal,
+                                     lm, glm)
                     n_win, n_heap = add_window(win, wint, cold, hkeys, hitems, n_win, n_heap,
                                                 ia, ib, e, g, -1, ps, xx, xy, yx, yy, 0.0, 1.0,
                                                 key)
@@ -325,6 +347,7 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
         rx, ry = point_along(ax, ay, bx, by, win[w, 5])
         # filter again: the end vertices may have come nearer since it was queued
         if dominated(v_dist[a], v_dist[b], sigma, ax, ay, bx, by, lx, ly, rx, ry):
+            counts[2] += 1
             continue
         f0, f1, f2 = faces[g, 0], faces[g, 1], faces[g, 2]
         c = f0 + f1 + f2 - a - b
@@ -373,9 +396,9 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
         if cr >= 0.0 and cl >= 0.0:
             d = sigma + np.sqrt(cx * cx + cy * cy)
             if d < v_dist[c]:
-                n_heap = reach_vertex(verts, goal, rim, vertex_angle, v_dist, v_win, v_src,
-                                       v_in, v_ang, hkeys, hitems, n_heap, c, d, w, w_src, g, a,
-                                       angle2(ax - cx, ay - cy, -cx, -cy))
+                n_heap = reach_vertex(verts, goal, lm, glm, rim, vertex_angle, v_dist, v_win,
+                                       v_src, v_in, v_ang, hkeys, hitems, n_heap, c, d, w, w_src,
+                                       g, a, angle2(ax - cx, ay - cy, -cx, -cy))
             # one angle, one split (Chen and Han): a window reaching c later than
             # the best path keeps only the child away from that path's arrival
             drop = -1
@@ -412,16 +435,18 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
             if dominated(v_dist[ca], v_dist[cb], sigma, c_ax, c_ay, c_bx, c_by, clx, cly,
                           crx, cry):
                 continue
-            key = window_key(verts, ca, cb, sigma, c_ax, c_ay, c_bx, c_by, ctl, ctr, goal)
+            key = window_key(verts, ca, cb, sigma, c_ax, c_ay, c_bx, c_by, ctl, ctr, goal, lm,
+                             glm)
             if key > limit:
                 continue
             n_win, n_heap = add_window(win, wint, cold, hkeys, hitems, n_win, n_heap, ca, cb,
                                         e, g2, w, w_src, c_ax, c_ay, c_bx, c_by, ctl, ctr, key)
     return (t_dist, v_dist, t_win, t_src, v_win, v_src, cold[:n_win, COLD_EDGE],
-            cold[:n_win, COLD_PARENT], (win, cold, hkeys, hitems))
+            cold[:n_win, COLD_PARENT], (win, cold, hkeys, hitems), counts)
 
 
 NO_GOALS = np.empty((0, 3))  # goals of a search in distance order (Dijkstra's)
+_NO_LANDMARKS = np.empty((0, 0))  # sliced to (N, 0) by the kernel: no landmark bounds
 
 
 class SearchResult(NamedTuple):
@@ -457,7 +482,8 @@ def run_exact_search(topology: MeshTopology, source: End, point: NDArray[np.floa
                      t_face: NDArray[np.int64], t_bary: NDArray[np.float64],
                      t_vertex: NDArray[np.int64], *, goals: NDArray[np.float64],
                      max_windows: int, stop: NDArray[np.int8],
-                     store: SearchStore | None = None, limit: float = np.inf) -> SearchResult:
+                     store: SearchStore | None = None, limit: float = np.inf,
+                     landmarks: Landmarks | None = None) -> SearchResult:
     """One exact search on ``topology`` from ``point`` (entering as ``source``).
 
     Parameters
@@ -480,6 +506,9 @@ def run_exact_search(topology: MeshTopology, source: End, point: NDArray[np.floa
         The calling thread's arrays, reused and kept grown; a fresh set without.
     limit : float
         Drop every window and vertex whose lower bound is beyond this.
+    landmarks : Landmarks, optional
+        Exact distances from a few vertices (:mod:`planner.geodesic.landmarks`): with
+        goals, a bound of the rest tighter than the chord where the surface strays.
 
     Returns
     -------
@@ -490,7 +519,8 @@ def run_exact_search(topology: MeshTopology, source: End, point: NDArray[np.floa
                        t.vertex_faces, t.vertex_angle, t.corner_angles, t.rim_vertex,
                        source.faces, point, source.vertex, t_face, t_bary, t_vertex, limit,
                        goals, max_windows, stop,
-                       SearchStore.fresh() if store is None else store.arrays)
+                       SearchStore.fresh() if store is None else store.arrays,
+                       _NO_LANDMARKS if landmarks is None else landmarks.distances)
     if store is not None:
-        store.keep(res[8])
+        store.keep(res[8], res[9], len(res[6]))
     return SearchResult(*res[:8])

@@ -45,6 +45,7 @@ from planner.geodesic.channel import channel_from_nodes
 from planner.geodesic.density import WindowDensity
 from planner.geodesic.ends import BoundedMatrix, End, Leg, Snapped, SurfacePath, surface_end
 from planner.geodesic.exact import SearchStore, run_exact_search
+from planner.geodesic.landmarks import Landmarks, restore_landmarks, with_landmarks
 from planner.geodesic.legs import split_legs
 from planner.geodesic.preparation import (
     TOPOLOGY_ARRAYS,
@@ -135,6 +136,8 @@ class SurfaceSolver:
         self.vertex_graph: SearchGraph = parts.vertex_graph
         self._locator = parts.locator
         self._piece = parts.piece
+        # exact distances from a few vertices that bound the searches (landmarks.py)
+        self.landmarks: Landmarks | None = restore_landmarks(prepared or {}, len(verts))
         polys = [shapely.Polygon(r) for r in terrain.obstacles]
         self._blocked = shapely.union_all(polys) if polys else None
         if self._blocked is not None:
@@ -159,10 +162,10 @@ class SurfaceSolver:
 
         A caller that keeps them beside the map (the service's store does) prepares the
         map again by loading instead of rebuilding; the Steiner graph, built on first
-        use, is not among them.
+        use, is not among them; the :attr:`landmarks` are, when set.
         """
-        return prepared_arrays(Prepared(self._locator, self.topology, self.vertex_graph,
-                                        self._piece))
+        return with_landmarks(prepared_arrays(Prepared(
+            self._locator, self.topology, self.vertex_graph, self._piece)), self.landmarks)
 
     @property
     def _steiner_graph(self) -> SearchGraph | None:
@@ -499,7 +502,7 @@ class SurfaceSolver:
         # no window cap: an answer is exact, never the seeded one (see max_windows)
         res = run_exact_search(t, first, a, second.face, second.bary, second.vertices,
                                goals=b[None, :], max_windows=_UNCAPPED, stop=token.flag,
-                               store=store)
+                               store=store, landmarks=self.landmarks)
         t_dist, v_dist, t_win, t_src, v_win, v_src, w_edge, w_parent = res
         if np.isnan(t_dist[0]):
             token.check()  # stopped: raises

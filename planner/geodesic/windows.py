@@ -14,12 +14,13 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
+from planner.geodesic.alt import interval_bound, vertex_bound
 from planner.geodesic.heap import heap_push, sift_down
 from planner.geodesic.planar import point_along, seg_dist
 
-__all__ = ["COLD_EDGE", "COLD_PARENT", "DOMINANCE_TOL", "STORE_START", "WINDOW_COLUMNS",
-           "WIN_A", "WIN_B", "WIN_FACE", "WIN_SRC", "SearchStore", "Store", "add_window",
-           "dominated", "grow_store", "rekey", "to_goal", "window_key"]
+__all__ = ["COLD_EDGE", "COLD_PARENT", "DOMINANCE_TOL", "SEARCH_COUNTS", "STORE_START",
+           "WINDOW_COLUMNS", "WIN_A", "WIN_B", "WIN_FACE", "WIN_SRC", "SearchStore", "Store",
+           "add_window", "dominated", "grow_store", "rekey", "to_goal", "window_key"]
 
 _F1 = NDArray[np.float64]
 _F2 = NDArray[np.float64]
@@ -36,6 +37,9 @@ WIN_SRC = 15  # its pseudo-source vertex (-1: the source point)
 COLD_EDGE = 0  # the edge the window crosses
 COLD_PARENT = 1  # the window it came from (-1 at a pseudo-source)
 
+# what a search counts (exact_search's counts): entries taken from the queue, those that
+# were vertices, windows the filter dropped when taken, entries keyed again
+SEARCH_COUNTS = ("taken", "vertices taken", "dropped when taken", "keyed again")
 STORE_START = 4096  # windows a fresh store has room for
 DOMINANCE_TOL = 1e-12  # relative margin by which a vertex must beat a window to drop it
 
@@ -49,15 +53,21 @@ class SearchStore:
 
     def __init__(self) -> None:
         self.arrays = self.fresh()
+        # what its searches did, summed (SEARCH_COUNTS, then the windows they made)
+        self.counts = np.zeros(len(SEARCH_COUNTS) + 1, dtype=np.int64)
 
     @staticmethod
     def fresh() -> Store:
         return (np.empty((STORE_START, WINDOW_COLUMNS)), np.empty((STORE_START, 2), dtype=np.int32),
                 np.empty(STORE_START), np.empty(STORE_START, dtype=np.int64))
 
-    def keep(self, grown: Store) -> None:
-        """Take a search's grown arrays for the next one."""
+    def keep(self, grown: Store, counts: NDArray[np.int64] | None = None,
+             windows: int = 0) -> None:
+        """Take a search's grown arrays for the next one, and add up its counts."""
         self.arrays = grown
+        if counts is not None:
+            self.counts[:-1] += counts
+        self.counts[-1] += windows
 
 
 @njit(cache=True, fastmath={"contract"}, nogil=True)
@@ -72,19 +82,25 @@ def grow_store(win: NDArray[np.float64], cold: NDArray[np.int32], n: int, cap: i
 
 
 @njit(cache=True, fastmath={"contract"}, nogil=True)
-def to_goal(verts: NDArray[np.float64], v: int, goal: NDArray[np.float64]) -> float:
-    """Straight 3-D distance from vertex ``v`` to the goal: a lower bound of the rest."""
+def to_goal(verts: NDArray[np.float64], v: int, goal: NDArray[np.float64],
+            lm: NDArray[np.float64], glm: NDArray[np.float64]) -> float:
+    """A lower bound of the rest from vertex ``v``: the straight 3-D distance to the goal,
+    or the landmarks' bound where it is greater (:mod:`planner.geodesic.alt`)."""
     if np.isnan(goal[0]):
         return 0.0
     dx = verts[v, 0] - goal[0]
     dy = verts[v, 1] - goal[1]
     dz = verts[v, 2] - goal[2]
-    return np.sqrt(dx * dx + dy * dy + dz * dz)
+    chord = np.sqrt(dx * dx + dy * dy + dz * dz)
+    if lm.shape[1] == 0:
+        return chord
+    return max(chord, vertex_bound(lm, glm, v))
 
 
 @njit(cache=True, fastmath={"contract"}, nogil=True, inline="always")
 def window_key(verts: NDArray[np.float64], a: int, b: int, sigma: float, ax: float, ay: float,
-                bx: float, by: float, tl: float, tr: float, goal: NDArray[np.float64]) -> float:
+                bx: float, by: float, tl: float, tr: float, goal: NDArray[np.float64],
+                lm: NDArray[np.float64], glm: NDArray[np.float64]) -> float:
     """Lower bound of any path through the window.
 
     Without a goal: the distance to the window's nearest point.  With one: the
@@ -95,7 +111,9 @@ def window_key(verts: NDArray[np.float64], a: int, b: int, sigma: float, ax: flo
     the side away from O, makes both terms plane distances: the least sum is where
     the straight line from O to the turned goal crosses the edge, moved to the
     nearer end of the interval when it crosses outside (the sum is convex along
-    the edge).
+    the edge).  With landmarks (``lm``, ``glm``: :mod:`planner.geodesic.alt`), the
+    greater of that and the distance to the interval's nearest point plus the
+    landmarks' least bound over the interval.
     """
     if np.isnan(goal[0]):
         lx, ly = point_along(ax, ay, bx, by, tl)
@@ -122,7 +140,13 @@ def window_key(verts: NDArray[np.float64], a: int, b: int, sigma: float, ax: flo
     t = min(max(t, tl), tr)
     px, py = ax + t * ux, ay + t * uy
     qx, qy, qz = t * ex - gx, t * ey - gy, t * ez - gz
-    return sigma + np.sqrt(px * px + py * py) + np.sqrt(qx * qx + qy * qy + qz * qz)
+    key = sigma + np.sqrt(px * px + py * py) + np.sqrt(qx * qx + qy * qy + qz * qz)
+    if lm.shape[1] == 0:
+        return key
+    lx, ly = point_along(ax, ay, bx, by, tl)
+    rx, ry = point_along(ax, ay, bx, by, tr)
+    rest = interval_bound(lm, glm, a, b, np.sqrt(ab2), tl, tr)
+    return max(key, sigma + seg_dist(lx, ly, rx, ry) + rest)
 
 
 @njit(cache=True, fastmath={"contract"}, nogil=True)
@@ -164,7 +188,7 @@ def add_window(win: _F2, wint: _I32, cold: _I32, hkeys: _F1, hitems: _I1, n_win:
 
 @njit(cache=True, fastmath={"contract"}, nogil=True)
 def rekey(verts: _F2, win: _F2, wint: _I32, v_dist: _F1, hkeys: _F1, hitems: _I1, n: int,
-           goal: _F1) -> None:
+           goal: _F1, lm: _F2, glm: _F2) -> None:
     """Key every queued entry towards a new ``goal`` and restore the heap order.
 
     The entries keep their distances (a window's is its pseudo-source's, final),
@@ -174,11 +198,12 @@ def rekey(verts: _F2, win: _F2, wint: _I32, v_dist: _F1, hkeys: _F1, hitems: _I1
     for i in range(n):
         item = hitems[i]
         if item < 0:
-            hkeys[i] = v_dist[-item - 1] + to_goal(verts, -item - 1, goal)
+            hkeys[i] = v_dist[-item - 1] + to_goal(verts, -item - 1, goal, lm, glm)
         else:
             src = wint[item, WIN_SRC]
             hkeys[i] = window_key(verts, wint[item, WIN_A], wint[item, WIN_B],
                                    0.0 if src < 0 else v_dist[src], win[item, 0], win[item, 1],
-                                   win[item, 2], win[item, 3], win[item, 4], win[item, 5], goal)
+                                   win[item, 2], win[item, 3], win[item, 4], win[item, 5], goal,
+                                   lm, glm)
     for top in range((n - 2) // 4, -1, -1):  # sift each parent down, the last one first
         sift_down(hkeys, hitems, n, top, hkeys[top], hitems[top])
