@@ -159,12 +159,17 @@ def arrival_side(faces: NDArray[np.int64], face_edges: NDArray[np.int64],
     The window arrives at ``c`` inside face ``g`` through portal (a, b), at
     ``alpha_a`` from edge (c, a) and ``alpha_b`` from edge (c, b); the best path
     arrives in face ``f1`` at ``ang1`` from edge (c, x1).  Returns 0 when that
-    arrival is within π round ``c`` on the side of ``a``, 1 on the side of
-    ``b``, -1 otherwise.
+    arrival is within π round ``c`` on the side of ``a`` only, 1 on the side of
+    ``b`` only, -1 otherwise.  Round a vertex of total angle below 2π the
+    arrival can be within π on both sides (the two angles add up to the total):
+    then it is -1, both children are kept, since the side first looked at need
+    not be the one the best path comes from (taking it dropped the only child
+    that carried a geodesic past such a vertex on rough ground).
     """
     if f1 == g:
         beta = alpha_a - ang1 if x1 == a else ang1 - alpha_b
         return 0 if beta > 0.0 else 1
+    found = -1
     for side in range(2):
         x = a if side == 0 else b
         phi = alpha_a if side == 0 else alpha_b
@@ -180,14 +185,16 @@ def arrival_side(faces: NDArray[np.int64], face_edges: NDArray[np.int64],
             if nxt == f1:
                 beta = phi + ang1 if x1 == x else phi + corner - ang1
                 if beta <= np.pi:
-                    return side
+                    if found >= 0:
+                        return -1  # within π on both sides: no side is the arrival's
+                    found = side
                 break
             phi += corner
             if phi >= np.pi:
                 break
             cur = nxt
             x = y
-    return -1
+    return found
 
 
 @njit(cache=True, fastmath={"contract"}, nogil=True)

@@ -77,10 +77,6 @@ def test_the_same_matrix_asked_twice_is_the_same_answer(asked_twice: dict[str, A
     assert_allclose(np.array(second["distances"]), np.array(first["distances"]), rtol=1e-9)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "the exact search from some points comes back too long on this ground (by up to "
-    "2 %): a saddle's windows do not reach a vertex the MMP path bends at next; which "
-    "end a pair is searched from decides whether an entry is exact"))
 def test_every_entry_is_the_exact_geodesic(asked_twice: dict[str, Any]) -> None:
     answer = asked_twice["answers"][0]
     got = np.array(answer["distances"])
