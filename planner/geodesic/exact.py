@@ -378,7 +378,7 @@ def exact_search(verts: NDArray[np.float64], faces: NDArray[np.int64],
                                        angle2(ax - cx, ay - cy, -cx, -cy))
             # one angle, one split (Chen and Han): a window reaching c later than
             # the best path keeps only the child away from that path's arrival
-            # (both when that arrival is within π on both sides: see arrival_side)
+            # when the path arrives inside this face (see arrival_side)
             drop = -1
             if d > v_dist[c] * (1.0 + _LATER_TOL) and v_in[c, 0] >= 0:
                 drop = arrival_side(faces, face_edges, edge_faces, corner_angles, c, g, a, b,

@@ -154,47 +154,26 @@ def arrival_side(faces: NDArray[np.int64], face_edges: NDArray[np.int64],
                   edge_faces: NDArray[np.int64], corner_angles: NDArray[np.float64], c: int,
                   g: int, a: int, b: int, alpha_a: float, alpha_b: float, f1: int, x1: int,
                   ang1: float) -> int:
-    """Side of a window's ray into ``c`` on which the best path reaches ``c``.
+    """Side of a window's ray into ``c`` on which the best path reaches ``c``, when
+    that side's child can be dropped.
 
     The window arrives at ``c`` inside face ``g`` through portal (a, b), at
     ``alpha_a`` from edge (c, a) and ``alpha_b`` from edge (c, b); the best path
     arrives in face ``f1`` at ``ang1`` from edge (c, x1).  Returns 0 when that
-    arrival is within π round ``c`` on the side of ``a`` only, 1 on the side of
-    ``b`` only, -1 otherwise.  Round a vertex of total angle below 2π the
-    arrival can be within π on both sides (the two angles add up to the total):
-    then it is -1, both children are kept, since the side first looked at need
-    not be the one the best path comes from (taking it dropped the only child
-    that carried a geodesic past such a vertex on rough ground).
+    arrival is inside ``g`` on the side of ``a``, 1 on the side of ``b``, -1
+    otherwise (keep both children).
+
+    Only an arrival inside ``g`` is a side: there the best path's last segment
+    runs from the portal to ``c`` across the child's rays, so it cuts them off.
+    A best path arriving through another face round ``c``, even within π of the
+    ray, need not cross the child's rays before they reach the faces between
+    ``g`` and ``f1`` (and what lies in them or beyond their far edges): dropping
+    the child there lost geodesics on rough ground with exact ties.
     """
-    if f1 == g:
-        beta = alpha_a - ang1 if x1 == a else ang1 - alpha_b
-        return 0 if beta > 0.0 else 1
-    found = -1
-    for side in range(2):
-        x = a if side == 0 else b
-        phi = alpha_a if side == 0 else alpha_b
-        cur = g
-        for _ in range(256):
-            nxt, y = fan_step(faces, face_edges, edge_faces, cur, c, x)
-            if nxt < 0:
-                break
-            corner = 0.0
-            for k in range(3):
-                if faces[nxt, k] == c:
-                    corner = corner_angles[nxt, k]
-            if nxt == f1:
-                beta = phi + ang1 if x1 == x else phi + corner - ang1
-                if beta <= np.pi:
-                    if found >= 0:
-                        return -1  # within π on both sides: no side is the arrival's
-                    found = side
-                break
-            phi += corner
-            if phi >= np.pi:
-                break
-            cur = nxt
-            x = y
-    return found
+    if f1 != g:
+        return -1
+    beta = alpha_a - ang1 if x1 == a else ang1 - alpha_b
+    return 0 if beta > 0.0 else 1
 
 
 @njit(cache=True, fastmath={"contract"}, nogil=True)

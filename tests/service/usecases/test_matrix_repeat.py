@@ -14,8 +14,8 @@ from typing import Any
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
+from mmp_oracle import mmp_matrix  # exact MMP (pygeodesic)
 from numpy.testing import assert_allclose
-from pygeodesic import geodesic  # the exact oracle, a [test] dependency
 
 from planner.terrain import TerrainMesh
 
@@ -44,31 +44,6 @@ def asked_twice(client: TestClient) -> dict[str, Any]:
         answers.append(r.json())
     _, arrays = client.app.state.services.store.load_arrays(map_id)  # type: ignore[attr-defined]
     return {"answers": answers, "terrain": TerrainMesh.from_arrays(arrays)}
-
-
-def mmp_matrix(terrain: TerrainMesh, xyz: np.ndarray) -> np.ndarray:
-    """Exact MMP distances between surface points: each point made a vertex of the mesh
-    by splitting its face in three (the pieces keep the face's plane)."""
-    verts, faces = terrain.vertices, terrain.faces
-    a, b, c = (verts[faces[:, k], :2] for k in range(3))
-    ids, split = [], np.zeros(len(faces), dtype=bool)
-    new_faces = []
-    for k, p in enumerate(xyz):
-        d1 = (b[:, 0] - a[:, 0]) * (p[1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (p[0] - a[:, 0])
-        d2 = (c[:, 0] - b[:, 0]) * (p[1] - b[:, 1]) - (c[:, 1] - b[:, 1]) * (p[0] - b[:, 0])
-        d3 = (a[:, 0] - c[:, 0]) * (p[1] - c[:, 1]) - (a[:, 1] - c[:, 1]) * (p[0] - c[:, 0])
-        inside = np.flatnonzero(((d1 > 0) & (d2 > 0) & (d3 > 0)) | ((d1 < 0) & (d2 < 0) & (d3 < 0)))
-        assert len(inside) == 1 and not split[inside[0]]  # strictly inside a face of its own
-        f = int(inside[0])
-        split[f] = True
-        v = len(verts) + k
-        i, j, m = faces[f]
-        new_faces += [[i, j, v], [j, m, v], [m, i, v]]
-        ids.append(v)
-    mesh_v = np.vstack([verts, xyz])
-    mesh_f = np.vstack([faces[~split], np.array(new_faces)])
-    oracle = geodesic.PyGeodesicAlgorithmExact(mesh_v, mesh_f)
-    return np.array([oracle.geodesicDistances(np.array([s]), np.array(ids))[0] for s in ids])
 
 
 def test_the_same_matrix_asked_twice_is_the_same_answer(asked_twice: dict[str, Any]) -> None:
