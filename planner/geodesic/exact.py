@@ -11,8 +11,9 @@ arrival on both sides), a rim vertex into all its faces.  Three rules keep the
 count of windows down while the answer stays exact: a window is dropped when an
 end vertex of its edge already reaches the whole interval more cheaply (the
 filter of Xin and Wang's improved Chen-Han algorithm, 2009); a window that
-reaches a vertex later than the best path keeps only its child away from that
-path (Chen and Han's "one angle, one split", 1990); flat vertices emit nothing.
+reaches a vertex later than the best path, when that path comes in through the
+same face, keeps only its child away from that path (Chen and Han's "one angle,
+one split", 1990); flat vertices emit nothing.
 
 The search stops when every target's distance is final (no entry left nearer
 than it), so one search can answer a source against many targets.  Given

@@ -4,7 +4,7 @@ vertices reached, and pivots (saddles and rim vertices) as pseudo-sources.
 A pivot emits windows only into its shadow (a saddle: directions at least π from the
 arrival on both sides) or into all its faces (a rim vertex); a window that reaches a
 vertex later than its best path keeps only its child away from that path's arrival
-(:func:`arrival_side`).  Numba kernels, called from :func:`planner.geodesic.exact.exact_search`.
+when the path arrives in the window's own face (:func:`arrival_side`).  Numba kernels, called from :func:`planner.geodesic.exact.exact_search`.
 """
 
 from __future__ import annotations

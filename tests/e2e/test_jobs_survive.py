@@ -112,13 +112,11 @@ def _same_matrix(c: Any, map_id: str, request: dict[str, Any], result: dict[str,
     direct = c.post(f"/v1/maps/{map_id}/matrix", json=request)
     assert direct.status_code == 200, direct.text
     answer, expected = dict(result), direct.json()
-    # a solver's first matrix and its later ones may differ in a few entries (by up to
-    # about 2 % on this map): the job's is its replica's first, and the two search some
-    # pairs from opposite ends, which on this ground is not always exact (see
-    # tests/service/usecases/test_matrix_repeat.py)
+    # exact either way: the job's matrix is its replica's first and the direct one a
+    # later one, which may search some pairs from opposite ends
     got, want = np.array(answer.pop("distances")), np.array(expected.pop("distances"))
     assert got.shape == want.shape and np.isfinite(got).all()
-    assert_allclose(got, want, rtol=0.03)
+    assert_allclose(got, want, rtol=1e-9)
     assert answer == expected
 
 
