@@ -4,7 +4,8 @@ vertices reached, and pivots (saddles and rim vertices) as pseudo-sources.
 A pivot emits windows only into its shadow (a saddle: directions at least π from the
 arrival on both sides) or into all its faces (a rim vertex); a window that reaches a
 vertex later than its best path keeps only its child away from that path's arrival
-(:func:`arrival_side`).  Numba kernels, called from :func:`planner.geodesic.exact.exact_search`.
+when the path arrives in the window's own face (:func:`arrival_side`).  Numba kernels,
+called from :func:`planner.geodesic.exact.exact_search`.
 """
 
 from __future__ import annotations
@@ -156,40 +157,26 @@ def arrival_side(faces: NDArray[np.int64], face_edges: NDArray[np.int64],
                   edge_faces: NDArray[np.int64], corner_angles: NDArray[np.float64], c: int,
                   g: int, a: int, b: int, alpha_a: float, alpha_b: float, f1: int, x1: int,
                   ang1: float) -> int:
-    """Side of a window's ray into ``c`` on which the best path reaches ``c``.
+    """Side of a window's ray into ``c`` on which the best path reaches ``c``, when
+    that side's child can be dropped.
 
     The window arrives at ``c`` inside face ``g`` through portal (a, b), at
     ``alpha_a`` from edge (c, a) and ``alpha_b`` from edge (c, b); the best path
     arrives in face ``f1`` at ``ang1`` from edge (c, x1).  Returns 0 when that
-    arrival is within π round ``c`` on the side of ``a``, 1 on the side of
-    ``b``, -1 otherwise.
+    arrival is inside ``g`` on the side of ``a``, 1 on the side of ``b``, -1
+    otherwise (keep both children).
+
+    Only an arrival inside ``g`` is a side: there the best path's last segment
+    runs from the portal to ``c`` across the child's rays, so it cuts them off.
+    A best path arriving through another face round ``c``, even within π of the
+    ray, need not cross the child's rays before they reach the faces between
+    ``g`` and ``f1`` (and what lies in them or beyond their far edges): dropping
+    the child there lost geodesics on rough ground with exact ties.
     """
-    if f1 == g:
-        beta = alpha_a - ang1 if x1 == a else ang1 - alpha_b
-        return 0 if beta > 0.0 else 1
-    for side in range(2):
-        x = a if side == 0 else b
-        phi = alpha_a if side == 0 else alpha_b
-        cur = g
-        for _ in range(256):
-            nxt, y = fan_step(faces, face_edges, edge_faces, cur, c, x)
-            if nxt < 0:
-                break
-            corner = 0.0
-            for k in range(3):
-                if faces[nxt, k] == c:
-                    corner = corner_angles[nxt, k]
-            if nxt == f1:
-                beta = phi + ang1 if x1 == x else phi + corner - ang1
-                if beta <= np.pi:
-                    return side
-                break
-            phi += corner
-            if phi >= np.pi:
-                break
-            cur = nxt
-            x = y
-    return -1
+    if f1 != g:
+        return -1
+    beta = alpha_a - ang1 if x1 == a else ang1 - alpha_b
+    return 0 if beta > 0.0 else 1
 
 
 @njit(cache=True, fastmath={"contract"}, nogil=True)
