@@ -63,6 +63,13 @@ def test_plan_and_matrix_commands_print_the_answers(server: Server, terrain: dic
         assert json.loads(failed.stderr.strip().splitlines()[-1])["code"] == "OutsideMap"
 
 
+def _ctrl_c_as_at_a_terminal() -> None:
+    """A runner that started the suite in the background (``cmd &`` in a script) passes
+    SIGINT on ignored, and Python then never raises KeyboardInterrupt: the command gets
+    the default disposition a terminal gives it."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_ctrl_c_cancels_the_job(server: Server, terrain: dict, tmp_path: Path) -> None:
     # a plan whose search runs for seconds of wall time on any load: a time window on
     # every target makes the fleet search's budget 0.25 + 0.05 s a target (10.25 s here)
@@ -76,7 +83,7 @@ def test_ctrl_c_cancels_the_job(server: Server, terrain: dict, tmp_path: Path) -
     (tmp_path / "long.json").write_text(json.dumps(plan))
     proc = subprocess.Popen([console_script(), "plan", str(tmp_path / "long.json"),
                              "--url", server.url], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE)
+                            stderr=subprocess.PIPE, preexec_fn=_ctrl_c_as_at_a_terminal)
     assert proc.stderr is not None and proc.stdout is not None
     shown = bytearray()
 
