@@ -53,6 +53,15 @@ def _along(verts: NDArray[np.float64], p: NDArray[np.float64], dx: float, dy: fl
 
 
 @njit(cache=True, nogil=True)
+def _on_edge(verts: NDArray[np.float64], a: int, b: int,
+             s: float) -> tuple[float, float, float]:
+    """The point at fraction ``s`` of edge (a, b)."""
+    return (verts[a, 0] + s * (verts[b, 0] - verts[a, 0]),
+            verts[a, 1] + s * (verts[b, 1] - verts[a, 1]),
+            verts[a, 2] + s * (verts[b, 2] - verts[a, 2]))
+
+
+@njit(cache=True, nogil=True)
 def drape_length(verts: NDArray[np.float64], faces: NDArray[np.int64],
                  face_edges: NDArray[np.int64], edge_faces: NDArray[np.int64],
                  vertex_faces_ptr: NDArray[np.int64], vertex_faces: NDArray[np.int64],
@@ -105,9 +114,7 @@ def drape_length(verts: NDArray[np.float64], faces: NDArray[np.int64],
                 cx, cy, cz = verts[w, 0], verts[w, 1], verts[w, 2]
                 vtx = w
                 continue
-            xx = verts[b, 0] + s * (verts[c, 0] - verts[b, 0])
-            xy = verts[b, 1] + s * (verts[c, 1] - verts[b, 1])
-            xz = verts[b, 2] + s * (verts[c, 2] - verts[b, 2])
+            xx, xy, xz = _on_edge(verts, b, c, s)
             total += _length(cx, cy, cz, xx, xy, xz)
             cx, cy, cz = xx, xy, xz
             e = face_edges[g, (k + 1) % 3]  # joins corners k + 1 and k + 2
@@ -142,9 +149,7 @@ def drape_length(verts: NDArray[np.float64], faces: NDArray[np.int64],
             cx, cy, cz = verts[w, 0], verts[w, 1], verts[w, 2]
             vtx = w
             continue
-        xx = verts[a, 0] + best_s * (verts[b, 0] - verts[a, 0])
-        xy = verts[a, 1] + best_s * (verts[b, 1] - verts[a, 1])
-        xz = verts[a, 2] + best_s * (verts[b, 2] - verts[a, 2])
+        xx, xy, xz = _on_edge(verts, a, b, best_s)
         total += _length(cx, cy, cz, xx, xy, xz)
         cx, cy, cz = xx, xy, xz
         e = face_edges[f, best_k]
