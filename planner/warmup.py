@@ -9,10 +9,23 @@ exit when process PID is gone (the service compiles in such a child process).
 from __future__ import annotations
 
 import hashlib
+import importlib
 import time
 from typing import Any
 
-__all__ = ["kernels_cached", "warmup"]
+__all__ = ["KERNEL_MODULES", "UNWARMED_MODULES", "kernels_cached", "warmup"]
+
+KERNEL_MODULES = tuple(f"planner.{name}" for name in (
+    "geodesic.exact", "geodesic.windows", "geodesic.pivots", "geodesic.heap",
+    "geodesic.planar", "geodesic.channel", "geodesic.steiner", "geodesic.funnel",
+    "geodesic.refine", "geodesic.drape", "terrain.locate", "terrain.topology",
+    "terrain.shade"))
+"""The modules whose compiled kernels :func:`warmup` runs and :func:`kernels_cached`
+checks: every one a request may reach (a kernel compiled in the server instead would
+hold its GIL for seconds)."""
+
+UNWARMED_MODULES = {"planner.geodesic.alt": "landmark bounds: off unless a caller builds them"}
+"""Modules with compiled kernels that :func:`warmup` leaves alone, and why."""
 
 
 def kernels_cached() -> bool:
@@ -25,10 +38,8 @@ def kernels_cached() -> bool:
     try:
         from numba.core.registry import CPUDispatcher
 
-        from planner.geodesic import channel, exact, heap, pivots, planar, steiner, windows
-        from planner.terrain import locate, topology
-
-        for module in (exact, windows, pivots, heap, planar, channel, steiner, locate, topology):
+        for name in KERNEL_MODULES:
+            module = importlib.import_module(name)
             for kernel in vars(module).values():
                 if not isinstance(kernel, CPUDispatcher) or kernel.__module__ != module.__name__:
                     continue
@@ -53,13 +64,24 @@ def warmup() -> float:
     seconds : float
         Time it took (near zero once the on-disk cache is warm).
     """
+    import numpy as np
+
     from planner.geodesic import SurfaceSolver
+    from planner.geodesic.drape import draped_bounds
     from planner.terrain import terrain_from_heightmap
+    from planner.terrain.shade import hillshade_indexed
 
     began = time.perf_counter()
     z = [[0.0, 0.3, 0.1, 0.0], [0.2, 1.0, 0.8, 0.1], [0.1, 0.9, 1.2, 0.3], [0.0, 0.2, 0.4, 0.0]]
-    solver = SurfaceSolver(terrain_from_heightmap(z, 1.0))
+    terrain = terrain_from_heightmap(z, 1.0)
+    solver = SurfaceSolver(terrain)
     solver.route([0.0, 0.0], [3.0, 3.0])
+    t = solver.topology  # a big map's plan bounds its pairs by draped paths
+    ends = np.array([0, len(t.faces) - 1])
+    middles = t.vertices[t.faces[ends]].mean(axis=1)
+    draped_bounds(t, middles, ends, np.array([[0, 1]]))
+    solver.seeded.pair(0, middles[0], int(ends[1]), middles[1])  # the pinch vertex's fallback
+    hillshade_indexed(terrain, 8, threads=2)  # the viewer's picture
     solver.matrix([[0.0, 0.0], [3.0, 0.5], [0.2, 2.9]])
     solver.matrix([[0.0, 0.0], [3.0, 0.5], [0.2, 2.9]], effort="fast")
     return time.perf_counter() - began

@@ -10,12 +10,13 @@ class is why it is closed (an obstacle, a slope above the limit, missing data). 
 mesh is then sampled once at the picture's resolution: a compiled scan over the faces
 writes, for each pixel centre, its face's class and the vertices' light blended by its
 barycentric coordinates there, as one palette index (each face visits only the pixels
-of its own box, so the work is the pixels plus the faces).  A palette picture is also
-what a PNG encoder writes fastest.
+of its own box, so the work is the pixels plus the faces; bands of rows are drawn on
+threads side by side).  A palette picture is also what a PNG encoder writes fastest.
 """
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -144,12 +145,13 @@ def shading(terrain: TerrainMesh, *, azimuth_deg: float = 315.0,
 
 
 def hillshade_indexed(terrain: TerrainMesh | Shading, width: int = 800, *,
-                      azimuth_deg: float = 315.0, altitude_deg: float = 45.0
-                      ) -> tuple[NDArray[np.uint8], NDArray[np.uint8]]:
+                      azimuth_deg: float = 315.0, altitude_deg: float = 45.0,
+                      threads: int = 1) -> tuple[NDArray[np.uint8], NDArray[np.uint8]]:
     """:func:`hillshade` as palette indices: what a PNG encoder writes fastest.
 
     ``terrain`` may be its :func:`shading` already (then the light it was made with
-    is the picture's, and ``azimuth_deg``, ``altitude_deg`` are not used).
+    is the picture's, and ``azimuth_deg``, ``altitude_deg`` are not used).  ``threads``
+    bands of rows are drawn side by side.
 
     Returns
     -------
@@ -164,8 +166,19 @@ def hillshade_indexed(terrain: TerrainMesh | Shading, width: int = 800, *,
     rows, cols = _shape(lo, hi, width)
     dx = float(hi[0] - lo[0]) / cols
     dy = float(hi[1] - lo[1]) / rows
-    index = _rasterise(shade.vertices, shade.faces, shade.level, shade.cause, rows, cols,
-                       float(lo[0]), float(hi[1]), dx, dy)
+    index = np.zeros((rows, cols), dtype=np.uint8)
+    bands = max(1, min(threads, rows))
+    cuts = np.linspace(0, rows, bands + 1).round().astype(np.int64)
+
+    def band(k: int) -> None:
+        _rasterise(shade.vertices, shade.faces, shade.level, shade.cause, index,
+                   int(cuts[k]), int(cuts[k + 1]), float(lo[0]), float(hi[1]), dx, dy)
+
+    if bands == 1:
+        band(0)
+    else:  # the kernel releases the GIL: each band of rows on its own thread
+        with ThreadPoolExecutor(max_workers=bands) as run:
+            list(run.map(band, range(bands)))
     return index, _palette()
 
 
@@ -184,44 +197,47 @@ def _palette() -> NDArray[np.uint8]:
 
 @njit(cache=True, nogil=True)
 def _rasterise(verts: NDArray[np.float64], faces: NDArray[np.int64], level: NDArray[np.float32],
-               cause: NDArray[np.int8], rows: int, cols: int, x0: float, y1: float,
-               dx: float, dy: float) -> NDArray[np.uint8]:
-    """The palette index under each pixel centre, ``(rows, cols)`` uint8: 0 off the
-    mesh, else its face's ``1 + LEVELS * cause`` plus the vertices' ``level`` blended
-    by the pixel centre's barycentric coordinates (rounded).  A pixel centre on an
-    edge takes the last face that holds it."""
-    out = np.zeros((rows, cols), dtype=np.uint8)
+               cause: NDArray[np.int8], out: NDArray[np.uint8], row_lo: int, row_hi: int,
+               x0: float, y1: float, dx: float, dy: float) -> None:
+    """Write rows ``row_lo .. row_hi - 1`` of ``out`` (``(rows, cols)`` uint8): the
+    palette index under each pixel centre, 0 off the mesh, else its face's
+    ``1 + LEVELS * cause`` plus the vertices' ``level`` blended by the pixel centre's
+    barycentric coordinates (rounded).  A pixel centre on an edge takes the last face
+    that holds it.  Along a row of a face's box the barycentric coordinates step by
+    two additions a pixel."""
+    cols = out.shape[1]
     for f in range(faces.shape[0]):
         ia, ib, ic = faces[f, 0], faces[f, 1], faces[f, 2]
         ax, ay = verts[ia, 0], verts[ia, 1]
         bx, by = verts[ib, 0], verts[ib, 1]
         cx, cy = verts[ic, 0], verts[ic, 1]
+        r0 = max(int(np.ceil((y1 - max(ay, by, cy)) / dy - 0.5)), row_lo)
+        r1 = min(int(np.floor((y1 - min(ay, by, cy)) / dy - 0.5)), row_hi - 1)
+        if r1 < r0:
+            continue  # no pixel centre of this band in its box
         c0 = max(int(np.ceil((min(ax, bx, cx) - x0) / dx - 0.5)), 0)
         c1 = min(int(np.floor((max(ax, bx, cx) - x0) / dx - 0.5)), cols - 1)
         if c1 < c0:
-            continue  # no pixel centre in its box (a small face at a coarse width)
-        r0 = max(int(np.ceil((y1 - max(ay, by, cy)) / dy - 0.5)), 0)
-        r1 = min(int(np.floor((y1 - min(ay, by, cy)) / dy - 0.5)), rows - 1)
-        if r1 < r0:
-            continue
+            continue  # a small face at a coarse width
         det = (bx - ax) * (cy - ay) - (cx - ax) * (by - ay)
         if det == 0.0:
             continue
         la, lb, lc = level[ia], level[ib], level[ic]
         b = np.float32(1 + _LEVELS * cause[f]) + 0.5
+        du = (cy - ay) / det * dx  # the change of u and v from one column to the next
+        dv = -(by - ay) / det * dx
+        px = x0 + (c0 + 0.5) * dx
         for row in range(r0, r1 + 1):
             py = y1 - (row + 0.5) * dy
+            u = ((px - ax) * (cy - ay) - (cx - ax) * (py - ay)) / det
+            v = ((bx - ax) * (py - ay) - (px - ax) * (by - ay)) / det
             for col in range(c0, c1 + 1):
-                px = x0 + (col + 0.5) * dx
-                u = ((px - ax) * (cy - ay) - (cx - ax) * (py - ay)) / det
-                v = ((bx - ax) * (py - ay) - (px - ax) * (by - ay)) / det
                 if u >= -1e-9 and v >= -1e-9 and u + v <= 1.0 + 1e-9:
                     w = min(max(1.0 - u - v, 0.0), 1.0)
-                    u = min(max(u, 0.0), 1.0)
-                    v = min(max(v, 0.0), 1.0)
-                    out[row, col] = np.uint8(b + w * la + u * lb + v * lc)
-    return out
-
+                    out[row, col] = np.uint8(b + w * la + min(max(u, 0.0), 1.0) * lb +
+                                             min(max(v, 0.0), 1.0) * lc)
+                u += du
+                v += dv
 
 @njit(cache=True, nogil=True)
 def _vertex_levels(vertices: NDArray[np.float64], faces: NDArray[np.int64],

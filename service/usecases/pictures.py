@@ -64,7 +64,8 @@ class HillshadeCache:
             if key in self._png:
                 self._png.move_to_end(key)
                 return self._png[key]
-        index, palette = hillshade_indexed(self._shading_of(map_id), width)
+        index, palette = hillshade_indexed(self._shading_of(map_id), width,
+                                           threads=_ENCODE_THREADS)
         data = encode_indexed(index, palette, level=1, threads=_ENCODE_THREADS)
         with self._lock:
             self._png[key] = data

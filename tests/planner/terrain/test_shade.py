@@ -94,3 +94,5 @@ def test_the_picture_is_the_direct_rendering() -> None:
         assert np.array_equal(hillshade(terrain, width), palette[index])
         kept = shading(terrain)  # what a caller keeps for the next width
         assert np.array_equal(hillshade_indexed(kept, width)[0], index)
+        for threads in (2, 3):  # bands of rows drawn side by side: the same picture
+            assert np.array_equal(hillshade_indexed(kept, width, threads=threads)[0], index)
