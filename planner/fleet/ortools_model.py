@@ -16,7 +16,8 @@ from planner.errors import InvalidProblem
 from planner.fleet.model import TIME_MARGIN_S, FleetProblem
 from planner.fleet.timing import schedule
 
-__all__ = ["enum_value", "priority_weights", "solve_ortools"]
+__all__ = ["FAILURES_PER_SOLUTION", "WARM_START_S", "enum_value", "priority_weights",
+           "solve_ortools"]
 
 
 # Integer scaling for OR-Tools: every objective value the solver can meet (all
@@ -27,6 +28,15 @@ _BUDGET = 2**58
 
 
 _MAX_UNITS = 2**30  # resolution of the longest arc (total_distance)
+
+
+FAILURES_PER_SOLUTION = 40
+"""With a ``solution_limit``, a search also ends after this many failed branches per
+solution of the limit (searches that find their solutions fail 3-10 times a solution)."""
+
+
+WARM_START_S = 0.5
+"""Seconds a warm start may take to become a full solution before it is dropped."""
 
 
 _MAX_TIME_UNITS = 2**26  # resolution of the longest timed arc (makespan)
@@ -262,12 +272,28 @@ def solve_ortools(prob: FleetProblem, objective: str, *, deadline: float, first_
     remaining = max(deadline - time.perf_counter() - TIME_MARGIN_S, 0.001)
     params = _search_parameters(first_solution, metaheuristic, remaining, solution_limit)
     solution = None
-    if warm_start is not None:
+    if solution_limit is not None or warm_start is not None:
         model.CloseModelWithParameters(params)
-        initial = model.ReadAssignmentFromRoutes(
-            _warm_nodes(prob, warm_start, copies, nodes, node_window, index_of), True)
+    if solution_limit is not None:
+        # a count that ends the search where solutions stop coming (a small, tightly
+        # constrained problem), which would otherwise run on to the time limit
+        model.AddSearchMonitor(model.solver().FailuresLimit(
+            solution_limit * FAILURES_PER_SOLUTION))
+    if warm_start is not None:
+        initial = model.solver().Assignment()
+        if not model.RoutesToAssignment(
+                _warm_nodes(prob, warm_start, copies, nodes, node_window, index_of), True,
+                False, initial):
+            initial = None
         if initial is not None:
-            solution = model.SolveFromAssignmentWithParameters(initial, params)
+            # completing the start's times first, on its own: on a tightly timed problem
+            # that can stall in propagation until the time limit (seen with shifts),
+            # and a start that does not complete quickly is dropped for a cold search
+            restore = _search_parameters(first_solution, metaheuristic,
+                                         min(remaining, WARM_START_S), 1)
+            start = model.SolveFromAssignmentWithParameters(initial, restore)
+            if start is not None:
+                solution = model.SolveFromAssignmentWithParameters(start, params)
     if solution is None:
         solution = model.SolveWithParameters(params)
     if solution is None:

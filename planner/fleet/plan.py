@@ -107,8 +107,10 @@ def plan_fleet(
         OR-Tools ``LocalSearchMetaheuristic`` name, e.g. ``"TABU_SEARCH"``.
     solution_limit : int, optional
         Stop each OR-Tools search after this many solutions (``1``: the first
-        solution only).  The searches then end on their count, not on the short
-        budget small problems otherwise get: ``time_limit_s`` stays the upper bound.
+        solution only), or after ``FAILURES_PER_SOLUTION`` (40) times as many failed
+        branches, where a small, tightly constrained problem stops yielding
+        solutions.  The searches then end on their counts, not on the short budget
+        small problems otherwise get: ``time_limit_s`` stays the upper bound.
     max_iterations : int, optional
         Stop the PyVRP search after this many iterations (or sooner, when a small
         problem has converged), in one process: like ``solution_limit`` for OR-Tools,
@@ -273,7 +275,8 @@ def plan_fleet(
         raise InvalidProblem("method 'pyvrp' plans total_distance without fixed targets (and "
                              "without max_targets beside shipments); use 'ortools'",
                              {"field": "method"})
-    tuned = first_solution is not None or metaheuristic is not None or solution_limit is not None
+    chosen = first_solution is not None or metaheuristic is not None  # a search named
+    tuned = chosen or solution_limit is not None
     if method == "auto":
         method = "pyvrp" if not tuned and pyvrp_supports(prob, objective) else "ortools"
 
@@ -309,7 +312,7 @@ def plan_fleet(
                                      solution_limit, helpers=workers - 1)
         # the span objective alone misleads on a timed problem (waiting counts): the
         # capped rounds measure each route's own span
-        if objective == "makespan" and (large or (prob.timed and not tuned)):
+        if objective == "makespan" and (large or (prob.timed and not chosen)):
             routes = solve_makespan(prob, searches[0], start=t0, budget=budget,
                                      solution_limit=solution_limit)
         else:

@@ -56,6 +56,7 @@ def test_a_process_with_helpers_exits_when_its_pool_shuts_down() -> None:
     """A solver process (started by multiprocessing) that started helpers exits when its
     own pool tells it to: it stops its helpers first instead of waiting for them."""
     import multiprocessing
+    import multiprocessing.connection
     from concurrent.futures import ProcessPoolExecutor
 
     pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"))
@@ -64,5 +65,8 @@ def test_a_process_with_helpers_exits_when_its_pool_shuts_down() -> None:
         worker = next(iter(pool._processes.values()))
     finally:
         pool.shutdown(wait=False)
-    worker.join(timeout=60)
-    assert not worker.is_alive(), f"process {pid} hangs at exit waiting for its helpers"
+    # the sentinel is readable once the process has ended; is_alive() is not a sure sign,
+    # since the pool's own thread reaps the same process (its waitpid may win, and ours
+    # then sees no child and no exit code yet)
+    ended = multiprocessing.connection.wait([worker.sentinel], timeout=60)
+    assert ended, f"process {pid} hangs at exit waiting for its helpers"

@@ -9,6 +9,7 @@ each unassigned reason.
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -147,14 +148,35 @@ def test_ortools_model_matches_brute_force(feature: str, seed: int) -> None:
 def test_makespan_matches_brute_force(feature: str, seed: int) -> None:
     case = make_case(seed, feature, n_targets=(3, 6))
     exact = check_fleet_plan(solve(case, method="brute_force", objective="makespan"), case)
-    found = check_fleet_plan(solve(case, objective="makespan", time_limit_s=TIME_LIMIT_S),
-                             case)
+    found = check_fleet_plan(solve(case, objective="makespan", **EXACT_SEARCH), case)
     assert found[0] == exact[0]
     if all(len(t.time_windows) <= 1 for t in case.targets):
         assert found[2] <= exact[2] * (1 + 1e-3) + 1e-6
     # With several windows per target OR-Tools may pick a later window to wait less,
     # while the answered schedule serves in the first window open on arrival: the
     # engine's span and the answered duration can then rank plans differently.
+
+
+@pytest.mark.parametrize(("feature", "seed", "objective"),
+                         [("combined", 0, "total_distance"), ("fixed", 1, "total_distance"),
+                          ("shift", 0, "makespan"), ("combined", 0, "makespan")])
+def test_a_counted_search_ends_on_its_count(feature: str, seed: int, objective: str) -> None:
+    """Searches that once ran to their 120 s cap, each for its own reason: one where
+    the solutions stop coming (it now ends on its failures' count too), one whose warm
+    start stalled while its times were completed (it now has a short bound of its own and
+    the cold search follows).  Measured in CPU time, which the machine's load does not
+    stretch: these take well under a second."""
+    n_targets = (3, 7) if objective == "total_distance" else (3, 6)
+    case = make_case(seed, feature, n_targets=n_targets)
+    exact = check_fleet_plan(solve(case, method="brute_force", objective=objective), case)
+    began = time.process_time()
+    found = check_fleet_plan(solve(case, objective=objective, **EXACT_SEARCH), case)
+    assert time.process_time() - began < 20.0, "the search ran on towards its time cap"
+    assert found[0] == exact[0]
+    if objective == "total_distance":
+        assert_allclose(found[1], exact[1], rtol=1e-6, atol=1e-9)
+    else:
+        assert found[2] <= exact[2] * (1 + 1e-3) + 1e-6
 
 
 @pytest.mark.parametrize("seed", SEEDS)
