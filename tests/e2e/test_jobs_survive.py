@@ -182,16 +182,18 @@ def test_sigterm_lets_the_running_job_and_requests_finish(tmp_path: Path,
         map_id, request, job_id = _matrix_job(c, n=40)
         _wait(c, job_id, _running_with_progress)
 
-        def synchronous() -> None:
+        def synchronous() -> None:  # the job's matrix again: seconds of work, as the job
             with srv.client() as c2:
-                answers["sync"] = c2.post(f"/v1/maps/{map_id}/matrix",
-                                          json={"sources": request["sources"][:12]})
+                answers["sync"] = c2.post(f"/v1/maps/{map_id}/matrix", json=request)
 
-        before = _in_flight(c)
         sync = threading.Thread(target=synchronous)
         sync.start()
         deadline = time.monotonic() + 60
-        while _in_flight(c) <= before:  # until the synchronous request is computing
+        while True:  # until the synchronous request is computing (beside the job, if running)
+            computing = _in_flight(c)
+            job_running = c.get(f"/v1/jobs/{job_id}").json()["status"] == "running"
+            if computing >= 1 + job_running:
+                break
             assert time.monotonic() < deadline and sync.is_alive(), "request never admitted"
             time.sleep(0.02)
         assert srv.proc is not None
