@@ -35,10 +35,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from planner import cancel
 from planner.cancel import CancelToken
-from planner.errors import (
-    InvalidInput,
-    Unreachable,
-)
+from planner.errors import InvalidInput, Unreachable
 from planner.geodesic import matrix
 from planner.geodesic.bounds import ellipse_area
 from planner.geodesic.channel import channel_from_nodes
@@ -499,7 +496,11 @@ class SurfaceSolver:
             return np.inf, None
         first, second = ends if ends is not None else (surface_end(t, fa, a), surface_end(t, fb, b))
         src_vertex, tv = first.vertex, second.vertex
-        # no window cap: an answer is exact, never the seeded one (see max_windows)
+        area = float(ellipse_area(np.array(np.linalg.norm(b - a))))
+        # no window cap: an answer is exact, never the seeded one (see max_windows); a
+        # search alone gets room for the windows it is expected to make
+        if store is None:
+            store = SearchStore.reserved(self.density.pair * area, len(t.vertices))
         res = run_exact_search(t, first, a, second.face, second.bary, second.vertices,
                                goals=b[None, :], max_windows=_UNCAPPED, stop=token.flag,
                                store=store, landmarks=self.landmarks)
@@ -507,8 +508,7 @@ class SurfaceSolver:
         if np.isnan(t_dist[0]):
             token.check()  # stopped: raises
             raise RuntimeError("an uncapped exact search gave up")
-        self.density.learn("pair", len(w_edge),
-                            float(ellipse_area(np.array(np.linalg.norm(b - a)))))
+        self.density.learn("pair", len(w_edge), area)
         at_vertex = tv >= 0 and v_dist[tv] <= t_dist[0]
         dist = float(v_dist[tv] if at_vertex else t_dist[0])
         if not path or not np.isfinite(dist):

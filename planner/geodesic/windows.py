@@ -18,7 +18,8 @@ from planner.geodesic.alt import interval_bound, vertex_bound
 from planner.geodesic.heap import heap_push, sift_down
 from planner.geodesic.planar import point_along, seg_dist
 
-__all__ = ["COLD_EDGE", "COLD_PARENT", "DOMINANCE_TOL", "SEARCH_COUNTS", "STORE_START",
+__all__ = ["COLD_EDGE", "COLD_PARENT", "DOMINANCE_TOL", "ROOM_FACTOR", "ROOM_PER_VERTEX",
+           "SEARCH_COUNTS", "STORE_START",
            "WINDOW_COLUMNS", "WIN_A", "WIN_B", "WIN_FACE", "WIN_SRC", "SearchStore", "Store",
            "add_window", "dominated", "grow_store", "rekey", "to_goal", "window_key"]
 
@@ -41,6 +42,8 @@ COLD_PARENT = 1  # the window it came from (-1 at a pseudo-source)
 # were vertices, windows the filter dropped when taken, entries keyed again
 SEARCH_COUNTS = ("taken", "vertices taken", "dropped when taken", "keyed again")
 STORE_START = 4096  # windows a fresh store has room for
+ROOM_FACTOR = 2.0  # a lone search's store: room for this many times its expected windows
+ROOM_PER_VERTEX = 16  # ... but for at most this many windows a vertex
 DOMINANCE_TOL = 1e-12  # relative margin by which a vertex must beat a window to drop it
 
 
@@ -49,17 +52,37 @@ class SearchStore:
     next: a search of millions of windows otherwise maps, faults in and zeroes a few
     hundred megabytes afresh (on the real DEM's matrix a sixth of the CPU time).  It
     holds the memory of the largest search so far (about 90 bytes a window), so it
-    lives as long as one matrix's work, not longer."""
+    lives as long as one matrix's work, not longer.
 
-    def __init__(self) -> None:
-        self.arrays = self.fresh()
+    ``room``: windows (and queue entries) it has room for from the start.  A search that
+    outgrows its arrays copies them into twice the room, which for a moment holds both
+    (a 2M-window route peaked at 138 bytes a window that way); room reserved up front is
+    only address space until a search writes to it, so a caller that expects a big search
+    reserves generously."""
+
+    def __init__(self, room: int = STORE_START) -> None:
+        self.arrays = self.fresh(room)
         # what its searches did, summed (SEARCH_COUNTS, then the windows they made)
         self.counts = np.zeros(len(SEARCH_COUNTS) + 1, dtype=np.int64)
 
+    @classmethod
+    def reserved(cls, expected: float, n_vertices: int) -> SearchStore | None:
+        """A store with room for ``ROOM_FACTOR`` times the ``expected`` windows of one
+        search (at most ``ROOM_PER_VERTEX`` a vertex of the mesh); None (the kernel's
+        small start) where that is little, or where the address space is refused."""
+        room = min(ROOM_FACTOR * expected, ROOM_PER_VERTEX * n_vertices)
+        if not room > 8 * STORE_START:
+            return None
+        try:
+            return cls(int(room))
+        except MemoryError:
+            return None
+
     @staticmethod
-    def fresh() -> Store:
-        return (np.empty((STORE_START, WINDOW_COLUMNS)), np.empty((STORE_START, 2), dtype=np.int32),
-                np.empty(STORE_START), np.empty(STORE_START, dtype=np.int64))
+    def fresh(room: int = STORE_START) -> Store:
+        room = max(int(room), STORE_START)
+        return (np.empty((room, WINDOW_COLUMNS)), np.empty((room, 2), dtype=np.int32),
+                np.empty(room), np.empty(room, dtype=np.int64))
 
     def keep(self, grown: Store, counts: NDArray[np.int64] | None = None,
              windows: int = 0) -> None:
