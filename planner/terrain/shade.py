@@ -239,6 +239,7 @@ def _rasterise(verts: NDArray[np.float64], faces: NDArray[np.int64], level: NDAr
                 u += du
                 v += dv
 
+
 @njit(cache=True, nogil=True)
 def _vertex_levels(vertices: NDArray[np.float64], faces: NDArray[np.int64],
                    light: NDArray[np.float64], top: float
