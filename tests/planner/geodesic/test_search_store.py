@@ -33,7 +33,8 @@ def test_a_search_gives_the_same_answer_from_any_room() -> None:
     fa, fb = int(snapped.face[0]), int(snapped.face[1])
     a, b = snapped.xyz[0], snapped.xyz[1]
     answers = []
-    for store in (SearchStore(), SearchStore(100_000), None):  # grows / never grows / as a route gets it
+    # a store that grows, one that never grows, and none (as a route gets it)
+    for store in (SearchStore(), SearchStore(100_000), None):
         d, channel = solver.exact_pair(fa, a, fb, b, path=True, store=store)
         answers.append((d, None if channel is None else np.asarray(channel).tobytes()))
     assert answers[0] == answers[1] == answers[2]
