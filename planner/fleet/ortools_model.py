@@ -292,6 +292,9 @@ def solve_ortools(prob: FleetProblem, objective: str, *, deadline: float, first_
             restore = _search_parameters(first_solution, metaheuristic,
                                          min(remaining, WARM_START_S), 1)
             start = model.SolveFromAssignmentWithParameters(initial, restore)
+            params = _search_parameters(first_solution, metaheuristic,  # what is left
+                                        max(deadline - time.perf_counter() - TIME_MARGIN_S,
+                                            0.001), solution_limit)
             if start is not None:
                 solution = model.SolveFromAssignmentWithParameters(start, params)
     if solution is None:
