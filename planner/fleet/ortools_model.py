@@ -269,8 +269,10 @@ def solve_ortools(prob: FleetProblem, objective: str, *, deadline: float, first_
             for i in before:
                 model.NextVar(i).SetValues(after if i == model.Start(r) else [*after, i])
 
-    remaining = max(deadline - time.perf_counter() - TIME_MARGIN_S, 0.001)
-    params = _search_parameters(first_solution, metaheuristic, remaining, solution_limit)
+    def left() -> float:
+        return max(deadline - time.perf_counter() - TIME_MARGIN_S, 0.001)
+
+    params = _search_parameters(first_solution, metaheuristic, left(), solution_limit)
     solution = None
     if solution_limit is not None or warm_start is not None:
         model.CloseModelWithParameters(params)
@@ -290,11 +292,9 @@ def solve_ortools(prob: FleetProblem, objective: str, *, deadline: float, first_
             # that can stall in propagation until the time limit (seen with shifts),
             # and a start that does not complete quickly is dropped for a cold search
             restore = _search_parameters(first_solution, metaheuristic,
-                                         min(remaining, WARM_START_S), 1)
+                                         min(left(), WARM_START_S), 1)
             start = model.SolveFromAssignmentWithParameters(initial, restore)
-            params = _search_parameters(first_solution, metaheuristic,  # what is left
-                                        max(deadline - time.perf_counter() - TIME_MARGIN_S,
-                                            0.001), solution_limit)
+            params = _search_parameters(first_solution, metaheuristic, left(), solution_limit)
             if start is not None:
                 solution = model.SolveFromAssignmentWithParameters(start, params)
     if solution is None:
